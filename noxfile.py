@@ -1,0 +1,48 @@
+"""nox sessions: the README's two commands (`demo`, `tests`) plus lint, bench, ablation, report.
+
+Virtual environments are reused between invocations (torch and open3d are large); pass
+`--no-reuse-existing-virtualenvs` to rebuild one from scratch.
+"""
+
+import nox
+
+nox.options.reuse_existing_virtualenvs = True
+nox.options.sessions = ["tests"]
+PYTHON = "3.11"
+
+
+def _install(session: nox.Session, extras: str = "dev") -> None:
+    session.install("-e", f".[{extras}]")
+
+
+@nox.session(python=PYTHON)
+def tests(session: nox.Session) -> None:
+    """The test suite on the `ci` preset (benchmarks are skipped; see `bench`)."""
+    _install(session)
+    session.run("pytest", "-q", "--benchmark-skip", *session.posargs,
+                env={"OMP_NUM_THREADS": "2"})
+
+
+@nox.session(python=PYTHON)
+def lint(session: nox.Session) -> None:
+    """ruff check and ruff format --check."""
+    session.install("ruff")
+    session.run("ruff", "check", ".")
+    session.run("ruff", "format", "--check", ".")
+
+
+@nox.session(python=PYTHON)
+def bench(session: nox.Session) -> None:
+    """pytest-benchmark over tests/benchmarks; JSON lands in .benchmarks/."""
+    _install(session)
+    session.run("pytest", "tests/benchmarks", "--benchmark-only",
+                "--benchmark-columns=min,median,mean,max,rounds",
+                "--benchmark-autosave", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def demo(session: nox.Session) -> None:
+    """The main job on the built-in synthetic dataset, at the smoke preset, under demo/."""
+    _install(session)
+    args = session.posargs or ["--preset", "smoke", "--out", "demo"]
+    session.run("rcvbench", "demo", *args)

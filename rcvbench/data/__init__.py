@@ -1,0 +1,1 @@
+"""Data stages: BOP reading, synthetic generation, point clouds, keypoints, samples."""

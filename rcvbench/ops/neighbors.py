@@ -1,0 +1,225 @@
+"""Neighbour search: k nearest neighbours and PointNet++ ball query.
+
+Both dispatch by device behind one function (``impl="auto"``): a SciPy KD-tree on CPU
+(``cKDTree`` with as many workers as torch has intra-op threads, so the caller's thread
+budget is respected), chunked brute force in torch on CUDA. ``impl="torch"`` is the pure
+torch reference path on any device, the one the tests compare the KD-tree path to.
+
+Precision: brute force uses the expansion |q|^2 - 2 q.r + |r|^2, which in float32 loses
+the small distances between points at 0.6-1.5 m depth; both clouds are therefore centred
+on the reference mean first, candidates are re-ranked with direct differences, and the
+returned squared distances are always direct differences, whichever path found them.
+
+Memory: the brute-force path never holds more than ``chunk_elems`` distances at a time
+(a (B, c, N) block of c queries), so N = 2^15 stays bounded on a GPU.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from rcvbench.errors import InputError
+from rcvbench.ops._checks import check_count, check_impl, check_points, check_same_batch
+
+IMPLS = ("auto", "kdtree", "torch")
+CHUNK_ELEMS = {"cpu": 2**23, "cuda": 2**26}  # distances per brute-force block (32 MB / 256 MB)
+_RERANK_MARGIN = 8  # extra expansion candidates re-ranked with exact differences
+
+
+def _resolve(impl: str, device: torch.device) -> str:
+    return ("kdtree" if device.type == "cpu" else "torch") if impl == "auto" else impl
+
+
+def _workers() -> int:
+    return max(1, torch.get_num_threads())
+
+
+def _chunk_rows(b: int, n: int, device: torch.device, chunk_elems: int | None) -> int:
+    elems = chunk_elems or CHUNK_ELEMS.get(device.type, CHUNK_ELEMS["cuda"])
+    return max(1, elems // max(1, b * n))
+
+
+def _block_dist2(q: torch.Tensor, r: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
+    """(B, c, 3), (B, N, 3), (B, N) -> (B, c, N) squared distances by the expansion."""
+    q2 = (q * q).sum(-1, keepdim=True)
+    return torch.baddbmm(r2.unsqueeze(1), q, r.transpose(1, 2), alpha=-2.0).add_(q2)
+
+
+def _exact_dist2(query: torch.Tensor, ref: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """(B, S, 3), (B, N, 3), (B, S, k) -> (B, S, k) direct-difference squared distances."""
+    b, s, k = idx.shape
+    nb = ref.gather(1, idx.reshape(b, s * k, 1).expand(-1, -1, 3)).reshape(b, s, k, 3)
+    diff = nb - query.unsqueeze(2)
+    return (diff * diff).sum(-1)
+
+
+def _sort_by_dist_then_index(dist2: torch.Tensor, idx: torch.Tensor):
+    """Ascending distance; equal distances in ascending index order (deterministic ties)."""
+    idx, order = idx.sort(dim=-1)
+    dist2 = dist2.gather(-1, order)
+    dist2, order = dist2.sort(dim=-1, stable=True)
+    return dist2, idx.gather(-1, order)
+
+
+def knn(
+    query: torch.Tensor,
+    ref: torch.Tensor,
+    k: int,
+    *,
+    impl: str = "auto",
+    chunk_elems: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``k`` nearest points of ``ref`` to each point of ``query``.
+
+    query: (B, S, 3), ref: (B, N, 3). Returns ``dist2: (B, S, k)`` squared distances sorted
+    ascending (differentiable w.r.t. query and ref, by direct differences) and
+    ``idx: (B, S, k)`` long indices into ref; equal distances in ascending index order.
+    A point of ``query`` that is also in ``ref`` finds itself first.
+    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA), ``"kdtree"`` or ``"torch"``.
+    """
+    check_points("knn", "query", query)
+    check_points("knn", "ref", ref)
+    check_same_batch("knn", ("query", "ref"), query, ref)
+    check_count("knn", "k", k, ref.shape[1], "ref")
+    impl = _resolve(check_impl("knn", impl, IMPLS), query.device)
+    with torch.no_grad():
+        if impl == "kdtree":
+            idx = _knn_kdtree(query, ref, k)
+        else:
+            idx = _knn_torch(query, ref, k, chunk_elems)
+        dist2 = _exact_dist2(query.detach(), ref.detach(), idx)
+        dist2, idx = _sort_by_dist_then_index(dist2, idx)
+    if query.requires_grad or ref.requires_grad:
+        dist2 = _exact_dist2(query, ref, idx)  # same values, now with a graph
+    return dist2, idx
+
+
+def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
+    q = query.detach().cpu().double().numpy()
+    r = ref.detach().cpu().double().numpy()
+    out = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
+    for b in range(q.shape[0]):
+        _, idx = cKDTree(r[b]).query(q[b], k=k, workers=_workers())
+        out[b] = idx.reshape(q.shape[1], k)
+    return torch.from_numpy(out).to(query.device)
+
+
+def _knn_torch(
+    query: torch.Tensor, ref: torch.Tensor, k: int, chunk_elems: int | None
+) -> torch.Tensor:
+    b, s, _ = query.shape
+    n = ref.shape[1]
+    centre = ref.detach().mean(dim=1, keepdim=True)
+    q, r = (query.detach() - centre).float(), (ref.detach() - centre).float()
+    r2 = (r * r).sum(-1)
+    n_cand = min(n, k + _RERANK_MARGIN)
+    rows = _chunk_rows(b, n, query.device, chunk_elems)
+    out = []
+    for s0 in range(0, s, rows):
+        qc = q[:, s0 : s0 + rows]
+        cand = _block_dist2(qc, r, r2).topk(n_cand, dim=-1, largest=False, sorted=False).indices
+        d2, cand = _sort_by_dist_then_index(_exact_dist2(qc, r, cand), cand)
+        out.append(cand[..., :k])
+    return torch.cat(out, dim=1)
+
+
+def ball_query(
+    query: torch.Tensor,
+    ref: torch.Tensor,
+    radius: float,
+    k: int,
+    *,
+    impl: str = "auto",
+    chunk_elems: int | None = None,
+) -> torch.Tensor:
+    """PointNet++ ball query: up to ``k`` points of ``ref`` within ``radius`` of each query.
+
+    query: (B, S, 3), ref: (B, N, 3). Returns idx: (B, S, k) long: the first ``k`` points
+    (in index order) with squared distance < radius^2, padded by repeating the first one
+    found; a query with no point inside the ball gets its nearest point (PointNet++ would
+    give index 0 there). ``k`` may exceed N (the padding covers it). No gradient.
+    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA), ``"kdtree"`` or ``"torch"``.
+    """
+    check_points("ball_query", "query", query)
+    check_points("ball_query", "ref", ref)
+    check_same_batch("ball_query", ("query", "ref"), query, ref)
+    check_count("ball_query", "k", k, max(k, 1), "ref")
+    if ref.shape[1] == 0:
+        raise InputError("ball_query: ref has no points (expected shape (B, N, 3), N >= 1)")
+    if not float(radius) > 0:
+        raise InputError(f"ball_query: radius = {radius!r} must be > 0")
+    impl = _resolve(check_impl("ball_query", impl, IMPLS), query.device)
+    with torch.no_grad():
+        if impl == "kdtree":
+            return _ball_kdtree(query, ref, float(radius), k)
+        return _ball_torch(query, ref, float(radius), k, chunk_elems)
+
+
+def _pad_first(first: torch.Tensor, count: torch.Tensor, nearest: torch.Tensor) -> torch.Tensor:
+    """first: (..., k) indices valid where j < count; pad with first[..., 0] or nearest."""
+    k = first.shape[-1]
+    j = torch.arange(k, device=first.device)
+    head = torch.where(count > 0, first[..., 0], nearest).unsqueeze(-1)
+    return torch.where(j < count.unsqueeze(-1), first, head)
+
+
+def _ball_torch(query, ref, radius, k, chunk_elems) -> torch.Tensor:
+    b, s, _ = query.shape
+    n = ref.shape[1]
+    centre = ref.mean(dim=1, keepdim=True)
+    q, r = (query - centre).float(), (ref - centre).float()
+    r2 = (r * r).sum(-1)
+    arange = torch.arange(n, device=query.device)
+    rows = _chunk_rows(b, 3 * n, query.device, chunk_elems)  # float + long key per element
+    out = []
+    for s0 in range(0, s, rows):
+        d2 = _block_dist2(q[:, s0 : s0 + rows], r, r2)
+        inside = d2 < radius * radius
+        key = torch.where(inside, arange, n)
+        first = key.topk(min(k, n), dim=-1, largest=False, sorted=True).values
+        if k > n:
+            first = torch.cat([first, first.new_full((*first.shape[:-1], k - n), n)], -1)
+        out.append(_pad_first(first, inside.sum(-1), d2.argmin(dim=-1)))
+    return torch.cat(out, dim=1)
+
+
+def _ball_kdtree(query, ref, radius, k, block: int = 4096) -> torch.Tensor:
+    """cKDTree candidates in a slightly larger ball, then the exact float32 test d2 < r^2."""
+    q32 = query.detach().cpu().float().numpy()
+    r32 = ref.detach().cpu().float().numpy()
+    bsz, s, _ = q32.shape
+    out = np.empty((bsz, s, k), dtype=np.int64)
+    r2 = np.float32(radius) * np.float32(radius)
+    jj = np.arange(k)
+    for b in range(bsz):
+        tree = cKDTree(r32[b].astype(np.float64))
+        for s0 in range(0, s, block):  # bounded lists of Python ints per block
+            qb = q32[b, s0 : s0 + block]
+            lists = tree.query_ball_point(
+                qb.astype(np.float64),
+                radius * (1 + 1e-5) + 1e-9,
+                workers=_workers(),
+                return_sorted=True,
+            )
+            lengths = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+            flat = np.fromiter(
+                itertools.chain.from_iterable(lists), dtype=np.int64, count=int(lengths.sum())
+            )
+            owner = np.repeat(np.arange(len(qb)), lengths)
+            diff = r32[b][flat] - qb[owner]
+            keep = (diff * diff).sum(-1) < r2
+            flat, owner = flat[keep], owner[keep]
+            count = np.bincount(owner, minlength=len(qb))
+            offset = np.concatenate([[0], np.cumsum(count)[:-1]])
+            pos = offset[:, None] + np.where(jj < count[:, None], jj, 0)
+            res = flat[np.minimum(pos, max(len(flat) - 1, 0))] if len(flat) else pos * 0
+            empty = count == 0
+            if empty.any():  # nothing inside: the nearest point, as in the torch path
+                _, nearest = tree.query(qb[empty].astype(np.float64), k=1, workers=_workers())
+                res[empty] = np.asarray(nearest).reshape(-1, 1)
+            out[b, s0 : s0 + block] = res
+    return torch.from_numpy(out).to(query.device)

@@ -1,0 +1,339 @@
+"""The two architectures of the paper: ``Cascade`` (ED_S then ED_M) and ``Parallel`` (ED_SM).
+
+Cascade (the paper's, Fig. framework2)::
+
+    scene points (B, N, 3), normalised  --ED_S-->  foreground logit (B, N)
+      threshold sigmoid >= seg_threshold, sample <= M voters with p ~ score   (sample_voters)
+      voters (B, M, 3) camera metres --normalise_voters--> (B, M, 3) in [-1, 1]
+      --ED_M--> radii (B, M, K) in foreground units  --x scale--> metres
+
+Parallel (the baseline, Fig. framework1): one ED_SM with 1 + K outputs on the N scene
+points; channel 0 is the foreground logit, channels 1..K the radii of every point in the
+*scene* normalisation's units (x ``norm_scale`` -> metres). Its voters are its own
+thresholded, sampled foreground, and their radii come from the same forward pass.
+
+Units of the regressed radii (our decision; the paper is silent): a network predicts radii
+in the units of the cloud it sees, so ED_M's targets are metres / the foreground cloud's
+normalisation scale (O(1)), ED_SM's are metres / the scene's scale. Everything leaving
+:meth:`predict` is in metres, so VCS and voting use rho in metres.
+
+Training uses :meth:`Cascade.segment` and :meth:`Cascade.regress` (ED_M is fed the GT
+foreground, ``fg_points``), and ``Parallel.forward``; evaluation uses ``predict``.
+Any registered backend plugs into either (:func:`build_model`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from rcvbench.backends import build_backend
+from rcvbench.config import Config
+
+STAGES = ("segment", "sample", "regress")
+
+
+@dataclass
+class Prediction:
+    """What one forward pass of the pipeline up to voting gives, per batch element.
+
+    probs: (B, N) sigmoid foreground probability of every scene point.
+    voters: (B, M, 3) camera-frame metres of the sampled voters (0 where padded).
+    radii: (B, M, K) metres, each voter's predicted distance to each keypoint.
+    voter_valid: (B, M) bool; False marks padding (fewer than M points passed the threshold).
+    voter_index: (B, M) long index of each voter among the N scene points, -1 where padded.
+    timings: seconds per stage, ``segment``, ``sample``, ``regress`` (whole batch).
+    """
+
+    probs: torch.Tensor
+    voters: torch.Tensor
+    radii: torch.Tensor
+    voter_valid: torch.Tensor
+    voter_index: torch.Tensor
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+# --- pieces shared by both architectures -------------------------------------------------
+
+
+def normalise_voters(
+    points: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-cloud normalisation of the voters, as ``data.cloud.normalise`` does it, batched.
+
+    points: (B, M, 3) metres.  valid: (B, M) bool.
+    Each cloud is re-centred on its valid points' bounding-box centre and divided by the
+    largest absolute coordinate after centring (scale 1 for a single repeated point or an
+    empty cloud). Padded rows are filled with copies of the cloud's valid rows (cyclically),
+    so a backend's neighbourhoods see only real geometry; all-padding clouds stay at 0.
+    Returns ``points_n`` (B, M, 3) float32, ``center`` (B, 3), ``scale`` (B,) metres.
+    """
+    points = points.float()
+    big = torch.finfo(points.dtype).max
+    v = valid.unsqueeze(-1)
+    lo = torch.where(v, points, big).amin(dim=1)
+    hi = torch.where(v, points, -big).amax(dim=1)
+    any_valid = valid.any(dim=1)
+    center = torch.where(any_valid[:, None], (lo + hi) / 2, torch.zeros_like(lo))
+    centred = points - center[:, None, :]
+    scale = torch.where(v, centred.abs(), 0.0).amax(dim=(1, 2))
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    points_n = (centred / scale[:, None, None]).clamp(-1.0, 1.0)
+    points_n = torch.where(v, points_n, 0.0)
+    return _fill_padding(points_n, valid), center, scale
+
+
+def _fill_padding(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Replace padded rows of (B, M, 3) by the valid rows, repeated in order."""
+    if bool(valid.all()):
+        return points
+    out = points.clone()
+    for b in range(points.shape[0]):
+        idx = torch.nonzero(valid[b]).squeeze(1)
+        pad = torch.nonzero(~valid[b]).squeeze(1)
+        if len(idx) and len(pad):
+            out[b, pad] = points[b, idx[torch.arange(len(pad), device=idx.device) % len(idx)]]
+    return out
+
+
+def sample_voters(
+    probs: torch.Tensor, candidates: torch.Tensor, m: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to ``m`` voters per cloud among ``candidates``, drawn with probability ~ ``probs``.
+
+    probs: (B, N) foreground probabilities.  candidates: (B, N) bool (above the threshold
+    and a valid point).  A cloud with at most ``m`` candidates keeps all of them (in index
+    order, no randomness); otherwise ``m`` are drawn without replacement
+    (``torch.multinomial`` with ``generator``, on the generator's device).
+    Returns ``index`` (B, m) long into N, -1 where padded, and ``valid`` (B, m) bool.
+    """
+    if generator is None:
+        generator = torch.Generator().manual_seed(0)
+    b = probs.shape[0]
+    index = torch.full((b, m), -1, dtype=torch.long)
+    for row in range(b):
+        cand = torch.nonzero(candidates[row]).squeeze(1).cpu()
+        if len(cand) <= m:
+            chosen = cand
+        else:
+            # A probability of exactly 0 (threshold 0) must still be drawable.
+            weights = probs[row, cand].detach().float().clamp_min(1e-12)
+            draw = torch.multinomial(
+                weights.to(generator.device), m, replacement=False, generator=generator
+            )
+            chosen = cand[draw.cpu()]
+        index[row, : len(chosen)] = chosen
+    index = index.to(probs.device)
+    return index, index >= 0
+
+
+def gather_points(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """values (B, N, C) at index (B, M) (-1 -> row 0, to be masked) -> (B, M, C)."""
+    safe = index.clamp_min(0)
+    return torch.gather(values, 1, safe.unsqueeze(-1).expand(-1, -1, values.shape[-1]))
+
+
+def _as_batch(sample_or_batch: dict[str, Any]) -> dict[str, Any]:
+    """A sample (``points`` (N, 3)) becomes a batch of one; a batch passes through."""
+    if sample_or_batch["points"].dim() == 3:
+        return sample_or_batch
+    return {
+        k: v.unsqueeze(0) if isinstance(v, torch.Tensor) else v for k, v in sample_or_batch.items()
+    }
+
+
+def _to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+def _device_of(module: nn.Module) -> torch.device:
+    return next(module.parameters()).device
+
+
+class _Clock:
+    """Stage timer that waits for CUDA so the numbers mean wall time of the work."""
+
+    def __init__(self, device: torch.device):
+        self.cuda = device.type == "cuda"
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        if self.cuda:
+            torch.cuda.synchronize()
+        now = time.perf_counter()
+        self.timings[stage] = now - self._t
+        self._t = now
+
+
+def _candidates(probs: torch.Tensor, batch: dict[str, Any], threshold: float) -> torch.Tensor:
+    cand = probs >= threshold
+    if "point_valid" in batch:
+        cand = cand & batch["point_valid"].bool()
+    return cand
+
+
+# --- the architectures -------------------------------------------------------------------
+
+
+class Cascade(nn.Module):
+    """RCVPose3D: ED_S segments the scene, ED_M regresses K radii on the foreground only.
+
+    seg_net: backend (B, N, 3) -> (B, N, 1).  reg_net: backend (B, M, 3) -> (B, M, K).
+    n_foreground: M, the most voters sampled at inference.  seg_threshold: default
+    foreground threshold on the sigmoid probability.
+    """
+
+    architecture = "cascade"
+
+    def __init__(
+        self,
+        seg_net: nn.Module,
+        reg_net: nn.Module,
+        n_foreground: int,
+        n_keypoints: int,
+        seg_threshold: float = 0.5,
+    ):
+        super().__init__()
+        self.seg_net = seg_net
+        self.reg_net = reg_net
+        self.n_foreground = n_foreground
+        self.n_keypoints = n_keypoints
+        self.seg_threshold = seg_threshold
+
+    def networks(self) -> dict[str, nn.Module]:
+        """The separately trained networks, by the name their checkpoints use."""
+        return {"ed_s": self.seg_net, "ed_m": self.reg_net}
+
+    def segment(self, points: torch.Tensor) -> torch.Tensor:
+        """ED_S: points (B, N, 3) normalised scene -> foreground logits (B, N)."""
+        return self.seg_net(points, None).squeeze(-1)
+
+    def regress(self, fg_points_n: torch.Tensor) -> torch.Tensor:
+        """ED_M: fg_points_n (B, M, 3) re-normalised voters -> radii (B, M, K) in their units."""
+        return self.reg_net(fg_points_n, None)
+
+    @torch.no_grad()
+    def predict(
+        self,
+        batch: dict[str, Any],
+        generator: torch.Generator | None = None,
+        threshold: float | None = None,
+    ) -> Prediction:
+        """The cascade up to voting. ``batch`` (or one sample) needs ``points`` (B, N, 3)
+        normalised, ``points_cam`` (B, N, 3) metres and optionally ``point_valid`` (B, N)."""
+        batch = _to_device(_as_batch(batch), _device_of(self))
+        threshold = self.seg_threshold if threshold is None else threshold
+        points = batch["points"].float()
+        clock = _Clock(points.device)
+
+        probs = torch.sigmoid(self.segment(points))
+        clock.lap("segment")
+
+        index, valid = sample_voters(
+            probs, _candidates(probs, batch, threshold), self.n_foreground, generator
+        )
+        voters = gather_points(batch["points_cam"].float(), index)
+        voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
+        clock.lap("sample")
+
+        radii = torch.zeros(*valid.shape, self.n_keypoints, device=points.device)
+        rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
+        if len(rows):
+            voters_n, _, scale = normalise_voters(voters[rows], valid[rows])
+            radii[rows] = self.regress(voters_n) * scale[:, None, None]
+        radii = torch.where(valid.unsqueeze(-1), radii, 0.0)
+        clock.lap("regress")
+        return Prediction(probs, voters, radii, valid, index, clock.timings)
+
+
+class Parallel(nn.Module):
+    """The multitask baseline: one ED_SM with 1 + K outputs on all N scene points.
+
+    net: backend (B, N, 3) -> (B, N, 1 + K); channel 0 the foreground logit, 1..K radii in
+    the scene normalisation's units.
+    """
+
+    architecture = "parallel"
+
+    def __init__(
+        self, net: nn.Module, n_foreground: int, n_keypoints: int, seg_threshold: float = 0.5
+    ):
+        super().__init__()
+        self.net = net
+        self.n_foreground = n_foreground
+        self.n_keypoints = n_keypoints
+        self.seg_threshold = seg_threshold
+
+    def networks(self) -> dict[str, nn.Module]:
+        return {"ed_sm": self.net}
+
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """ED_SM: points (B, N, 3) -> logits (B, N), radii (B, N, K) in scene units."""
+        out = self.net(points, None)
+        return out[..., 0], out[..., 1:]
+
+    def segment(self, points: torch.Tensor) -> torch.Tensor:
+        """Foreground logits (B, N) (runs the whole ED_SM)."""
+        return self(points)[0]
+
+    @torch.no_grad()
+    def predict(
+        self,
+        batch: dict[str, Any],
+        generator: torch.Generator | None = None,
+        threshold: float | None = None,
+    ) -> Prediction:
+        """As :meth:`Cascade.predict`; also needs ``norm_scale`` (B,) of the scene cloud."""
+        batch = _to_device(_as_batch(batch), _device_of(self))
+        threshold = self.seg_threshold if threshold is None else threshold
+        points = batch["points"].float()
+        clock = _Clock(points.device)
+
+        logits, radii_all = self(points)
+        probs = torch.sigmoid(logits)
+        clock.lap("segment")
+
+        index, valid = sample_voters(
+            probs, _candidates(probs, batch, threshold), self.n_foreground, generator
+        )
+        voters = gather_points(batch["points_cam"].float(), index)
+        voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
+        clock.lap("sample")
+
+        scale = torch.as_tensor(batch["norm_scale"], device=points.device).float().reshape(-1)
+        radii = gather_points(radii_all, index) * scale[:, None, None]
+        radii = torch.where(valid.unsqueeze(-1), radii, 0.0)
+        clock.lap("regress")
+        return Prediction(probs, voters, radii, valid, index, clock.timings)
+
+
+def build_model(cfg: Config) -> Cascade | Parallel:
+    """The architecture ``cfg.model.architecture`` with backend ``cfg.model.backend``.
+
+    Input features: none (xyz only, ``in_channels = 0``), as in the paper's pure point cloud.
+    """
+    m, d = cfg.model, cfg.data
+    k = d.n_keypoints
+    if m.architecture == "cascade":
+        seg_net = build_backend(m.backend, 0, 1, m.size)
+        reg_net = build_backend(m.backend, 0, k, m.size)
+        return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold)
+    net = build_backend(m.backend, 0, 1 + k, m.size)
+    return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
+
+
+__all__ = [
+    "Prediction",
+    "Cascade",
+    "Parallel",
+    "build_model",
+    "normalise_voters",
+    "sample_voters",
+    "gather_points",
+    "STAGES",
+]

@@ -1,0 +1,199 @@
+"""Cascade and Parallel: shapes, units of the radii, voter sampling, every backend plugs in."""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from rcvbench import models
+from rcvbench.backends import REGISTRY
+from rcvbench.config import preset
+from rcvbench.data.cloud import normalise
+
+
+class PointMLP(nn.Module):
+    """Test stand-in for a backend: per-point MLP plus a max-pooled global feature."""
+
+    def __init__(self, in_channels: int, out_channels: int, width: int = 16):
+        super().__init__()
+        self.local = nn.Sequential(nn.Linear(3 + in_channels, width), nn.ReLU())
+        self.head = nn.Sequential(
+            nn.Linear(2 * width, width), nn.ReLU(), nn.Linear(width, out_channels)
+        )
+
+    def forward(self, xyz, features=None):
+        x = xyz if features is None else torch.cat([xyz, features], -1)
+        h = self.local(x)
+        g = h.amax(dim=1, keepdim=True).expand_as(h)
+        return self.head(torch.cat([h, g], -1))
+
+
+class Constant(nn.Module):
+    """(B, N, 3) -> (B, N, C) filled with ``value`` (one dummy parameter for the device)."""
+
+    def __init__(self, channels: int, value: float):
+        super().__init__()
+        self.channels, self.value = channels, value
+        self.dummy = nn.Parameter(torch.zeros(()))
+
+    def forward(self, xyz, features=None):
+        return torch.full((*xyz.shape[:2], self.channels), self.value) + self.dummy
+
+
+def fake_batch(b=2, n=64, seed=0, fg=20):
+    g = torch.Generator().manual_seed(seed)
+    points_cam = torch.rand(b, n, 3, generator=g) * 0.4 + torch.tensor([0.0, 0.0, 1.0])
+    points, scale = [], []
+    for i in range(b):
+        p, norm = normalise(points_cam[i].numpy())
+        points.append(torch.from_numpy(p))
+        scale.append(norm.scale)
+    valid = torch.ones(b, n, dtype=torch.bool)
+    valid[:, -4:] = False
+    return {
+        "points": torch.stack(points),
+        "points_cam": points_cam,
+        "point_valid": valid,
+        "norm_scale": torch.tensor(scale, dtype=torch.float32),
+    }
+
+
+def test_normalise_voters_matches_data_cloud_normalise():
+    g = torch.Generator().manual_seed(1)
+    pts = torch.rand(3, 40, 3, generator=g) * torch.tensor([0.1, 0.3, 0.2]) + 0.5
+    valid = torch.rand(3, 40, generator=g) > 0.3
+    got, center, scale = models.normalise_voters(pts, valid)
+    for b in range(3):
+        ref, norm = normalise(pts[b].numpy(), valid[b].numpy())
+        v = valid[b]
+        assert np.allclose(got[b][v].numpy(), ref[v.numpy()], atol=1e-6)
+        assert np.allclose(center[b].numpy(), norm.center, atol=1e-7)
+        assert scale[b].item() == pytest.approx(norm.scale, rel=1e-6)
+        # padded rows are copies of valid rows, not zeros at the centre
+        valid_rows = {tuple(r) for r in got[b][v].tolist()}
+        assert all(tuple(r) in valid_rows for r in got[b][~v].tolist())
+
+
+def test_normalise_voters_survives_an_empty_cloud():
+    pts = torch.rand(2, 8, 3)
+    valid = torch.tensor([[True] * 8, [False] * 8])
+    out, center, scale = models.normalise_voters(pts, valid)
+    assert torch.isfinite(out).all() and scale[1] == 1 and torch.all(out[1] == 0)
+
+
+def test_sample_voters_keeps_all_candidates_when_few():
+    probs = torch.tensor([[0.9, 0.1, 0.6, 0.7]])
+    cand = probs >= 0.5
+    index, valid = models.sample_voters(probs, cand, 5)
+    assert index.tolist() == [[0, 2, 3, -1, -1]]
+    assert valid.tolist() == [[True, True, True, False, False]]
+
+
+def test_sample_voters_draws_distinct_candidates_in_proportion_to_score():
+    n, m = 200, 20
+    probs = torch.full((1, n), 0.6)
+    probs[0, :10] = 1.0  # ten sure points
+    probs[0, 100:] = 0.2  # below threshold: never drawn
+    cand = probs >= 0.5
+    counts = torch.zeros(n)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(200):
+        index, valid = models.sample_voters(probs, cand, m, g)
+        assert valid.all() and len(set(index[0].tolist())) == m
+        assert bool(cand[0, index[0]].all())
+        counts[index[0]] += 1
+    assert counts[100:].sum() == 0
+    assert counts[:10].mean() > 1.3 * counts[10:100].mean()
+
+
+def test_sample_voters_is_reproducible_with_a_seeded_generator():
+    probs = torch.rand(2, 100, generator=torch.Generator().manual_seed(3))
+    cand = probs > 0.2
+    a = models.sample_voters(probs, cand, 10, torch.Generator().manual_seed(7))[0]
+    b = models.sample_voters(probs, cand, 10, torch.Generator().manual_seed(7))[0]
+    c = models.sample_voters(probs, cand, 10, torch.Generator().manual_seed(8))[0]
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_cascade_predict_shapes_and_radii_in_metres():
+    m, k = 16, 3
+    model = models.Cascade(PointMLP(0, 1), Constant(k, 1.0), m, k).eval()
+    batch = fake_batch()
+    pred = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.0)
+    assert pred.probs.shape == (2, 64)
+    assert pred.voters.shape == (2, m, 3) and pred.radii.shape == (2, m, k)
+    assert pred.voter_valid.shape == (2, m) and pred.voter_valid.all()
+    assert set(pred.timings) == set(models.STAGES)
+    # voters are scene points in camera metres, never padding points
+    idx = pred.voter_index
+    assert bool(batch["point_valid"].gather(1, idx).all())
+    assert torch.equal(pred.voters, models.gather_points(batch["points_cam"], idx))
+    # ED_M outputs 1.0 in foreground units: in metres that is each voter cloud's scale
+    for b in range(2):
+        _, norm = normalise(pred.voters[b].numpy())
+        assert torch.allclose(pred.radii[b], torch.full((m, k), norm.scale), rtol=1e-5)
+
+
+def test_parallel_predict_converts_radii_with_the_scene_scale():
+    m, k = 8, 3
+    model = models.Parallel(Constant(1 + k, 2.0), m, k).eval()
+    batch = fake_batch()
+    pred = model.predict(batch, torch.Generator().manual_seed(0))  # sigmoid(2) > 0.5
+    assert pred.voter_valid.all() and pred.radii.shape == (2, m, k)
+    expected = 2.0 * batch["norm_scale"][:, None, None].expand(2, m, k)
+    assert torch.allclose(pred.radii, expected)
+    logits, radii = model(batch["points"])
+    assert logits.shape == (2, 64) and radii.shape == (2, 64, k)
+
+
+def test_empty_prediction_gives_no_voters_and_no_error():
+    model = models.Cascade(Constant(1, -20.0), PointMLP(0, 3), 16, 3).eval()
+    pred = model.predict(fake_batch(), torch.Generator().manual_seed(0))
+    assert not pred.voter_valid.any()
+    assert torch.all(pred.voter_index == -1) and torch.all(pred.radii == 0)
+
+
+def test_predict_accepts_a_single_sample():
+    model = models.Cascade(PointMLP(0, 1), PointMLP(0, 3), 16, 3).eval()
+    batch = fake_batch(b=1)
+    sample = {k: v[0] for k, v in batch.items()}
+    a = model.predict(sample, torch.Generator().manual_seed(0), threshold=0.0)
+    b = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.0)
+    assert torch.equal(a.radii, b.radii) and torch.equal(a.voter_index, b.voter_index)
+
+
+def _available_backends() -> list[str]:
+    return [
+        name
+        for name, mod in REGISTRY.items()
+        if importlib.util.find_spec(f"rcvbench.backends.{mod}") is not None
+    ]
+
+
+@pytest.mark.parametrize("architecture", ["cascade", "parallel"])
+@pytest.mark.parametrize("backend", sorted(REGISTRY))
+def test_build_model_with_every_available_backend(architecture, backend):
+    if backend not in _available_backends():
+        pytest.skip(f"backend {backend} not implemented yet")
+    cfg = preset("ci")
+    cfg = replace(
+        cfg,
+        model=replace(cfg.model, architecture=architecture, backend=backend),
+        data=replace(cfg.data, n_points=256, n_foreground=64),
+    )
+    torch.manual_seed(0)
+    model = models.build_model(cfg).eval()
+    assert isinstance(model, models.Cascade if architecture == "cascade" else models.Parallel)
+    batch = fake_batch(b=2, n=256)
+    pred = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.0)
+    assert pred.probs.shape == (2, 256)
+    assert pred.radii.shape == (2, 64, 3) and pred.voters.shape == (2, 64, 3)
+    assert torch.isfinite(pred.radii).all() and pred.voter_valid.all()
+    if architecture == "cascade":
+        assert model.segment(batch["points"]).shape == (2, 256)
+        assert model.regress(batch["points"][:, :64]).shape == (2, 64, 3)

@@ -105,6 +105,7 @@ class TrainConfig:
     samples_per_epoch: int = 0  # 0 -> every training sample once per epoch
     device: str = "auto"
     threads: int = 0  # torch intra-op threads; 0 -> os.cpu_count()
+    val_fraction: float = 0.1  # share of the training split held out for validation
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,8 @@ _POSITIVE = {
     "synth.objects_per_scene", "eval.icp_max_corr_rel", "eval.icp_iterations",
     "data.keypoint_scale",
 }
-_UNIT_INTERVAL = {"eval.seg_threshold", "data.min_visib_fract", "record.accumulator_fraction"}
+_UNIT_INTERVAL = {"eval.seg_threshold", "data.min_visib_fract", "record.accumulator_fraction",
+                  "train.val_fraction"}
 
 
 def validate(cfg: Config, source: str = "config") -> Config:

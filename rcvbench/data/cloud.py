@@ -31,20 +31,44 @@ def backproject(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarra
     Returns ``points`` (P, 3) float32 metres and ``pixels`` (P, 2) int32 ``(u, v)``, one row
     per valid pixel in row-major order (v, then u), so ``p = depth[v, u] * K^-1 [u, v, 1]``.
     """
+    pixels = valid_pixels(depth)
+    return backproject_pixels(depth, K, pixels), pixels
+
+
+def valid_pixels(depth: np.ndarray) -> np.ndarray:
+    """(P, 2) int32 ``(u, v)`` of the pixels with a depth reading (> 0, finite), row-major.
+
+    depth: (H, W) metres.
+    """
     depth = np.asarray(depth)
-    K = np.asarray(K, dtype=np.float64)
     if depth.ndim != 2:
         raise InputError(f"backproject: depth must be (H, W), got shape {depth.shape}")
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    return np.stack([u, v], axis=1).astype(np.int32)
+
+
+def backproject_pixels(depth: np.ndarray, K: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Camera-frame points of the given pixels: ``depth[v, u] * K^-1 [u, v, 1]``.
+
+    depth: (H, W) metres.  K: (3, 3).  pixels: (P, 2) int ``(u, v)`` inside the image.
+    Returns (P, 3) float32 metres. Sampling pixels first and back-projecting only those is
+    what :mod:`rcvbench.data.samples` does (N = 2^15 of ~300k pixels).
+    """
+    K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
         raise InputError(f"backproject: K must be (3, 3), got shape {K.shape}")
-    valid = np.isfinite(depth) & (depth > 0)
-    v, u = np.nonzero(valid)  # row-major order
+    u, v = pixels[:, 0], pixels[:, 1]
     z = depth[v, u].astype(np.float64)
-    # Rays through pixel centres; K^-1 handles skew and non-square pixels alike.
-    rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(K).T
-    points = (rays * (z / rays[:, 2])[:, None]).astype(np.float32)
-    pixels = np.stack([u, v], axis=1).astype(np.int32)
-    return points, pixels
+    # Rays through pixel centres, ray = K^-1 [u, v, 1] (handles skew and non-square pixels),
+    # written per row of K^-1: a (P, 3) @ (3, 3) matmul is several times slower in numpy.
+    k_inv = np.linalg.inv(K)
+    uf, vf = u.astype(np.float64), v.astype(np.float64)
+    rays = [k_inv[i, 0] * uf + k_inv[i, 1] * vf + k_inv[i, 2] for i in range(3)]
+    points = np.empty((len(z), 3), np.float32)
+    scale = z / rays[2]
+    for i in range(3):
+        points[:, i] = rays[i] * scale
+    return points
 
 
 def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:

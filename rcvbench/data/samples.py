@@ -43,10 +43,11 @@ from torch.utils.data import Dataset
 from rcvbench.config import DataConfig, atomic_write_bytes
 from rcvbench.data.cloud import (
     Normalisation,
-    backproject,
+    backproject_pixels,
     labels_from_mask,
     normalise,
     sample_indices,
+    valid_pixels,
 )
 from rcvbench.data.keypoints import select_keypoints
 from rcvbench.data.types import Frame, Instance
@@ -112,8 +113,8 @@ def build_sample(
     (0 padding), keypoints_cam/keypoints_model (K, 3), R (3, 3), t (3,), K (3, 3), ids.
     """
     where = f"{frame.split} scene {frame.scene_id} image {frame.im_id}"
-    all_points, all_pixels = backproject(frame.depth, frame.K)
-    if len(all_points) == 0:
+    all_pixels = valid_pixels(frame.depth)
+    if len(all_pixels) == 0:
         raise DatasetError(f"{where}: no valid depth pixel (expected depth > 0 somewhere)")
     if mask.shape != frame.depth.shape:
         raise DatasetError(
@@ -122,13 +123,14 @@ def build_sample(
         )
 
     # Scene points: N of the valid pixels, without replacement, padded with zeros.
-    idx = sample_indices(len(all_points), n_points, gen)
+    idx = sample_indices(len(all_pixels), n_points, gen)
     n = len(idx)
     points_cam = np.zeros((n_points, 3), np.float32)
     pixels = np.full((n_points, 2), -1, np.int32)
     valid = np.zeros(n_points, bool)
     labels = np.zeros(n_points, np.float32)
-    points_cam[:n], pixels[:n], valid[:n] = all_points[idx], all_pixels[idx], True
+    pixels[:n], valid[:n] = all_pixels[idx], True
+    points_cam[:n] = backproject_pixels(frame.depth, frame.K, pixels[:n])
     labels[:n] = labels_from_mask(pixels[:n], labels_mask)
     points_n, norm = normalise(points_cam, valid)
 

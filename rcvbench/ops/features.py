@@ -1,0 +1,200 @@
+"""Hand-crafted geometric features: normals, point pair features (PPF), FPFH.
+
+- ``estimate_normals``: PCA of each point's k-NN (the eigenvector of the smallest eigenvalue
+  of the neighbourhood covariance), flipped to face the viewpoint (the camera at the origin).
+- ``ppf``: Drost et al.'s 4-D point pair feature F = (|d|, angle(n1, d), angle(n2, d),
+  angle(n1, n2)), d = p2 - p1, angles in [0, pi].
+- ``fpfh``: the 33-bin Fast Point Feature Histogram exactly as Open3D computes it
+  (``open3d.pipelines.registration.compute_fpfh_feature`` with
+  ``KDTreeSearchParamHybrid(radius, max_nn)``): Open3D's Darboux-frame pair feature with its
+  swap rule, SPFH of 3 x 11 bins each summing to 100, then FPFH = SPFH(p) + per-group
+  renormalised sum of neighbour SPFHs weighted by 1 / squared distance (Open3D's weight).
+
+These are inputs to the lppf / lfpfh backends, computed from coordinates only: no gradient.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from rcvbench.errors import InputError
+from rcvbench.ops._checks import check_points, check_same_batch
+from rcvbench.ops.grouping import gather
+from rcvbench.ops.neighbors import knn
+
+FPFH_BINS = 11  # per angle; 3 * 11 = 33
+
+
+def _viewpoint(viewpoint, b: int, like: torch.Tensor) -> torch.Tensor:
+    vp = torch.as_tensor(viewpoint, dtype=like.dtype, device=like.device)
+    if vp.shape == (3,):
+        return vp.expand(b, 3)
+    if vp.shape == (b, 3):
+        return vp
+    raise InputError(
+        f"estimate_normals: viewpoint must have shape (3,) or (B, 3) = ({b}, 3), "
+        f"got {tuple(vp.shape)}"
+    )
+
+
+@torch.no_grad()
+def estimate_normals(
+    xyz: torch.Tensor,
+    k: int = 16,
+    viewpoint=(0.0, 0.0, 0.0),
+    *,
+    impl: str = "auto",
+    chunk: int = 2**16,
+) -> torch.Tensor:
+    """Unit normals by PCA on each point's k nearest neighbours (the point included).
+
+    xyz: (B, N, 3); viewpoint: (3,) or (B, 3), the camera centre in the same frame.
+    Returns (B, N, 3) unit normals with n . (viewpoint - p) >= 0. Needs k >= 3 and N >= k.
+    ``impl`` is passed to :func:`~rcvbench.ops.knn`. No gradient.
+    """
+    check_points("estimate_normals", "xyz", xyz)
+    if not isinstance(k, int) or k < 3:
+        raise InputError(f"estimate_normals: k = {k!r} must be an int >= 3 (a plane needs 3)")
+    b, n, _ = xyz.shape
+    vp = _viewpoint(viewpoint, b, xyz)
+    _, idx = knn(xyz, xyz, k, impl=impl)
+    normals = torch.empty_like(xyz)
+    rows = max(1, chunk // max(1, b))
+    for s0 in range(0, n, rows):  # bounded (B, c, k, 3) neighbourhoods
+        nb = gather(xyz, idx[:, s0 : s0 + rows])
+        centred = nb - nb.mean(dim=2, keepdim=True)
+        cov = centred.transpose(-1, -2) @ centred / k  # (B, c, 3, 3)
+        _, vecs = torch.linalg.eigh(cov)  # eigenvalues ascending
+        normals[:, s0 : s0 + rows] = vecs[..., :, 0]
+    towards = ((vp.unsqueeze(1) - xyz) * normals).sum(-1, keepdim=True)
+    return torch.where(towards < 0, -normals, normals)
+
+
+def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Angle in [0, pi] between vectors (..., 3); atan2 stays accurate near 0 and pi."""
+    return torch.atan2(torch.linalg.cross(a, b).norm(dim=-1), (a * b).sum(-1))
+
+
+def ppf(p1: torch.Tensor, n1: torch.Tensor, p2: torch.Tensor, n2: torch.Tensor) -> torch.Tensor:
+    """Drost point pair feature of (p1, n1) -> (p2, n2).
+
+    p1, n1, p2, n2: (..., 3), broadcastable. Returns (..., 4):
+    (|d|, angle(n1, d), angle(n2, d), angle(n1, n2)) with d = p2 - p1, angles in [0, pi]
+    (angles with a zero d are 0). Normals need not be unit length.
+    """
+    for name, x in (("p1", p1), ("n1", n1), ("p2", p2), ("n2", n2)):
+        if not isinstance(x, torch.Tensor) or x.shape[-1:] != (3,):
+            got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+            raise InputError(f"ppf: {name} must have shape (..., 3), got {got}")
+    d = p2 - p1
+    shape = torch.broadcast_shapes(p1.shape, n1.shape, p2.shape, n2.shape)
+    d, n1, n2 = d.expand(shape), n1.expand(shape), n2.expand(shape)
+    return torch.stack([d.norm(dim=-1), _angle(n1, d), _angle(n2, d), _angle(n1, n2)], dim=-1)
+
+
+def _open3d_pair_features(p1, n1, p2, n2) -> torch.Tensor:
+    """Open3D's ComputePairFeatures, vectorised: (..., 3) x 4 -> (..., 3) = (f0, f1, f2).
+
+    f0 = atan2(w . n2', n1' . n2') in [-pi, pi], f1 = v . n2' and f2 = +-n . d / |d| in
+    [-1, 1], where the pair is swapped so that n1' is the normal more parallel to d.
+    A zero |d| or a degenerate frame gives (0, 0, 0), as in Open3D.
+    """
+    d = p2 - p1
+    dist = d.norm(dim=-1, keepdim=True)
+    safe = torch.where(dist == 0, torch.ones_like(dist), dist)
+    a1 = (n1 * d).sum(-1, keepdim=True) / safe
+    a2 = (n2 * d).sum(-1, keepdim=True) / safe
+    swap = torch.acos(a1.abs().clamp(max=1)) > torch.acos(a2.abs().clamp(max=1))
+    u1, u2 = torch.where(swap, n2, n1), torch.where(swap, n1, n2)
+    d = torch.where(swap, -d, d)
+    f2 = torch.where(swap, -a2, a1)
+    v = torch.linalg.cross(d, u1)
+    v_norm = v.norm(dim=-1, keepdim=True)
+    v = v / torch.where(v_norm == 0, torch.ones_like(v_norm), v_norm)
+    w = torch.linalg.cross(u1, v)
+    f1 = (v * u2).sum(-1, keepdim=True)
+    f0 = torch.atan2((w * u2).sum(-1, keepdim=True), (u1 * u2).sum(-1, keepdim=True))
+    out = torch.cat([f0, f1, f2], dim=-1)
+    return torch.where((dist == 0) | (v_norm == 0), torch.zeros_like(out), out)
+
+
+def _bins(f: torch.Tensor) -> torch.Tensor:
+    """(..., 3) pair features -> (..., 3) bin indices in [0, 11), Open3D's floor rule."""
+    h0 = torch.floor(FPFH_BINS * (f[..., 0] + math.pi) / (2.0 * math.pi))
+    h1 = torch.floor(FPFH_BINS * (f[..., 1] + 1.0) * 0.5)
+    h2 = torch.floor(FPFH_BINS * (f[..., 2] + 1.0) * 0.5)
+    return torch.stack([h0, h1, h2], dim=-1).clamp(0, FPFH_BINS - 1).long()
+
+
+@torch.no_grad()
+def fpfh(
+    xyz: torch.Tensor,
+    normals: torch.Tensor,
+    radius: float,
+    max_nn: int,
+    *,
+    impl: str = "auto",
+    chunk_elems: int = 2**22,
+) -> torch.Tensor:
+    """Fast Point Feature Histograms, 33 bins, as Open3D defines them.
+
+    xyz: (B, N, 3) or (N, 3); normals: same shape (unit length). Neighbourhood: the up to
+    ``max_nn`` nearest points (the point itself included) with squared distance < radius^2,
+    as Open3D's hybrid search. Returns (B, N, 33) float32, or (N, 33) for (N, 3) input.
+    Points with no neighbour but themselves get all zeros. Computed in float64. No gradient.
+    """
+    squeeze = isinstance(xyz, torch.Tensor) and xyz.ndim == 2
+    if squeeze:
+        xyz = xyz.unsqueeze(0)
+        normals = normals.unsqueeze(0) if isinstance(normals, torch.Tensor) else normals
+    check_points("fpfh", "xyz", xyz)
+    check_points("fpfh", "normals", normals)
+    check_same_batch("fpfh", ("xyz", "normals"), xyz, normals)
+    if normals.shape != xyz.shape:
+        raise InputError(
+            f"fpfh: normals must have the shape of xyz {tuple(xyz.shape)}, "
+            f"got {tuple(normals.shape)}"
+        )
+    if not float(radius) > 0:
+        raise InputError(f"fpfh: radius = {radius!r} must be > 0")
+    if not isinstance(max_nn, int) or max_nn < 1:
+        raise InputError(f"fpfh: max_nn = {max_nn!r} must be a positive int")
+    b, n, _ = xyz.shape
+    _, idx = knn(xyz, xyz, min(max_nn, n), impl=impl)  # (B, N, K) ascending, self first
+    p, nrm = xyz.double(), normals.double()
+    k = idx.shape[-1]
+    rows = max(1, chunk_elems // max(1, b * k * 3))
+    d2 = torch.empty(idx.shape, dtype=torch.float64, device=xyz.device)
+    spfh = torch.zeros(b, n, 3 * FPFH_BINS, dtype=torch.float64, device=xyz.device)
+    offset = torch.arange(3, device=xyz.device) * FPFH_BINS
+    for s0 in range(0, n, rows):  # SPFH of a block of points
+        i = idx[:, s0 : s0 + rows]
+        p1, n1 = p[:, s0 : s0 + rows].unsqueeze(2), nrm[:, s0 : s0 + rows].unsqueeze(2)
+        p2, n2 = gather(p, i), gather(nrm, i)
+        d2[:, s0 : s0 + rows] = ((p2 - p1) ** 2).sum(-1)
+        inside = d2[:, s0 : s0 + rows] < float(radius) ** 2
+        count = inside.sum(-1, keepdim=True)  # neighbours incl. the point itself
+        weight = torch.where(count > 1, 100.0 / (count - 1).clamp(min=1).double(), 0.0)
+        weight = weight * inside
+        weight[..., 0] = 0.0  # skip the point itself (first, at distance 0)
+        bins = _bins(_open3d_pair_features(p1, n1, p2, n2)) + offset  # (B, c, K, 3)
+        w3 = weight.unsqueeze(-1).expand_as(bins)
+        spfh[:, s0 : s0 + rows].scatter_add_(2, bins.flatten(2), w3.flatten(2))
+    out = torch.zeros_like(spfh)
+    rows = max(1, chunk_elems // max(1, b * k * 3 * FPFH_BINS))
+    for s0 in range(0, n, rows):  # FPFH: weighted neighbour SPFHs, renormalised per group
+        i, dd = idx[:, s0 : s0 + rows], d2[:, s0 : s0 + rows]
+        use = (dd < float(radius) ** 2) & (dd != 0)
+        use[..., 0] = False
+        has_nb = (dd < float(radius) ** 2).sum(-1) > 1
+        w = torch.where(use, 1.0 / torch.where(dd == 0, 1.0, dd), 0.0)
+        acc = torch.einsum("bck,bckf->bcf", w, gather(spfh, i))
+        sums = acc.unflatten(-1, (3, FPFH_BINS)).sum(-1, keepdim=True)
+        scale = torch.where(sums != 0, 100.0 / torch.where(sums == 0, 1.0, sums), 0.0)
+        acc = (acc.unflatten(-1, (3, FPFH_BINS)) * scale).flatten(-2)
+        acc = acc + spfh[:, s0 : s0 + rows]
+        out[:, s0 : s0 + rows] = torch.where(has_nb.unsqueeze(-1), acc, 0.0)
+    out = out.float()
+    return out[0] if squeeze else out

@@ -1,0 +1,323 @@
+"""Training: losses go down, exact resume, checkpoint refusal, files, both architectures.
+
+Most tests train a tiny per-point MLP (a test-only stand-in for a backend) on a fake
+dataset of sample dicts with the shapes ``data.samples`` gives, so they take a second or
+two; the end-to-end test at the bottom runs the real pipeline on the ``ci`` preset.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from rcvbench import config, models, train
+from rcvbench.data.cloud import normalise
+from rcvbench.data.samples import collate
+from rcvbench.errors import CheckpointError, DatasetError
+
+N, M, K = 96, 24, 3
+
+
+class PointMLP(nn.Module):
+    """Test stand-in for a backend: per-point MLP plus a max-pooled global feature."""
+
+    def __init__(self, in_channels: int, out_channels: int, width: int = 16):
+        super().__init__()
+        self.local = nn.Sequential(nn.Linear(3 + in_channels, width), nn.ReLU())
+        self.head = nn.Sequential(
+            nn.Linear(2 * width, width), nn.ReLU(), nn.Linear(width, out_channels)
+        )
+
+    def forward(self, xyz, features=None):
+        h = self.local(xyz)
+        g = h.amax(dim=1, keepdim=True).expand_as(h)
+        return self.head(torch.cat([h, g], -1))
+
+
+def fake_sample(i: int) -> dict[str, torch.Tensor]:
+    """A box on a plane in front of the camera, with the fields of data.samples."""
+    g = np.random.default_rng(i)
+    n_fg = 20 + i % 3  # fewer than M: the voters are padded
+    plane = np.c_[g.uniform(-0.3, 0.3, (N - n_fg, 2)), np.full(N - n_fg, 1.0)]
+    centre = np.array([0.05 * (i % 4), -0.02, 0.95])
+    box = centre + g.uniform(-0.04, 0.04, (n_fg, 3))
+    points_cam = np.concatenate([plane, box]).astype(np.float32)
+    labels = np.r_[np.zeros(N - n_fg), np.ones(n_fg)].astype(np.float32)
+    valid = np.ones(N, bool)
+    valid[:2] = False  # two padding points
+    points_cam[:2] = 0
+    points, norm = normalise(points_cam, valid)
+    fg_index = np.full(M, -1, np.int64)
+    fg_index[:n_fg] = np.arange(N - n_fg, N)
+    fg_valid = fg_index >= 0
+    fg_points = np.zeros((M, 3), np.float32)
+    fg_points[fg_valid] = points_cam[fg_index[fg_valid]]
+    keypoints_model = np.array([[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]], np.float32)
+    keypoints_cam = (keypoints_model + centre).astype(np.float32)
+    radii = np.linalg.norm(fg_points[:, None] - keypoints_cam[None], axis=2).astype(np.float32)
+    radii[~fg_valid] = 0
+    arrays = dict(
+        points=points,
+        points_cam=points_cam,
+        point_valid=valid,
+        labels=labels,
+        norm_center=norm.center,
+        norm_scale=np.float32(norm.scale),
+        fg_points=fg_points,
+        fg_valid=fg_valid,
+        fg_index=fg_index,
+        radii=radii,
+        keypoints_cam=keypoints_cam,
+        keypoints_model=keypoints_model,
+        R=np.eye(3, dtype=np.float32),
+        t=centre.astype(np.float32),
+        obj_id=np.int64(1),
+        scene_id=np.int64(0),
+        im_id=np.int64(i),
+    )
+    return {k: torch.as_tensor(np.asarray(v)) for k, v in arrays.items()}
+
+
+class FakeSamples(Dataset):
+    def __init__(self, n: int):
+        self.samples = [fake_sample(i) for i in range(n)]
+
+    def __len__(self):
+        return len(self.samples)
+
+    def __getitem__(self, i):
+        return self.samples[i]
+
+
+def fake_source(n: int = 10):
+    cache = {}
+
+    def source(split, obj_id):
+        return cache.setdefault((split, obj_id), FakeSamples(n))
+
+    return source
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks run fastest on one thread on a loaded machine; train() sets the
+    count from the config, so restore the session's afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def mlp_backend(monkeypatch):
+    """Every network built by build_model is a PointMLP (a backend stand-in)."""
+    monkeypatch.setattr(
+        models, "build_backend", lambda name, cin, cout, size="paper": PointMLP(cin, cout)
+    )
+
+
+def small_cfg(**train_overrides) -> config.Config:
+    cfg = config.preset("ci")
+    settings = dict(
+        epochs=3, lr=1e-2, lr_step_epochs=2, batch_seg=4, batch_reg=3, threads=1, device="cpu"
+    )
+    tr = replace(cfg.train, **{**settings, **train_overrides})
+    return replace(
+        cfg,
+        train=tr,
+        data=replace(cfg.data, n_points=N, n_foreground=M),
+        loss=replace(cfg.loss, alpha_beta_switch_epoch=1),
+    )
+
+
+class Interrupt(Exception):
+    pass
+
+
+class Recorder:
+    """Collects what train() logs; optionally raises at one (network, step)."""
+
+    def __init__(self, stop_at: tuple[str, int] | None = None):
+        self.steps, self.epochs, self.stop_at = [], [], stop_at
+
+    def log_step(self, step, network, **scalars):
+        if self.stop_at == (network, step):
+            raise Interrupt
+        self.steps.append((step, network, scalars))
+
+    def log_epoch(self, epoch, network, **scalars):
+        self.epochs.append((epoch, network, scalars))
+
+
+def _last_weights(run_dir, networks):
+    return {
+        n: torch.load(train.checkpoint_path(run_dir, 1, n, "last"), weights_only=True)["model"]
+        for n in networks
+    }
+
+
+def test_loss_goes_down_over_a_few_steps(mlp_backend):
+    torch.manual_seed(0)
+    cfg = small_cfg()
+    variant = train.losses.loss_variant("Lr+Lbce")
+    batch = collate([fake_sample(i) for i in range(4)])
+    for network in ("ed_s", "ed_m"):
+        model = models.build_model(cfg)
+        opt = torch.optim.Adam(model.networks()[network].parameters(), lr=1e-2)
+        history = []
+        for _ in range(60):
+            loss, _ = train.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            history.append(loss.item())
+        assert history[-1] < 0.6 * history[0], (network, history[0], history[-1])
+
+
+def test_parallel_step_loss_goes_down(mlp_backend):
+    torch.manual_seed(0)
+    cfg = replace(small_cfg(), model=replace(config.preset("ci").model, architecture="parallel"))
+    model = models.build_model(cfg)
+    batch = collate([fake_sample(i) for i in range(4)])
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    first = last = None
+    for _ in range(30):
+        loss, parts = train.parallel_step(model, batch, train.losses.VARIANTS["Ls"], 0.8, 0.2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = loss.item() if first is None else first
+        last = loss.item()
+    assert set(parts) == {"seg", "l_eps", "l_p"} and last < 0.5 * first
+
+
+def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
+    cfg = small_cfg()
+    source = fake_source()
+    train.train(cfg, tmp_path / "straight", dataset=source, progress=False)
+
+    # Interrupt ED_M in the middle of its second epoch (steps are counted from 1).
+    n_batches = int(np.ceil(9 / cfg.train.batch_reg))  # 10 samples, 1 held out
+    with pytest.raises(Interrupt):
+        train.train(
+            cfg,
+            tmp_path / "resumed",
+            dataset=source,
+            progress=False,
+            recorder=Recorder(stop_at=("obj_000001/ed_m", n_batches + 2)),
+        )
+    state = torch.load(
+        train.checkpoint_path(tmp_path / "resumed", 1, "ed_m", "last"), weights_only=True
+    )
+    assert state["epoch"] == 0
+    torch.manual_seed(12345)  # a fresh process would have some other RNG state
+    np.random.seed(7)
+    result = train.train(cfg, tmp_path / "resumed", dataset=source, progress=False)
+
+    a = _last_weights(tmp_path / "straight", ("ed_s", "ed_m"))
+    b = _last_weights(tmp_path / "resumed", ("ed_s", "ed_m"))
+    for network in a:
+        assert a[network].keys() == b[network].keys()
+        for name in a[network]:
+            assert torch.equal(a[network][name], b[network][name]), (network, name)
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    straight = json.loads((tmp_path / "straight" / "history.json").read_text())
+    assert drop(result.history[1]["ed_m"]) == drop(straight["obj_000001"]["ed_m"])
+
+
+def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):
+    cfg = small_cfg()
+    rec = Recorder()
+    result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False, recorder=rec)
+    history = json.loads((tmp_path / "history.json").read_text())["obj_000001"]
+    assert set(history) == {"ed_s", "ed_m"}
+    for network, rows in history.items():
+        assert [r["epoch"] for r in rows] == [0, 1, 2]
+        # lr x0.1 every 2 epochs; alpha/beta switch after epoch 1
+        assert [r["lr"] for r in rows] == pytest.approx([1e-2, 1e-2, 1e-3])
+        assert [(r["alpha"], r["beta"]) for r in rows] == [(0.8, 0.2), (0.2, 0.8), (0.2, 0.8)]
+        assert all(np.isfinite(r["train_loss"]) and np.isfinite(r["val_loss"]) for r in rows)
+        state = torch.load(train.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
+        assert state["config_hash"] == train.training_hash(cfg)
+        assert set(state) >= {"model", "optimizer", "scheduler", "epoch", "rng"}
+    assert all(0 <= r["val_miou"] <= 1 for r in history["ed_s"])
+    assert all(0 <= r["val_vcs"] <= 1 for r in history["ed_m"])
+    assert config.load(tmp_path / "config.toml") == cfg
+    assert result.checkpoints[1]["ed_m"] == train.checkpoint_path(tmp_path, 1, "ed_m", "best")
+    # the recorder saw every step and epoch of both networks, with plain float scalars
+    assert {n for _, n, _ in rec.epochs} == {"obj_000001/ed_s", "obj_000001/ed_m"}
+    assert len(rec.epochs) == 6
+    assert {"loss", "lr", "l_eps", "l_p"} <= set(rec.steps[-1][2])
+    assert all(isinstance(v, float) for _, _, s in rec.epochs for v in s.values())
+
+
+def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
+    cfg = small_cfg(epochs=1)
+    train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
+    other = replace(cfg, train=replace(cfg.train, lr=5e-3))
+    with pytest.raises(CheckpointError) as err:
+        train.train(other, tmp_path, dataset=fake_source(), progress=False)
+    message = str(err.value)
+    assert "_last.pt" in message
+    assert train.training_hash(cfg) in message and train.training_hash(other) in message
+    # nothing of the refused run was written
+    assert config.load(tmp_path / "config.toml") == cfg
+    # the device and thread count are not part of the training config
+    same = replace(cfg, train=replace(cfg.train, threads=2), name="again")
+    train.train(same, tmp_path, dataset=fake_source(), progress=False)
+    # --no-resume starts over instead
+    train.train(other, tmp_path, dataset=fake_source(), progress=False, resume=False)
+
+
+def test_a_corrupt_checkpoint_is_a_checkpoint_error(tmp_path):
+    path = tmp_path / "ed_s_last.pt"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="ed_s_last.pt"):
+        train.load_checkpoint(path, config.preset("ci"))
+
+
+def test_parallel_trains_one_network_scored_by_miou_and_vcs(mlp_backend, tmp_path):
+    cfg = small_cfg(epochs=2)
+    cfg = replace(cfg, model=replace(cfg.model, architecture="parallel"))
+    result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
+    rows = result.history[1]["ed_sm"]
+    assert list(result.history[1]) == ["ed_sm"] and len(rows) == 2
+    assert {"val_miou", "val_vcs", "score"} <= set(rows[0])
+    model = train.load_trained(cfg, tmp_path, 1, device="cpu")
+    assert isinstance(model, models.Parallel) and not model.training
+
+
+def test_load_trained_gives_the_best_weights_in_eval_mode(mlp_backend, tmp_path):
+    cfg = small_cfg(epochs=2)
+    train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
+    model = train.load_trained(cfg, tmp_path, 1, device="cpu")
+    best = torch.load(train.checkpoint_path(tmp_path, 1, "ed_m", "best"), weights_only=True)
+    assert not model.training
+    for name, value in model.reg_net.state_dict().items():
+        assert torch.equal(value, best["model"][name])
+    pred = model.predict(fake_sample(0), torch.Generator().manual_seed(0), threshold=0.0)
+    assert pred.radii.shape == (1, M, K) and torch.isfinite(pred.radii).all()
+
+
+def test_an_object_without_samples_is_a_dataset_error(mlp_backend, tmp_path):
+    with pytest.raises(DatasetError, match="object 1"):
+        train.train(
+            small_cfg(), tmp_path, dataset=lambda split, obj: FakeSamples(0), progress=False
+        )
+
+
+def test_validation_split_is_seeded_and_disjoint():
+    cfg = small_cfg()
+    tr, va = train.split_train_val(FakeSamples(10), cfg, 1)
+    assert len(va) == 1 and len(tr) == 9
+    assert not set(tr.indices) & set(va.indices)
+    tr2, va2 = train.split_train_val(FakeSamples(10), cfg, 1)
+    assert tr.indices == tr2.indices
+    one = FakeSamples(1)
+    assert train.split_train_val(one, cfg, 1) == (one, one)

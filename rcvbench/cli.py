@@ -69,6 +69,104 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- view / rrd-summary / snapshot (rcvbench.recording) ------------------------------------
+
+def _args_view(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", type=Path, help="run directory (holding recording.rrd) or an .rrd file")
+    p.add_argument("--web", action="store_true", help="open the web viewer instead of a window")
+
+
+@command("view", "open a run's recording in the Rerun viewer", _args_view)
+def _run_view(args: argparse.Namespace) -> int:
+    from rcvbench import recording
+
+    return recording.view(args.run, web=args.web)
+
+
+def _args_rrd_summary(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="an .rrd file or a run directory")
+
+
+@command("rrd-summary", "entity paths, component types and row counts of a recording",
+         _args_rrd_summary)
+def _run_rrd_summary(args: argparse.Namespace) -> int:
+    from rcvbench import recording
+
+    path = recording.resolve_recording(args.file)
+    print(recording.format_rrd_summary(path, recording.rrd_summary(path)))
+    return 0
+
+
+def _args_snapshot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", type=Path, help="run directory (holding recording.rrd) or an .rrd file")
+    p.add_argument("--frame", type=int, required=True, help="frame index to show")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--size", default="1600x900", help="viewer window WIDTHxHEIGHT (points)")
+
+
+@command("snapshot", "render the viewer at one frame to a PNG, headless (Vulkan, CPU is fine)",
+         _args_snapshot)
+def _run_snapshot(args: argparse.Namespace) -> int:
+    from rcvbench import recording
+    from rcvbench.errors import InputError
+
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size {args.size!r}: expected WIDTHxHEIGHT, e.g. 1600x900") from None
+    shot = recording.snapshot(args.run, args.frame, args.out, width=width, height=height)
+    for report in shot.reports:
+        print(f"viewer: {report}", file=sys.stderr)
+    print(f"{shot.png}: frame {shot.frame}")
+    return 0
+
+
+# --- train ---------------------------------------------------------------------------------
+
+def _args_train(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="TOML config (names a preset, overrides fields)")
+    p.add_argument("--preset", help="ci | smoke | paper: the preset to start from (replaces "
+                   "the config file's; without --config, the preset alone)")
+    p.add_argument("--out", type=Path, help="run directory (default runs/<config name>)")
+    p.add_argument("--no-resume", action="store_true",
+                   help="start over, deleting this run's checkpoints (default: resume)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _train_config(args: argparse.Namespace):
+    import tomllib
+
+    from rcvbench.config import from_dict, load, preset
+    from rcvbench.errors import ConfigError
+
+    if args.config is None:
+        if args.preset is None:
+            raise ConfigError("train: give --config FILE or --preset NAME")
+        return preset(args.preset)
+    if args.preset is None:
+        return load(args.config)
+    cfg = load(args.config)  # reports a missing or malformed file first
+    d = tomllib.loads(args.config.read_text())
+    return from_dict({**d, "preset": args.preset}, str(args.config)) if cfg else cfg
+
+
+@command("train", "train the networks of a config (resumes an interrupted run)", _args_train)
+def _run_train(args: argparse.Namespace) -> int:
+    from rcvbench import train
+
+    cfg = _train_config(args)
+    out = args.out or Path("runs") / cfg.name
+    result = train.train(cfg, out, resume=not args.no_resume, progress=not args.quiet)
+    for obj_id, nets in result.history.items():
+        for network, rows in nets.items():
+            best = max(rows, key=lambda r: (r["score"], -r["val_loss"]), default=None)
+            if best is not None:
+                print(f"obj {obj_id} {network}: best epoch {best['epoch']} "
+                      f"score {best['score']:.3f} val_loss {best['val_loss']:.4f}")
+    print(f"trained in {result.seconds:.1f} s -> {out}")
+    return 0
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:

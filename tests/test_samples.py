@@ -360,3 +360,63 @@ def test_ci_preset_data_config_is_accepted(ds):
     s = ObjectSamples(ds, "train", 1, cfg, seed=0)[0]
     assert s["points"].shape == (cfg.n_points, 3)
     assert s["radii"].shape == (cfg.n_foreground, cfg.n_keypoints)
+
+
+# --- integration with data.bop on the synthetic dataset ------------------------------------
+
+
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory):
+    from rcvbench.data import synth
+
+    root = tmp_path_factory.mktemp("synth") / "ci"
+    synth.generate(root, replace(preset("ci").synth, noise=False), seed=0, progress=False)
+    return root
+
+
+def test_samples_from_the_synthetic_bop_dataset(synth_root, tmp_path):
+    import open3d as o3d
+
+    from rcvbench.data.bop import BopDataset
+
+    ds = BopDataset(synth_root)
+    cfg = preset("ci").data
+    obj_id = max(ds.object_ids(), key=lambda o: len(ds.frame_keys("train", [o])))
+    samples = ObjectSamples(ds, "train", obj_id, cfg, seed=0, cache_dir=tmp_path)
+    assert samples.keys == ds.frame_keys("train", [obj_id]) and len(samples) > 0
+    model = ds.model(obj_id)
+    for i in range(len(samples)):
+        s = samples.sample(i)
+        frame = ds.frame("train", int(s["scene_id"]), int(s["im_id"]))
+        inst = frame.instances[int(s["gt_index"])]
+        assert inst.obj_id == obj_id
+        u, v = s["pixels"][:, 0], s["pixels"][:, 1]
+        np.testing.assert_array_equal(s["labels"] > 0, ds.load_mask(inst)[v, u])
+        fv = s["fg_valid"]
+        assert fv.any()
+        kp_cam = samples.keypoints_model.astype(np.float64) @ inst.R.T + inst.t
+        np.testing.assert_allclose(s["radii"][fv], cdist(s["fg_points"][fv], kp_cam), atol=1e-5)
+        # Without sensor noise the voters lie on the posed mesh (depth is quantised to 1 mm).
+        mesh = o3d.t.geometry.TriangleMesh(
+            o3d.core.Tensor(model.points @ inst.R.T + inst.t),
+            o3d.core.Tensor(model.faces.astype(np.int64)),
+        )
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(mesh)
+        dist = scene.compute_distance(o3d.core.Tensor(s["fg_points"][fv])).numpy()
+        assert dist.max() < 2e-3
+    batch = next(iter(DataLoader(samples, batch_size=2, collate_fn=collate)))
+    assert batch["points"].shape == (2, cfg.n_points, 3)
+    again = ObjectSamples(ds, "train", obj_id, cfg, seed=0, cache_dir=tmp_path)
+    torch.testing.assert_close(again[0], samples[0])
+    assert again.cache_hits == 1
+
+
+def test_object_absent_from_a_synthetic_split_is_reported(synth_root):
+    from rcvbench.data.bop import BopDataset
+
+    ds = BopDataset(synth_root)
+    absent = [o for o in ds.object_ids() if not ds.frame_keys("test", [o])]
+    assert absent  # the ci preset places 4 of its 8 objects in its one test scene
+    with pytest.raises(DatasetError, match=rf"object {absent[0]} .*split 'test'"):
+        ObjectSamples(ds, "test", absent[0], preset("ci").data, seed=0)

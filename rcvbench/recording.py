@@ -173,7 +173,7 @@ def _array(x: Any, dtype: Any, shape: tuple[int | None, ...], name: str) -> np.n
 
 def _pose(pose: Pose, name: str) -> tuple[np.ndarray, np.ndarray]:
     R, t = pose
-    return _array(R, np.float32, (3, 3), f"{name}[0] (R)"), _array(t, np.float32, (3,), name)
+    return _array(R, np.float32, (3, 3), f"{name} R"), _array(t, np.float32, (3,), f"{name} t")
 
 
 # --- which frames get detail -------------------------------------------------------------
@@ -349,12 +349,12 @@ class Recorder:
         self._log_scene(detail)
         for i, grid in enumerate(detail.accumulators or ()):
             self._log_accumulator(i, grid)
-        for path, kps, color in (
-            (PATHS.keypoints_gt, detail.keypoints_gt, COLOR_GT),
-            (PATHS.keypoints_est, detail.keypoints_est, COLOR_EST),
+        for name, path, color in (
+            ("keypoints_gt", PATHS.keypoints_gt, COLOR_GT),
+            ("keypoints_est", PATHS.keypoints_est, COLOR_EST),
         ):
-            if kps is not None:
-                kps = _array(kps, np.float32, (None, 3), path.rsplit("/", 1)[-1])
+            if getattr(detail, name) is not None:
+                kps = _array(getattr(detail, name), np.float32, (None, 3), name)
                 s.log(
                     path,
                     rr.Points3D(
@@ -367,13 +367,13 @@ class Recorder:
         if detail.model_points is not None:
             model = _array(detail.model_points, np.float32, (None, 3), "model_points")
             model = model[:: max(1, -(-len(model) // MAX_MODEL_POINTS))]
-            for path, pose, color in (
-                (PATHS.object_gt, detail.pose_gt, COLOR_GT),
-                (PATHS.object_est, detail.pose_est, COLOR_EST),
-                (PATHS.object_icp, detail.pose_icp, COLOR_ICP),
+            for name, path, color in (
+                ("pose_gt", PATHS.object_gt, COLOR_GT),
+                ("pose_est", PATHS.object_est, COLOR_EST),
+                ("pose_icp", PATHS.object_icp, COLOR_ICP),
             ):
-                if pose is not None:
-                    self._log_object(path, model, _pose(pose, path), color)
+                if getattr(detail, name) is not None:
+                    self._log_object(path, model, _pose(getattr(detail, name), name), color)
 
     def _log_camera(self, d: FrameDetail) -> None:
         rr, s = self._rr, self._stream
@@ -667,6 +667,19 @@ def read_component(
     return out
 
 
+def timeline_range(path: str | os.PathLike[str], timeline: str) -> tuple[int, int] | None:
+    """The first and last time logged on ``timeline`` (e.g. "frame"), or None if unused."""
+    lo = hi = None
+    for chunk in _store(path).stream():
+        if timeline in chunk.timeline_names:
+            column = chunk.to_record_batch().column(timeline)
+            values = [v for v in column.to_pylist() if v is not None]
+            if values:
+                lo = min(values) if lo is None else min(lo, *values)
+                hi = max(values) if hi is None else max(hi, *values)
+    return None if lo is None else (int(lo), int(hi))
+
+
 # --- the viewer ----------------------------------------------------------------------------
 
 
@@ -771,6 +784,10 @@ def snapshot(
 
     rrd = resolve_recording(path).resolve()
     out_png = Path(out_png)
+    frames = timeline_range(rrd, "frame")
+    if frames is None or not frames[0] <= frame <= frames[1]:
+        have = "no evaluated frames" if frames is None else f"frames {frames[0]}..{frames[1]}"
+        raise RecordingError(f"{rrd}: --frame {frame} is not recorded ({have})")
     port = _free_port()
     log = tempfile.TemporaryFile(mode="w+")
     cmd = [
@@ -822,14 +839,6 @@ def snapshot(
         while state.loading and time.monotonic() < deadline:
             time.sleep(0.2)
             state = client.get_state()
-        frames = [t for r in state.recordings for t in r.timelines if t.name == "frame"]
-        if not frames:
-            raise fail("the recording has no `frame` timeline (no evaluated frames)")
-        if not frames[0].start <= frame <= frames[0].end:
-            raise RecordingError(
-                f"{rrd}: --frame {frame} is outside the recorded frames "
-                f"{frames[0].start}..{frames[0].end}"
-            )
         client.set_time("frame", sequence=int(frame), play_state="paused")
         # The catalog streams chunks in on demand: repaint until two pictures agree.
         png, previous = b"", None

@@ -1,0 +1,342 @@
+"""rcvbench.recording: what goes into recording.rrd, read back with rerun's own reader."""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcvbench.config import RecordConfig
+from rcvbench.errors import InputError, RecordingError
+from rcvbench.recording import (
+    PATHS,
+    AccumulatorGrid,
+    FrameDetail,
+    NullRecorder,
+    Recorder,
+    open_recorder,
+    read_component,
+    recording_ids,
+    rrd_summary,
+    select_detail_frames,
+)
+
+K_KEYPOINTS = 3
+FRACTION = 0.5
+
+
+@pytest.fixture(autouse=True)
+def strict_rerun():
+    """A bad argument to a rerun archetype raises instead of logging an empty one."""
+    import rerun as rr
+
+    rr.set_strict_mode(True)
+    yield
+    rr.set_strict_mode(False)
+
+
+def _rot_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], np.float32)
+
+
+def make_detail(rng: np.random.Generator, n: int = 256, m: int = 32, grid: int = 8) -> FrameDetail:
+    """A small, self-consistent frame: an object 0.6 m in front of the camera on a wall."""
+    model = rng.uniform(-0.03, 0.03, (100, 3)).astype(np.float32)
+    R, t = _rot_y(0.4), np.array([0.01, -0.02, 0.6], np.float32)
+    on_object = model[rng.integers(0, len(model), n // 2)] @ R.T + t
+    wall = np.c_[rng.uniform(-0.2, 0.2, (n - n // 2, 2)), np.full(n - n // 2, 0.7)]
+    points = np.r_[on_object, wall].astype(np.float32)
+    labels = np.r_[np.ones(n // 2), np.zeros(n - n // 2)].astype(np.int64)
+    kps_gt = (np.eye(3, dtype=np.float32) * 0.06)[:K_KEYPOINTS] @ R.T + t
+    accumulators = [
+        AccumulatorGrid(rng.integers(0, 50, (grid, grid, grid)), kps_gt[i] - 0.02, 0.005)
+        for i in range(K_KEYPOINTS)
+    ]
+    return FrameDetail(
+        K=np.array([[572.4, 0, 320.0], [0, 573.6, 240.0], [0, 0, 1]], np.float32),
+        points=points,
+        probs=rng.uniform(0, 1, n).astype(np.float32),
+        gt_labels=labels,
+        voters=on_object[:m],
+        accumulators=accumulators,
+        keypoints_gt=kps_gt,
+        keypoints_est=kps_gt + 0.003,
+        model_points=model,
+        pose_gt=(R, t),
+        pose_est=(_rot_y(0.45), t + 0.002),
+        pose_icp=(_rot_y(0.41), t + 0.001),
+        depth=np.full((48, 64), 0.7, np.float32),
+        label="scene 1 frame 0 obj 1",
+    )
+
+
+def write_run(path, rng, frames=3, detail=(0, 2)) -> dict[int, FrameDetail]:
+    """2 epochs of curves for two networks, ``frames`` summaries, detail for ``detail``."""
+    details = {i: make_detail(rng) for i in detail}
+    cfg = RecordConfig(accumulator_fraction=FRACTION)
+    with open_recorder(path, "run-0001", config=cfg) as rec:
+        assert isinstance(rec, Recorder)
+        for epoch in range(2):
+            for step in range(3):
+                rec.log_step(epoch * 3 + step, "seg", loss=1.0 / (1 + step), lr=1e-3)
+            rec.log_epoch(epoch, "seg", loss=0.5 - 0.1 * epoch, miou=0.6, alpha=0.8, beta=0.2)
+            rec.log_epoch(epoch, "reg", loss=0.9 - 0.1 * epoch, vcs=0.3)
+        rec.log_frame_detail(0, details[0])  # detail before its summary ...
+        for i in range(frames):
+            rec.log_frame_summary(i, text=f"frame {i}", add=0.01 * (i + 1), add_pass=1.0)
+        for i in detail[1:]:
+            rec.log_frame_detail(i, details[i])  # ... and after it
+    return details
+
+
+def _entities(path) -> dict[str, object]:
+    return {e.entity_path: e for e in rrd_summary(path)}
+
+
+def test_recording_holds_every_entity_with_rows_per_epoch_and_frame(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    write_run(path, rng)
+    ents = _entities(path)
+    assert recording_ids(path) == ["run-0001"]
+    expected_detail = [
+        PATHS.camera, PATHS.depth, PATHS.points, PATHS.gt_labels, PATHS.voters,
+        PATHS.keypoints_gt, PATHS.keypoints_est, PATHS.object_gt, PATHS.object_est,
+        PATHS.object_icp, PATHS.box(PATHS.object_gt), PATHS.box(PATHS.object_est),
+        PATHS.box(PATHS.object_icp),
+        *(PATHS.accumulator_kp(i) for i in range(K_KEYPOINTS)),
+        *(PATHS.accumulator_peak(i) for i in range(K_KEYPOINTS)),
+    ]  # fmt: skip
+    data = ("Points3D:positions", "Boxes3D:half_sizes", "Pinhole:image_from_camera",
+            "DepthImage:buffer")  # fmt: skip
+    for p in expected_detail:
+        assert ents["/" + p].timelines == ("frame",), p
+        (component,) = [c for c, _ in ents["/" + p].components if c in data]
+        assert len(read_component(path, p, component, "frame")) == 2, p  # two detailed frames
+    for name in ("add", "add_pass"):
+        assert ents[f"/metrics/{name}"].rows == 3  # one scalar per frame
+    assert ents["/log/frames"].rows == 3
+    for name in ("miou", "alpha", "beta"):
+        assert ents[f"/train/seg/{name}"].rows == 2  # one scalar per epoch
+    assert ents["/train/reg/vcs"].rows == 2
+    assert ents["/train/seg/loss"].rows == 2 + 6  # per epoch and per step
+    assert ents["/train/seg/lr"].timelines == ("step",)
+    points = dict(ents["/" + PATHS.points].components)
+    assert points["Points3D:positions"] == "rerun.components.Position3D"
+    assert points["Points3D:class_ids"] == "rerun.components.ClassId"
+
+
+def test_read_back_shapes_match_what_was_logged(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    details = write_run(path, rng)
+    kps = read_component(path, PATHS.keypoints_est, "Points3D:positions", "frame")
+    assert [t for t, _ in kps] == [0, 2]
+    for t, value in kps:
+        np.testing.assert_allclose(value, details[t].keypoints_est, atol=1e-6)
+        assert value.shape == (K_KEYPOINTS, 3)
+    for i in range(K_KEYPOINTS):
+        voxels = read_component(path, PATHS.accumulator_kp(i), "Points3D:positions", "frame")
+        for t, value in voxels:
+            counts = np.asarray(details[t].accumulators[i].counts)
+            assert value.shape == (int((counts >= FRACTION * counts.max()).sum()), 3)
+        peak = read_component(path, PATHS.accumulator_peak(i), "Boxes3D:centers", "frame")
+        grid = details[0].accumulators[i]
+        top = np.unravel_index(np.argmax(grid.counts), grid.counts.shape)
+        np.testing.assert_allclose(peak[0][1][0], grid.origin + grid.rho * np.array(top),
+                                   atol=1e-6)  # fmt: skip
+    for t, value in read_component(path, PATHS.object_gt, "Points3D:positions", "frame"):
+        R, tr = details[t].pose_gt
+        np.testing.assert_allclose(value, details[t].model_points @ R.T + tr, atol=1e-6)
+    (_, n_points), *_ = read_component(path, PATHS.points, "Points3D:positions", "frame")
+    assert n_points.shape == (256, 3)
+    (_, voters), *_ = read_component(path, PATHS.voters, "Points3D:positions", "frame")
+    assert voters.shape == (32, 3)
+    epochs = read_component(path, "train/seg/miou", "Scalars:scalars", "epoch")
+    assert [t for t, _ in epochs] == [0, 1]
+    adds = read_component(path, "metrics/add", "Scalars:scalars", "frame")
+    np.testing.assert_allclose([v[0] for _, v in adds], [0.01, 0.02, 0.03])
+
+
+def test_frame_without_detail_clears_the_scene(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    write_run(path, rng, frames=3, detail=(0, 2))
+    # Frame 1 has no detail: its scene is cleared, so the viewer shows nothing stale there.
+    cleared = {t for t, _ in read_component(path, PATHS.scene, "Clear:is_recursive", "frame")}
+    assert 1 in cleared
+
+
+def test_logged_arrays_are_copied(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    detail = make_detail(rng)
+    original = detail.points.copy()
+    with open_recorder(path, "copy-test") as rec:
+        rec.log_frame_detail(0, detail)
+        detail.points[:] = 99.0  # a reused buffer, rewritten before the batcher flushes
+        rec.log_frame_detail(1, detail)
+    (_, first), (_, second) = read_component(path, PATHS.points, "Points3D:positions", "frame")
+    np.testing.assert_allclose(first, original)
+    assert np.all(second == 99.0)
+
+
+def test_torch_tensors_are_accepted(tmp_path, rng):
+    import torch
+
+    path = tmp_path / "recording.rrd"
+    d = make_detail(rng)
+    d.points, d.probs = torch.from_numpy(d.points), torch.from_numpy(d.probs)
+    d.pose_gt = tuple(torch.from_numpy(a) for a in d.pose_gt)
+    with open_recorder(path, "torch") as rec:
+        rec.log_frame_detail(0, d)
+        rec.log_epoch(0, "seg", loss=torch.tensor(0.25))
+    ((_, pts),) = read_component(path, PATHS.points, "Points3D:positions", "frame")
+    np.testing.assert_allclose(pts, d.points.numpy())
+
+
+def test_wrong_shape_raises_input_error_naming_the_field(tmp_path, rng):
+    d = make_detail(rng)
+    d.keypoints_est = np.zeros((3, 2))
+    with (
+        open_recorder(tmp_path / "r.rrd", "bad") as rec,
+        pytest.raises(InputError, match="keypoints_est"),
+    ):
+        rec.log_frame_detail(0, d)
+
+
+def test_file_appears_only_when_complete(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    rec = open_recorder(path, "atomic")
+    rec.log_frame_detail(0, make_detail(rng))
+    rec._stream.flush()
+    assert not path.exists()  # data so far lives in a hidden part file
+    assert [p.name.startswith(".recording.rrd.") for p in tmp_path.iterdir()] == [True]
+    rec.close()
+    rec.close()  # idempotent
+    assert [p.name for p in tmp_path.iterdir()] == ["recording.rrd"]
+    assert _entities(path)["/" + PATHS.points].rows == 1
+
+
+def test_exception_inside_with_still_leaves_a_readable_file(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    with pytest.raises(RuntimeError), open_recorder(path, "interrupted") as rec:
+        rec.log_frame_summary(0, add=0.1)
+        raise RuntimeError("evaluation crashed")
+    assert _entities(path)["/metrics/add"].rows == 1
+
+
+def test_append_merges_evaluation_after_training(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    with open_recorder(path, "run-7") as rec:
+        rec.log_epoch(0, "seg", loss=1.0)
+        rec.log_epoch(1, "seg", loss=0.5)
+    with open_recorder(path, "run-7", append=True) as rec:
+        rec.log_frame_summary(0, add=0.02)
+        rec.log_frame_detail(0, make_detail(rng))
+    ents = _entities(path)
+    assert ents["/train/seg/loss"].rows == 2 and ents["/metrics/add"].rows == 1
+    assert recording_ids(path) == ["run-7"]
+    assert [p.name for p in tmp_path.iterdir()] == ["recording.rrd"]
+    with pytest.raises(RecordingError, match="run-7"):
+        with open_recorder(path, "another-run", append=True) as rec:
+            rec.log_epoch(0, "seg", loss=1.0)
+
+
+def test_without_append_a_new_recording_replaces_the_old(tmp_path):
+    path = tmp_path / "recording.rrd"
+    for run in ("a", "b"):
+        with open_recorder(path, run) as rec:
+            rec.log_epoch(0, "seg", loss=1.0)
+    assert recording_ids(path) == ["b"]
+    assert _entities(path)["/train/seg/loss"].rows == 1
+
+
+def test_select_detail_frames_takes_first_and_worst():
+    adds = [0.01, 0.5, 0.02, 0.3, float("nan"), 0.03, 0.3]
+    assert select_detail_frames(adds, first=2, worst=2) == {0, 1, 4}  # NaN is worst, then 0.5
+    assert select_detail_frames(adds, first=0, worst=3) == {1, 3, 4}  # tie 0.3: lower index
+    assert select_detail_frames({10: 0.1, 11: 0.9, 12: 0.2}, first=1, worst=1) == {10, 11}
+    assert select_detail_frames([], first=10, worst=5) == set()
+    assert open_recorder(None, "x").select_detail_frames(adds) == set()
+
+
+def test_recording_off_returns_null_recorder_and_never_imports_rerun():
+    code = (
+        "import sys\n"
+        "from rcvbench.recording import open_recorder, FrameDetail\n"
+        "r = open_recorder(None, 'x', enabled=False)\n"
+        "with r:\n"
+        "    r.log_epoch(0, 'seg', loss=1.0); r.log_step(0, 'seg', loss=1.0)\n"
+        "    r.log_frame_summary(0, add=0.1); r.log_frame_detail(0, None)\n"
+        "r.close()\n"
+        "import rcvbench.cli\n"
+        "assert 'rerun' not in sys.modules, sorted(m for m in sys.modules if 'rerun' in m)\n"
+        "print(type(r).__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "NullRecorder"
+
+
+def test_open_recorder_is_off_by_config_or_missing_path(tmp_path):
+    assert isinstance(open_recorder(None, "x"), NullRecorder)
+    off = RecordConfig(enabled=False)
+    assert isinstance(open_recorder(tmp_path / "r.rrd", "x", config=off), NullRecorder)
+    assert not (tmp_path / "r.rrd").exists()
+
+
+def test_rrd_summary_cli_prints_entities_and_rows(tmp_path, rng, capsys):
+    from rcvbench.cli import main
+
+    write_run(tmp_path / "recording.rrd", rng)
+    assert main(["rrd-summary", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "recording run-0001" in out
+    line = next(x for x in out.splitlines() if x.split()[0] == "/" + PATHS.keypoints_est)
+    assert "rows=2" in line and "Points3D:positions (Position3D)" in line
+    assert any(x.split()[0] == "/metrics/add" and "rows=3" in x for x in out.splitlines())
+    assert main(["rrd-summary", str(tmp_path / "missing.rrd")]) == 2
+    assert "no such recording" in capsys.readouterr().err
+
+
+def test_unreadable_file_is_a_recording_error(tmp_path):
+    bad = tmp_path / "recording.rrd"
+    bad.write_bytes(b"not an rrd file")
+    with pytest.raises(RecordingError, match="recording.rrd"):
+        rrd_summary(bad)
+
+
+def test_view_refuses_without_a_display(tmp_path, rng, monkeypatch):
+    from rcvbench import recording
+
+    write_run(tmp_path / "recording.rrd", rng)
+    cmd = recording.viewer_command(tmp_path, web=True)
+    assert cmd[1] == str(tmp_path / "recording.rrd") and cmd[-1] == "--web-viewer"
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if sys.platform.startswith("linux"):
+        with pytest.raises(RecordingError, match="no display"):
+            recording.view(tmp_path)
+
+
+def _png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.mark.slow
+def test_snapshot_renders_the_frame_headless(tmp_path, rng):
+    """Needs a Vulkan driver; on a CPU-only Debian machine: apt install mesa-vulkan-drivers."""
+    from rcvbench.cli import main
+
+    write_run(tmp_path / "recording.rrd", rng)
+    out = tmp_path / "shots" / "frame2.png"
+    assert main(["snapshot", str(tmp_path), "--frame", "2", "--out", str(out),
+                 "--size", "640x360"]) == 0  # fmt: skip
+    width, height = _png_size(out.read_bytes())
+    assert width >= 640 and height >= 360 and out.stat().st_size > 10_000
+    with pytest.raises(RecordingError, match="is not recorded"):
+        from rcvbench.recording import snapshot
+
+        snapshot(tmp_path, 7, tmp_path / "x.png", width=320, height=180)

@@ -30,7 +30,7 @@ def sphere(n: int, centre=(0.0, 0.0, 1.0), r: float = 0.1, seed: int = 0, noise:
     return torch.from_numpy(pts.astype(np.float32)).unsqueeze(0), torch.from_numpy(v).float()
 
 
-@pytest.mark.parametrize("impl", ["kdtree", "torch"])
+@pytest.mark.parametrize("impl", ["open3d", "kdtree", "torch"])
 def test_normals_of_a_plane_face_the_camera(impl):
     x = plane()
     n = estimate_normals(x, k=12, impl=impl)
@@ -49,6 +49,13 @@ def test_normals_of_a_sphere_follow_the_viewpoint():
     far = estimate_normals(x, k=16, viewpoint=(0.0, 0.0, 100.0))[0]  # from behind
     assert ((far * radial).sum(-1)[radial[:, 2] > 0.3] > 0.98).all()
     assert torch.allclose(n.norm(dim=-1), torch.ones(2000), atol=1e-5)
+
+
+def test_open3d_normals_agree_with_torch_pca():
+    x, _ = sphere(1500, seed=4, noise=0.001)
+    ours = estimate_normals(x, k=16, impl="kdtree")
+    theirs = estimate_normals(x, k=16, impl="open3d")
+    assert ((ours * theirs).sum(-1) > 0.999).all()
 
 
 def test_normals_reject_bad_input():
@@ -110,6 +117,14 @@ def test_fpfh_matches_open3d(impl, radius, max_nn):
         assert (ours[0, -1] == 0).all()  # no neighbour: zeros, as in Open3D
     sums = ours[0].reshape(-1, 3, 11).sum(-1)  # per group: SPFH (100) + weighted sum (100)
     assert ((sums == 0) | ((sums - 200).abs() < 1e-3)).all()
+
+
+def test_fpfh_auto_on_cpu_matches_the_torch_path():
+    x, _ = sphere(200, seed=5, noise=0.002)
+    n = estimate_normals(x, k=16)
+    torch.testing.assert_close(
+        fpfh(x, n, 0.05, 30), fpfh(x, n, 0.05, 30, impl="torch"), atol=1e-3, rtol=1e-5
+    )
 
 
 def test_fpfh_unbatched_input_and_bad_input():

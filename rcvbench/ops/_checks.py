@@ -17,7 +17,13 @@ def check_points(op: str, name: str, x: object, dim: int = 3, finite: bool = Tru
         raise InputError(f"{op}: {name} must have shape (B, N, {dim}), got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise InputError(f"{op}: {name} must be a floating tensor, got {x.dtype}")
-    if finite and x.numel() and not bool(torch.isfinite(x).all()):
+    # one reduction: a sum is finite iff every entry is (a full check confirms an overflow)
+    if (
+        finite
+        and x.numel()
+        and not bool(torch.isfinite(x.sum()))
+        and not bool(torch.isfinite(x).all())
+    ):
         raise InputError(f"{op}: {name} contains NaN or infinite coordinates")
     return x
 

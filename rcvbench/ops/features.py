@@ -11,20 +11,41 @@
   renormalised sum of neighbour SPFHs weighted by 1 / squared distance (Open3D's weight).
 
 These are inputs to the lppf / lfpfh backends, computed from coordinates only: no gradient.
+
+Dispatch (``impl``): on CPU, ``"auto"`` hands normals and FPFH to Open3D's C++ (same
+definitions, ~4x faster than our vectorised torch here); on CUDA it runs the torch code.
+``"kdtree"`` and ``"torch"`` run our torch code with neighbours from the SciPy KD-tree or
+from brute-force torch (:func:`~rcvbench.ops.knn`): the references the tests hold to Open3D.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops._checks import check_points, check_same_batch
+from rcvbench.ops._checks import check_impl, check_points, check_same_batch
 from rcvbench.ops.grouping import gather
 from rcvbench.ops.neighbors import knn
 
 FPFH_BINS = 11  # per angle; 3 * 11 = 33
+IMPLS = ("auto", "open3d", "kdtree", "torch")
+
+
+def _resolve(op: str, impl: str, device: torch.device) -> str:
+    check_impl(op, impl, IMPLS)
+    return ("open3d" if device.type == "cpu" else "torch") if impl == "auto" else impl
+
+
+def _open3d_cloud(xyz: torch.Tensor, normals: torch.Tensor | None = None):
+    import open3d as o3d  # imported on first use: it takes seconds
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.detach().cpu().double().numpy()))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(normals.detach().cpu().double().numpy())
+    return o3d, pcd
 
 
 def _viewpoint(viewpoint, b: int, like: torch.Tensor) -> torch.Tensor:
@@ -52,13 +73,21 @@ def estimate_normals(
 
     xyz: (B, N, 3); viewpoint: (3,) or (B, 3), the camera centre in the same frame.
     Returns (B, N, 3) unit normals with n . (viewpoint - p) >= 0. Needs k >= 3 and N >= k.
-    ``impl`` is passed to :func:`~rcvbench.ops.knn`. No gradient.
+    ``impl``: ``"auto"`` (Open3D on CPU, torch on CUDA), ``"open3d"``, ``"kdtree"`` or
+    ``"torch"`` (torch PCA, neighbours by KD-tree or brute force). No gradient.
     """
     check_points("estimate_normals", "xyz", xyz)
     if not isinstance(k, int) or k < 3:
         raise InputError(f"estimate_normals: k = {k!r} must be an int >= 3 (a plane needs 3)")
     b, n, _ = xyz.shape
+    if k > n:
+        raise InputError(
+            f"estimate_normals: k = {k} exceeds the {n} points of xyz (expected k <= N)"
+        )
     vp = _viewpoint(viewpoint, b, xyz)
+    impl = _resolve("estimate_normals", impl, xyz.device)
+    if impl == "open3d":
+        return _normals_open3d(xyz, k, vp)
     _, idx = knn(xyz, xyz, k, impl=impl)
     normals = torch.empty_like(xyz)
     rows = max(1, chunk // max(1, b))
@@ -70,6 +99,16 @@ def estimate_normals(
         normals[:, s0 : s0 + rows] = vecs[..., :, 0]
     towards = ((vp.unsqueeze(1) - xyz) * normals).sum(-1, keepdim=True)
     return torch.where(towards < 0, -normals, normals)
+
+
+def _normals_open3d(xyz: torch.Tensor, k: int, vp: torch.Tensor) -> torch.Tensor:
+    out = []
+    for b in range(xyz.shape[0]):
+        o3d, pcd = _open3d_cloud(xyz[b])
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
+        pcd.orient_normals_towards_camera_location(vp[b].double().cpu().numpy())
+        out.append(torch.from_numpy(np.asarray(pcd.normals)))
+    return torch.stack(out).to(xyz.device, xyz.dtype)
 
 
 def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -144,6 +183,8 @@ def fpfh(
     ``max_nn`` nearest points (the point itself included) with squared distance < radius^2,
     as Open3D's hybrid search. Returns (B, N, 33) float32, or (N, 33) for (N, 3) input.
     Points with no neighbour but themselves get all zeros. Computed in float64. No gradient.
+    ``impl``: ``"auto"`` (Open3D on CPU, torch on CUDA), ``"open3d"``, ``"kdtree"`` or
+    ``"torch"`` (our torch histograms, neighbours by KD-tree or brute force).
     """
     squeeze = isinstance(xyz, torch.Tensor) and xyz.ndim == 2
     if squeeze:
@@ -162,6 +203,10 @@ def fpfh(
     if not isinstance(max_nn, int) or max_nn < 1:
         raise InputError(f"fpfh: max_nn = {max_nn!r} must be a positive int")
     b, n, _ = xyz.shape
+    impl = _resolve("fpfh", impl, xyz.device)
+    if impl == "open3d":
+        out = _fpfh_open3d(xyz, normals, float(radius), max_nn)
+        return out[0] if squeeze else out
     _, idx = knn(xyz, xyz, min(max_nn, n), impl=impl)  # (B, N, K) ascending, self first
     p, nrm = xyz.double(), normals.double()
     k = idx.shape[-1]
@@ -198,3 +243,13 @@ def fpfh(
         out[:, s0 : s0 + rows] = torch.where(has_nb.unsqueeze(-1), acc, 0.0)
     out = out.float()
     return out[0] if squeeze else out
+
+
+def _fpfh_open3d(xyz, normals, radius: float, max_nn: int) -> torch.Tensor:
+    out = []
+    for b in range(xyz.shape[0]):
+        o3d, pcd = _open3d_cloud(xyz[b], normals[b])
+        param = o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn)
+        feature = o3d.pipelines.registration.compute_fpfh_feature(pcd, param)
+        out.append(torch.from_numpy(np.asarray(feature.data).T.copy()))
+    return torch.stack(out).to(xyz.device, torch.float32)

@@ -22,11 +22,10 @@ def _check_index(op: str, name: str, idx: object, n: int, b: int, ndims: tuple[i
         raise InputError(f"{op}: {name} must have shape {shapes}, got {tuple(idx.shape)}")
     if idx.shape[0] != b:
         raise InputError(f"{op}: {name} has batch size {idx.shape[0]}, expected {b}")
-    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= n):
-        raise InputError(
-            f"{op}: {name} holds indices outside [0, {n}) "
-            f"(range {int(idx.min())}..{int(idx.max())})"
-        )
+    if idx.numel():
+        lo, hi = (int(v) for v in torch.aminmax(idx))  # one reduction, one host sync
+        if lo < 0 or hi >= n:
+            raise InputError(f"{op}: {name} holds indices outside [0, {n}) (range {lo}..{hi})")
 
 
 def gather(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -92,7 +92,8 @@ def knn(
         else:
             idx = _knn_torch(query, ref, k, chunk_elems)
         dist2 = _exact_dist2(query.detach(), ref.detach(), idx)
-        dist2, idx = _sort_by_dist_then_index(dist2, idx)
+        if not bool((dist2[..., 1:] > dist2[..., :-1]).all()):  # ties or float64 order
+            dist2, idx = _sort_by_dist_then_index(dist2, idx)
     if query.requires_grad or ref.requires_grad:
         dist2 = _exact_dist2(query, ref, idx)  # same values, now with a graph
     return dist2, idx
@@ -173,17 +174,23 @@ def _ball_torch(query, ref, radius, k, chunk_elems) -> torch.Tensor:
     centre = ref.mean(dim=1, keepdim=True)
     q, r = (query - centre).float(), (ref - centre).float()
     r2 = (r * r).sum(-1)
-    arange = torch.arange(n, device=query.device)
-    rows = _chunk_rows(b, 3 * n, query.device, chunk_elems)  # float + long key per element
+    # float keys are exact for indices below 2^24; outside the ball the key is n
+    position = torch.arange(n, device=query.device, dtype=torch.float32)
+    outside = torch.tensor(float(n), device=query.device)
+    rows = _chunk_rows(b, 2 * n, query.device, chunk_elems)  # distance + key per element
     out = []
     for s0 in range(0, s, rows):
         d2 = _block_dist2(q[:, s0 : s0 + rows], r, r2)
-        inside = d2 < radius * radius
-        key = torch.where(inside, arange, n)
-        first = key.topk(min(k, n), dim=-1, largest=False, sorted=True).values
+        key = torch.where(d2 < radius * radius, position, outside)
+        first = key.topk(min(k, n), dim=-1, largest=False, sorted=True).values.long()
         if k > n:
             first = torch.cat([first, first.new_full((*first.shape[:-1], k - n), n)], -1)
-        out.append(_pad_first(first, inside.sum(-1), d2.argmin(dim=-1)))
+        count = (first < n).sum(-1)  # min(#inside, k): all the padding needs
+        if query.device.type != "cpu" or bool((count == 0).any()):
+            nearest = d2.argmin(dim=-1)
+        else:
+            nearest = first[..., 0]
+        out.append(_pad_first(first, count, nearest))
     return torch.cat(out, dim=1)
 
 

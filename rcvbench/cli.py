@@ -145,9 +145,9 @@ def _train_config(args: argparse.Namespace):
         return preset(args.preset)
     if args.preset is None:
         return load(args.config)
-    cfg = load(args.config)  # reports a missing or malformed file first
+    load(args.config)  # a missing or malformed file is reported as such
     d = tomllib.loads(args.config.read_text())
-    return from_dict({**d, "preset": args.preset}, str(args.config)) if cfg else cfg
+    return from_dict({**d, "preset": args.preset}, str(args.config))
 
 
 @command("train", "train the networks of a config (resumes an interrupted run)", _args_train)

@@ -454,13 +454,16 @@ def sample_source(
 
 def open_dataset(cfg: Config, run_dir: Path, progress: bool = True):
     """``cfg.data.root`` as a BopDataset; empty root -> ``run_dir/dataset``, generated from
-    ``cfg.synth`` and ``cfg.seed`` unless it is already there."""
+    ``cfg.synth`` and ``cfg.seed`` unless a dataset of that seed and config is there."""
     from rcvbench.data.bop import BopDataset
 
     if cfg.data.root:
         return BopDataset(cfg.data.root)
     root = run_dir / "dataset"
-    if not (root / "models" / "models_info.json").exists():
+    want = {"seed": cfg.seed, "synth": to_dict(cfg.synth)}
+    info = root / "synth_info.json"  # written last by synth.generate
+    have = json.loads(info.read_text()) if info.exists() else {}
+    if {k: have.get(k) for k in want} != want:
         from rcvbench.data import synth
 
         synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)

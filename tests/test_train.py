@@ -321,3 +321,34 @@ def test_validation_split_is_seeded_and_disjoint():
     assert tr.indices == tr2.indices
     one = FakeSamples(1)
     assert train.split_train_val(one, cfg, 1) == (one, one)
+
+
+# --- the real data path: synthetic BOP dataset -> ObjectSamples -> train, through the CLI ----
+
+
+def test_cli_trains_on_a_generated_dataset_and_resumes(mlp_backend, tmp_path, capsys):
+    from rcvbench import cli
+
+    toml = tmp_path / "run.toml"
+    toml.write_text('preset = "ci"\nname = "cli"\n[train]\nepochs = 1\nthreads = 1\n')
+    out = tmp_path / "run"
+    assert cli.main(["train", "--config", str(toml), "--out", str(out), "--quiet"]) == 0
+    assert (out / "dataset" / "synth_info.json").exists()
+    history = json.loads((out / "history.json").read_text())
+    assert [len(history["obj_000001"][n]) for n in ("ed_s", "ed_m")] == [1, 1]
+    assert "obj 1 ed_m: best epoch 0" in capsys.readouterr().out
+    before = train.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns
+
+    # Run again: everything is done, nothing is retrained or regenerated.
+    assert cli.main(["train", "--config", str(toml), "--out", str(out), "--quiet"]) == 0
+    assert train.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns == before
+
+    # A config whose training differs is refused on one line, exit status 2.
+    toml.write_text('preset = "ci"\nname = "cli"\n[train]\nepochs = 1\nlr = 0.5\n')
+    assert cli.main(["train", "--config", str(toml), "--out", str(out), "--quiet"]) == 2
+    assert "belongs to another config" in capsys.readouterr().err
+
+    # An object the dataset does not have is a DatasetError, also exit status 2.
+    toml.write_text(f'preset = "ci"\n[data]\nroot = "{out / "dataset"}"\nobjects = [99]\n')
+    assert cli.main(["train", "--config", str(toml), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
+    assert "99" in capsys.readouterr().err

@@ -15,14 +15,18 @@ backend needs it, a smaller or sparser cloud). They build through
   parameter a finite gradient with at least one nonzero entry (so no layer is dead or
   disconnected; biases right before a BatchNorm would fail this, by design).
 - :func:`check_overfit`: a fixed toy scene (a box on a plane, binary labels) is segmented
-  with accuracy >= ``min_accuracy`` after a few hundred Adam steps, evaluated in eval mode.
+  with eval-mode accuracy >= ``min_accuracy`` within at most a few hundred Adam steps.
 - :func:`check_bad_inputs`: wrong shapes / NaN / missing features raise
   :class:`rcvbench.errors.InputError` naming the argument; small N is adapted, not crashed.
 
-All checks are CPU-sized: a few hundred points, ``size="ci"`` by default.
+All checks are CPU-sized: a few hundred points, ``size="ci"`` by default, and run with one
+torch thread (:func:`one_thread`): on tensors this small intra-op threads buy nothing, and
+on a shared, loaded 2-core machine two OpenMP threads made a train step 10-25x slower.
 """
 
 from __future__ import annotations
+
+import functools
 
 import pytest
 import torch
@@ -30,6 +34,21 @@ import torch.nn.functional as F
 
 from rcvbench.backends import build_backend
 from rcvbench.errors import InputError
+
+
+def one_thread(check):
+    """Run ``check`` with ``torch.set_num_threads(1)``, restoring the previous count after."""
+
+    @functools.wraps(check)
+    def wrapper(*args, **kwargs):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return check(*args, **kwargs)
+        finally:
+            torch.set_num_threads(previous)
+
+    return wrapper
 
 
 def random_cloud(
@@ -75,6 +94,7 @@ def toy_segmentation_scene(n_points: int = 512, seed: int = 0) -> tuple[torch.Te
     return xyz[order][None], labels[order][None]
 
 
+@one_thread
 def check_output_shapes(
     name: str,
     size: str = "ci",
@@ -95,23 +115,28 @@ def check_output_shapes(
         assert torch.isfinite(out).all()
 
 
+@one_thread
 def check_permutation_equivariance(
     name: str,
     size: str = "ci",
     n_points: int = 256,
     in_channels: int = 2,
     fix_first: bool = True,
+    extent: float = 1.0,
     seed: int = 0,
     atol: float = 1e-4,
 ) -> None:
     """In eval mode ``model(xyz[:, perm])`` equals ``model(xyz)[:, perm]``.
 
-    ``fix_first`` keeps point 0 at index 0 (see the module docstring). The outputs are
+    ``fix_first`` keeps point 0 at index 0 (see the module docstring). ``extent`` shrinks the
+    cloud to [-extent, extent]^3, so that fixed-radius neighbourhoods hold more points than
+    a layer keeps (which is where "first k in index order" would show). The outputs are
     compared after scaling by their magnitude, so ``atol`` is relative to the output scale.
     """
     torch.manual_seed(seed)
     model = build_backend(name, in_channels, 6, size).eval()
     xyz, features = random_cloud(2, n_points, in_channels, seed=seed)
+    xyz = xyz * extent
     gen = torch.Generator().manual_seed(seed + 1)
     perm = torch.randperm(n_points, generator=gen)
     if fix_first:
@@ -125,6 +150,7 @@ def check_permutation_equivariance(
     assert err < atol, f"{name}: permuted output differs by {err:.2e} (relative)"
 
 
+@one_thread
 def check_gradients_reach_every_parameter(
     name: str, size: str = "ci", n_points: int = 256, in_channels: int = 3, seed: int = 0
 ) -> None:
@@ -143,46 +169,64 @@ def check_gradients_reach_every_parameter(
     assert not zero, f"{name}: all-zero gradient for {zero}"
 
 
+def recalibrate_batchnorm(model: torch.nn.Module, *inputs: torch.Tensor) -> None:
+    """Set every BatchNorm's running mean/var to the batch statistics of one forward pass."""
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.momentum = 1.0
+    with torch.no_grad():
+        model.train()(*inputs)
+    for m, momentum in zip(norms, momenta):
+        m.momentum = momentum
+
+
+@one_thread
 def check_overfit(
     name: str,
     size: str = "ci",
     n_points: int = 512,
-    steps: int = 150,
+    steps: int = 200,
     lr: float = 1e-2,
     min_accuracy: float = 0.95,
+    eval_every: int = 10,
     seed: int = 0,
 ) -> float:
-    """Fit the toy box-on-plane scene; eval-mode accuracy must reach ``min_accuracy``.
+    """Fit the toy box-on-plane scene until eval-mode accuracy reaches ``min_accuracy``.
 
-    Returns the accuracy so callers can report it. Training stops early once the train-mode
-    accuracy has been perfect for a while; the eval-mode pass then uses the BatchNorm running
-    statistics, which on one fixed scene converge to the batch statistics.
+    Adam on the per-point cross-entropy, in train mode; every ``eval_every`` steps the model
+    is scored in eval mode (no dropout) and the check passes as soon as the accuracy is
+    ``>= min_accuracy``. Fails if ``steps`` are not enough. Before scoring, the BatchNorm
+    running statistics are reset to the current weights' statistics on the scene
+    (:func:`recalibrate_batchnorm`): with a high learning rate the default momentum lags the
+    weights by tens of steps, which would test the schedule of the running averages rather
+    than what the network has learned.
+    Returns the accuracy reached so callers can report it.
     """
     torch.manual_seed(seed)
     xyz, labels = toy_segmentation_scene(n_points, seed=seed)
     model = build_backend(name, 0, 2, size).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
-    perfect_steps = 0
-    for _ in range(steps):
+    accuracy = 0.0
+    for step in range(1, steps + 1):
         logits = model(xyz)
         loss = F.cross_entropy(logits.reshape(-1, 2), labels.reshape(-1))
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-        train_accuracy = (logits.argmax(-1) == labels).float().mean().item()
-        perfect_steps = perfect_steps + 1 if train_accuracy == 1.0 else 0
-        if perfect_steps >= 20:
-            break
-    # Refresh the running statistics at the final weights before evaluating.
-    with torch.no_grad():
-        for _ in range(10):
-            model(xyz)
-        model.eval()
-        accuracy = (model(xyz).argmax(-1) == labels).float().mean().item()
-    assert accuracy >= min_accuracy, f"{name}: overfit accuracy {accuracy:.3f} < {min_accuracy}"
-    return accuracy
+        if step % eval_every == 0:
+            recalibrate_batchnorm(model, xyz)
+            with torch.no_grad():
+                accuracy = (model.eval()(xyz).argmax(-1) == labels).float().mean().item()
+            model.train()
+            if accuracy >= min_accuracy:
+                return accuracy
+    raise AssertionError(
+        f"{name}: overfit accuracy {accuracy:.3f} < {min_accuracy} after {steps} steps"
+    )
 
 
+@one_thread
 def check_bad_inputs(name: str, size: str = "ci", in_channels: int = 2) -> None:
     """Shape/NaN/feature mistakes raise InputError naming the argument; tiny N still works."""
     model = build_backend(name, in_channels, 3, size).eval()

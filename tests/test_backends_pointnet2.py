@@ -1,0 +1,68 @@
+"""PointNet++ MSG backend: the shared backend checks plus its own documented choices."""
+
+from __future__ import annotations
+
+import torch
+from backend_checks import (
+    check_bad_inputs,
+    check_gradients_reach_every_parameter,
+    check_output_shapes,
+    check_overfit,
+    check_permutation_equivariance,
+    random_cloud,
+)
+
+from rcvbench.backends import build_backend, count_parameters
+from rcvbench.backends.pointnet2 import PAPER, SetAbstractionMSG, canonical_order
+
+NAME = "pointnet2"
+
+
+def test_output_shapes_with_and_without_features():
+    check_output_shapes(NAME)
+
+
+def test_any_permutation_permutes_the_output():
+    # canonical_order makes FPS start and ball-query subsets independent of input order, so
+    # even a permutation that moves point 0 must permute the output exactly; the cloud is
+    # shrunk so that balls hold more points than the k they keep.
+    check_permutation_equivariance(NAME, fix_first=False, extent=0.1)
+
+
+def test_gradients_reach_every_parameter():
+    check_gradients_reach_every_parameter(NAME)
+
+
+def test_overfits_a_toy_scene():
+    check_overfit(NAME)
+
+
+def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
+    check_bad_inputs(NAME)
+
+
+def test_canonical_order_depends_only_on_coordinates():
+    xyz, _ = random_cloud(2, 100)
+    perm = torch.randperm(100, generator=torch.Generator().manual_seed(3))
+    order, order_perm = canonical_order(xyz), canonical_order(xyz[:, perm])
+    assert torch.equal(
+        xyz.gather(1, order[..., None].expand(-1, -1, 3)),
+        xyz[:, perm].gather(1, order_perm[..., None].expand(-1, -1, 3)),
+    )
+    assert sorted(order[0].tolist()) == list(range(100))
+
+
+def test_set_abstraction_keeps_a_quarter_of_the_points_at_least_one():
+    layer = SetAbstractionMSG(0, PAPER.sa[0])
+    assert [layer.n_centres(n) for n in (4096, 10, 3, 1)] == [1024, 2, 1, 1]
+    xyz, _ = random_cloud(2, 40)
+    centres, features = layer.eval()(xyz, None)
+    assert centres.shape == (2, 10, 3)
+    assert features.shape == (2, 10, 32 + 64)
+
+
+def test_paper_size_has_four_msg_levels_and_about_the_published_parameter_count():
+    model = build_backend(NAME, 0, 4, "paper")
+    assert len(model.sa) == 4 and all(len(sa.radii) == 2 for sa in model.sa)
+    # Public 4-level PointNet++ MSG segmentation net: ~1.88M; the paper reports 1.8M.
+    assert 1.7e6 < count_parameters(model) < 2.0e6

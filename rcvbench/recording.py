@@ -5,21 +5,28 @@ holding training curves, a summary of every evaluated frame, and the full 3D sta
 few selected frames (points, segmentation, voters, accumulators, keypoints, poses), so a
 reviewer can see in the Rerun viewer why a frame worked or failed.
 
-Calling it::
+Calling it (``frame_index`` is the evaluation's row index, one per (frame, object))::
 
     rec = open_recorder(run_dir / "recording.rrd", run_id, config=cfg.record)
     with rec:                                          # NullRecorder when recording is off
-        rec.log_epoch(epoch, "seg", loss=0.3, miou=0.8, lr=1e-3)
-        rec.log_frame_summary(i, add=0.012, add_pass=1.0, text="scene 1 frame 3 obj 1")
-        for i in rec.select_detail_frames(adds):       # first N and worst M by ADD
+        rec.log_epoch(epoch, "seg", loss=0.3, miou=0.8, lr=1e-3, alpha=0.8, beta=0.2)
+        for i, row in enumerate(rows):                 # every evaluated frame
+            rec.log_frame_summary(i, add=row.add, add_pass=row.ok, text="scene 1 frame 3")
+        for i in sorted(rec.select_detail_frames(adds)):   # first N and worst M by ADD
             rec.log_frame_detail(i, FrameDetail(K=K, points=xyz, ...))
 
-Every ``log_*`` method takes plain numpy arrays or CPU/GPU torch tensors and copies them
-(rerun logs float32 arrays zero-copy, so a reused buffer would otherwise rewrite earlier
-frames). Detail for a frame may be logged before or after its summary: the frame index is
-just a position on the ``frame`` timeline.
+The worst frames are known only after all frames are evaluated, so the caller picks the
+detail frames with :func:`select_detail_frames` (``rec.select_detail_frames`` uses the
+run's ``record.detail_first/detail_worst``; it returns an empty set when recording is off,
+so no FrameDetail is ever built then) and either keeps FrameDetails for candidate frames or
+re-runs the chosen frames. Detail for a frame may be logged before or after its summary:
+the frame index is just a position on the ``frame`` timeline.
 
-Where the data goes (entity paths, all declared in :data:`PATHS`):
+Every ``log_*`` method takes plain numpy arrays or (CPU or GPU) torch tensors and copies
+them: rerun logs float32 arrays zero-copy, so a reused buffer would otherwise rewrite
+frames already logged.
+
+Where the data goes (entity paths, all declared once in :data:`PATHS`):
 
 - ``world`` is the camera frame (metres, x right, y down, z forward): scene points are
   already there, so no transforms are logged; ``world/camera`` holds the pinhole and depth.
@@ -29,11 +36,11 @@ Where the data goes (entity paths, all declared in :data:`PATHS`):
 - At a frame without detail the 3D entities are cleared, so scrubbing never shows an
   earlier frame's points as if they belonged to this one.
 
-One file per run, several processes: training and evaluation may run in separate
-processes. ``open_recorder(..., append=False)`` (training, or a ``demo`` that keeps one
-recorder open throughout) starts a fresh recording; ``append=True`` (evaluation) writes its
-own part and, on close, merges it after the existing file with ``rerun rrd merge``. The
-data is streamed to a hidden ``.recording.rrd.<pid>.part`` beside the target and renamed
+One file per run, several processes: ``open_recorder(..., append=False)`` (training, or a
+``demo`` that keeps one recorder open throughout) starts a fresh recording; with
+``append=True`` (evaluation in a later process) the new part is merged after the existing
+file on close (``rerun rrd merge``). Appends to one file must not run concurrently. Data is
+streamed to a hidden ``.recording.rrd.<pid>.<random>.part`` beside the target and renamed
 into place only after the footer is written, so an interrupted run never leaves a half
 ``recording.rrd``. In a forked worker, open a new recorder with its own path.
 """
@@ -47,6 +54,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,11 +193,12 @@ def select_detail_frames(
     """The frame indices that get full 3D detail: the ``first`` lowest and the ``worst`` by ADD.
 
     adds: ADD error (metres) per frame index, as a mapping or a sequence (index = position).
-    A NaN ADD (no pose) counts as worse than any number; ties go to the lower index.
+    A NaN or None ADD (no pose) counts as worse than any number; ties go to the lower index.
     """
     items = sorted(adds.items() if isinstance(adds, Mapping) else enumerate(adds))
+    items = [(int(i), np.nan if e is None else float(e)) for i, e in items]
     chosen = {i for i, _ in items[: max(first, 0)]}
-    by_error = sorted(items, key=lambda kv: (-np.inf if np.isnan(kv[1]) else -kv[1], kv[0]))
+    by_error = sorted(items, key=lambda ie: (-np.inf if np.isnan(ie[1]) else -ie[1], ie[0]))
     chosen.update(i for i, _ in by_error[: max(worst, 0)])
     return chosen
 
@@ -271,7 +280,8 @@ class Recorder:
         self._detail_frames: set[int] = set()
         self._closed = False
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._part = path.with_name(f".{path.name}.{os.getpid()}.part")
+        # Unique per recorder, so two recorders (or two processes) never share a part file.
+        self._part = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part")
         self._stream = rr.RecordingStream(APPLICATION_ID, recording_id=run_id)
         self._stream.set_log_time_enabled(False)  # deterministic timelines only
         self._stream.save(self._part)
@@ -324,7 +334,7 @@ class Recorder:
         """
         self._at("frame", frame_index)
         self._log_scalars(PATHS.metrics, scalars)
-        values = " ".join(f"{k}={v:.4g}" for k, v in scalars.items() if v is not None)
+        values = " ".join(f"{k}={float(v):.4g}" for k, v in scalars.items() if v is not None)
         line = f"frame {frame_index}: {text + ' ' if text else ''}{values}".rstrip()
         self._stream.log(PATHS.frame_log, self._rr.TextLog(line, level="INFO"))
         if frame_index not in self._detail_frames:
@@ -506,7 +516,7 @@ class Recorder:
                 f"{self.path}: holds recording {existing[0]!r}, not run "
                 f"{self.run_id!r}; cannot append"
             )
-        merged = self.path.with_name(f".{self.path.name}.{os.getpid()}.merged")
+        merged = self._part.with_suffix(".merged")
         try:
             _run_rerun(["rrd", "merge", str(self.path), str(self._part), "-o", str(merged)])
             os.replace(merged, self.path)

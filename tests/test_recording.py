@@ -243,6 +243,19 @@ def test_append_merges_evaluation_after_training(tmp_path, rng):
             rec.log_epoch(0, "seg", loss=1.0)
 
 
+def test_two_recorders_in_one_process_keep_their_own_streams(tmp_path):
+    a = open_recorder(tmp_path / "a" / "recording.rrd", "run-a")
+    b = open_recorder(tmp_path / "b" / "recording.rrd", "run-b")
+    with a, b:
+        a.log_epoch(0, "seg", loss=1.0)
+        b.log_frame_summary(0, add=0.5)
+        a.log_epoch(1, "seg", loss=0.5)
+    assert recording_ids(tmp_path / "a" / "recording.rrd") == ["run-a"]
+    assert set(_entities(tmp_path / "a" / "recording.rrd")) >= {"/train/seg/loss"}
+    assert "/metrics/add" not in _entities(tmp_path / "a" / "recording.rrd")
+    assert _entities(tmp_path / "b" / "recording.rrd")["/metrics/add"].rows == 1
+
+
 def test_without_append_a_new_recording_replaces_the_old(tmp_path):
     path = tmp_path / "recording.rrd"
     for run in ("a", "b"):
@@ -258,6 +271,7 @@ def test_select_detail_frames_takes_first_and_worst():
     assert select_detail_frames(adds, first=0, worst=3) == {1, 3, 4}  # tie 0.3: lower index
     assert select_detail_frames({10: 0.1, 11: 0.9, 12: 0.2}, first=1, worst=1) == {10, 11}
     assert select_detail_frames([], first=10, worst=5) == set()
+    assert select_detail_frames([0.1, None, 0.2], first=0, worst=1) == {1}  # None: no pose
     assert open_recorder(None, "x").select_detail_frames(adds) == set()
 
 

@@ -167,6 +167,88 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- backends ------------------------------------------------------------------------------
+
+def _args_backends(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--size", default="ci",
+                   help="backend width: ci | smoke | paper (standard: dgcnn only)")
+    p.add_argument("--n-points", type=int, default=4096,
+                   help="points per cloud for the forward timing (default 4096)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed forward passes per backend after one warm-up; the median is shown")
+    p.add_argument("--backend", action="append", metavar="NAME",
+                   help="time only this backend (repeatable; default: all six)")
+    p.add_argument("--out-channels", type=int, default=4,
+                   help="output channels, as the parallel ED_SM head (1 score + K = 3 radii)")
+
+
+def _backend_cloud(n_points: int):
+    """A fixed 2.5-D depth-like surface in [-1, 1]^3 (a wavy plane, a raised disc on it):
+    xyz (1, N, 3), seed 0."""
+    import torch
+
+    gen = torch.Generator().manual_seed(0)
+    uv = torch.rand(n_points, 2, generator=gen) * 2 - 1
+    z = 0.3 * torch.sin(2 * uv[:, :1]) * torch.cos(3 * uv[:, 1:])
+    z = z + 0.2 * (uv.norm(dim=1, keepdim=True) < 0.4)
+    return torch.cat([uv, z], dim=1)[None]
+
+
+def _time_forward_ms(model, xyz, repeats: int) -> float:
+    """Median wall time of ``repeats`` eval-mode forward passes, after one untimed warm-up."""
+    import statistics
+    import time
+
+    import torch
+
+    times = []
+    with torch.no_grad():
+        model(xyz)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            model(xyz)
+            times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
+@command("backends", "the six feature backends: parameters (ours beside the paper's) and "
+         "forward ms on this CPU", _args_backends)
+def _run_backends(args: argparse.Namespace) -> int:
+    import torch
+
+    from rcvbench.backends import PAPER_PARAMS, REGISTRY, SIZES, build_backend, count_parameters
+    from rcvbench.errors import ConfigError
+
+    names = args.backend or list(REGISTRY)
+    unknown = [n for n in names if n not in REGISTRY]
+    if unknown:
+        raise ConfigError(f"backends: --backend {unknown[0]!r} is not one of {', '.join(REGISTRY)}")
+    if args.size not in (*SIZES, "standard"):
+        raise ConfigError(f"backends: --size {args.size!r} is not one of "
+                          f"{', '.join(SIZES)}, standard")
+    if args.size == "standard" and names != ["dgcnn"]:
+        raise ConfigError("backends: --size standard exists only for dgcnn (add --backend dgcnn)")
+    for option, value in (("--n-points", args.n_points), ("--repeats", args.repeats),
+                          ("--out-channels", args.out_channels)):
+        if value < 1:
+            raise ConfigError(f"backends: {option} = {value} must be >= 1")
+
+    xyz = _backend_cloud(args.n_points)
+    print(f"size {args.size}, N = {args.n_points}, batch 1, eval mode, CPU, "
+          f"{torch.get_num_threads()} torch threads, median of {args.repeats}")
+    header = f"{'backend':<18} {'params':>11} {'paper':>7} {'ratio':>6} {'forward ms':>11}"
+    print(header)
+    print("-" * len(header))
+    for name in names:
+        torch.manual_seed(0)
+        model = build_backend(name, 0, args.out_channels, args.size).eval()
+        params = count_parameters(model)
+        paper = PAPER_PARAMS[name]
+        ms = _time_forward_ms(model, xyz, args.repeats)
+        print(f"{name:<18} {params:>11,} {paper / 1e6:>6.1f}M {params / paper:>6.2f} {ms:>11.1f}")
+    return 0
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:

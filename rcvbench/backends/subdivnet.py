@@ -181,7 +181,10 @@ def _triangulate(uv: torch.Tensor) -> torch.Tensor | None:
     s = torch.linalg.svdvals(centred)
     if s[1] <= 1e-9 * max(float(s[0]), 1e-30):
         return None
-    faces = triangulate_delaunay(uv)
+    try:
+        faces = triangulate_delaunay(uv)
+    except InputError:  # Qhull found the points degenerate after all
+        return None
     return faces if faces.shape[0] > 0 else None
 
 

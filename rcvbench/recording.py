@@ -399,7 +399,7 @@ class Recorder:
                 image_from_camera=K,
                 resolution=[width, height],
                 camera_xyz=rr.ViewCoordinates.RDF,
-                image_plane_distance=0.1,
+                image_plane_distance=0.05,
             ),
         )
         if d.depth is not None:

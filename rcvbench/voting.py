@@ -1,0 +1,523 @@
+"""Radial voting: per-voter predicted radii -> one accumulator per keypoint -> keypoints.
+
+DESIGN.md, "Radial voting, precisely". For keypoint i each voter p_m (camera frame,
+metres) with predicted radius r_mi votes for every voxel centre c of the accumulator
+whose distance d = |c - p_m| lies in a thin shell around r_mi:
+
+- ``shell="default"``:   | d - r | <= h * rho,  h = sqrt(3)/4 (closed shell);
+- ``shell="reference"``: RCVPose's rule, in voxel units: R = round(r / rho) (half to
+  even, like ``np.around``) and a vote where 0 < R - d < sqrt(3)/4 (open shell).
+
+The accumulator (shared by all K keypoints, so one ``origin``) spans the valid voters'
+bounding box grown by max(r) + ``margin_voxels`` * rho on every side, edge ``rho``; voxel
+[i, j, k] has its centre at ``origin + rho * (i, j, k)``. The peak is the argmax (ties ->
+lowest flat index of the C-ordered (X, Y, Z) grid), refined to sub-voxel precision by the
+vote-weighted centroid of its (2 * refine_radius + 1)^3 neighbourhood.
+
+Every shell test is the same float64 expression, in voxel units:
+``d2 = ((i - qx)^2 + (j - qy)^2) + (k - qz)^2`` against per-voter bounds
+``lo2 <=(<) d2 <=(<) hi2`` (squared shell radii), where q = (p - origin) / rho is the
+voter's exact continuous position (not snapped to a voxel).
+
+Three implementations, one answer:
+
+- :func:`vote_bruteforce`, the oracle: the test at every voxel of the grid.
+- :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
+  search. Boxes of 2^s voxels get an upper bound on any voxel count inside them (voters
+  whose shell range meets the box's distance range [dmin, dmax]); boxes whose bound is
+  below a count already achieved are dropped, the rest split in 8, down to single voxels,
+  where the bound *is* the exact count. The answer (peak, count, refined keypoint) is
+  identical to the argmax of the full accumulator.
+- :func:`vote` with ``return_accumulators=True``: the full accumulator, visiting only each
+  voter's shell: for every (x, y) column the sphere crosses, the shell's z-interval(s)
+  are solved analytically and written as +1/-1 into a difference array; a cumulative sum
+  along z gives the counts (cost ~ (2r/rho)^2 columns per voter, not the shell volume).
+
+All three run unchanged on CPU and CUDA tensors (outputs live on the voters' device).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rcvbench.errors import InputError
+
+H = math.sqrt(3.0) / 4.0  # shell half-thickness in voxels (both rules)
+SHELLS = ("default", "reference")
+_CHUNK = 1 << 21  # elements per (voters x voxels) block: bounds peak memory
+
+
+@dataclass
+class VoteResult:
+    """What :func:`vote` returns.
+
+    keypoints: (K, 3) refined keypoints, metres, dtype of ``voters`` (float32 if integer);
+        NaN where a keypoint received no vote at all (then ``counts`` is 0).
+    counts: (K,) int64 vote count of each peak voxel.
+    peaks: (K, 3) int64 voxel index [i, j, k] of each peak.
+    origin: (3,) float64 centre of voxel [0, 0, 0], metres.
+    rho: voxel edge, metres.
+    shape: (X, Y, Z) accumulator size in voxels.
+    accumulators: list of K int32 tensors (X, Y, Z), only when asked for.
+    """
+
+    keypoints: torch.Tensor
+    counts: torch.Tensor
+    peaks: torch.Tensor
+    origin: torch.Tensor
+    rho: float
+    shape: tuple[int, int, int]
+    accumulators: list[torch.Tensor] | None = None
+
+
+@dataclass
+class _Grid:
+    """The accumulator geometry and every voter's shell, in voxel units (float64)."""
+
+    q: torch.Tensor  # (M, 3) voter positions, voxel units relative to origin
+    lo2: torch.Tensor  # (M, K) squared inner shell radius
+    hi2: torch.Tensor  # (M, K) squared outer shell radius
+    open: bool  # True: lo2 < d2 < hi2 (reference); False: lo2 <= d2 <= hi2
+    origin: torch.Tensor  # (3,) metres
+    rho: float
+    shape: tuple[int, int, int]
+    out_dtype: torch.dtype
+
+
+# --- input checks and grid ----------------------------------------------------------------
+
+
+def _as_tensor(x, name: str, device=None) -> torch.Tensor:
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    if not isinstance(x, torch.Tensor):
+        raise InputError(f"{name}: expected a torch.Tensor or numpy array, got {type(x).__name__}")
+    return x if device is None else x.to(device)
+
+
+def _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget) -> _Grid:
+    voters = _as_tensor(voters, "voters")
+    radii = _as_tensor(radii, "radii", voters.device)
+    if shell not in SHELLS:
+        raise InputError(f"shell: {shell!r} is not one of {', '.join(SHELLS)}")
+    if not (isinstance(rho, (int, float)) and math.isfinite(rho) and rho > 0):
+        raise InputError(f"rho: {rho!r} must be a finite number > 0 (voxel edge, metres)")
+    if not (isinstance(margin_voxels, int) and margin_voxels >= 0):
+        raise InputError(f"margin_voxels: {margin_voxels!r} must be an int >= 0")
+    if voters.ndim != 2 or voters.shape[1] != 3:
+        raise InputError(f"voters: expected shape (M, 3), got {tuple(voters.shape)}")
+    if radii.ndim != 2 or radii.shape[0] != voters.shape[0]:
+        raise InputError(
+            f"radii: expected shape (M, K) with M = {voters.shape[0]} (one row per voter), "
+            f"got {tuple(radii.shape)}"
+        )
+    if radii.shape[1] == 0:
+        raise InputError("radii: K = 0 keypoints (expected shape (M, K) with K >= 1)")
+    q = voters.double()
+    r = radii.double()
+    if valid is not None:
+        valid = _as_tensor(valid, "valid", voters.device)
+        if valid.dtype != torch.bool or valid.shape != (voters.shape[0],):
+            raise InputError(
+                f"valid: expected a bool tensor of shape ({voters.shape[0]},), "
+                f"got {valid.dtype} {tuple(valid.shape)}"
+            )
+        q, r = q[valid], r[valid]
+    if q.shape[0] == 0:
+        raise InputError("voters: empty voter set (no valid voters to vote with)")
+    if not bool(torch.isfinite(q).all()):
+        raise InputError("voters: contains NaN or infinite coordinates")
+    if not bool(torch.isfinite(r).all()):
+        raise InputError("radii: contains NaN or infinite values")
+    if bool((r < 0).any()):
+        raise InputError(f"radii: negative radius {float(r.min()):.6g} (radii are distances >= 0)")
+
+    lo, hi = q.min(0).values, q.max(0).values
+    grow = float(r.max()) + margin_voxels * rho
+    origin = lo - grow
+    shape = tuple(int(n) for n in (torch.floor((hi + grow - origin) / rho) + 1).tolist())
+    n_voxels = shape[0] * shape[1] * shape[2]
+    if n_voxels > voxel_budget:
+        raise InputError(
+            f"voxel_budget: the accumulator would have {shape[0]}x{shape[1]}x{shape[2]} = "
+            f"{n_voxels} voxels > voxel_budget = {voxel_budget} (radii too large for rho = "
+            f"{rho}? max radius {float(r.max()):.4g} m)"
+        )
+
+    rv = r / rho
+    if shell == "default":
+        inner, outer = rv - H, rv + H
+    else:
+        outer = torch.round(rv)  # RCVPose: int(np.around(r)), half to even
+        inner = outer - H
+    out_dtype = voters.dtype if voters.dtype.is_floating_point else torch.float32
+    return _Grid(
+        q=(q - origin) / rho,
+        lo2=inner.clamp(min=0) ** 2,
+        hi2=outer**2,
+        open=shell == "reference",
+        origin=origin,
+        rho=float(rho),
+        shape=shape,
+        out_dtype=out_dtype,
+    )
+
+
+def _in_shell(d2: torch.Tensor, lo2: torch.Tensor, hi2: torch.Tensor, open_: bool):
+    """The vote test on squared distances (broadcasting)."""
+    if open_:
+        return (d2 > lo2) & (d2 < hi2)
+    return (d2 >= lo2) & (d2 <= hi2)
+
+
+def _counts_at(grid: _Grid, k: int, idx: torch.Tensor) -> torch.Tensor:
+    """Exact vote counts of keypoint k at voxels idx: (V, 3) int64 -> (V,) int64."""
+    lo2, hi2 = grid.lo2[:, k, None], grid.hi2[:, k, None]
+    step = max(1, _CHUNK // grid.q.shape[0])
+    out = []
+    for s in range(0, idx.shape[0], step):
+        f = idx[s : s + step].double()
+        dx = f[None, :, 0] - grid.q[:, 0, None]
+        dy = f[None, :, 1] - grid.q[:, 1, None]
+        dz = f[None, :, 2] - grid.q[:, 2, None]
+        d2 = (dx * dx + dy * dy) + dz * dz
+        out.append(_in_shell(d2, lo2, hi2, grid.open).sum(0))
+    if not out:
+        return torch.zeros(0, dtype=torch.int64, device=idx.device)
+    return torch.cat(out)
+
+
+# --- peak refinement and the result ---------------------------------------------------------
+
+
+def _neighbourhood(peak: torch.Tensor, radius: int, shape) -> tuple[torch.Tensor, torch.Tensor]:
+    """(V, 3) voxel indices of the (2 radius + 1)^3 cube around peak, and an in-grid mask."""
+    r = torch.arange(-radius, radius + 1, device=peak.device)
+    off = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    idx = peak[None, :] + off
+    size = torch.tensor(shape, device=peak.device)
+    inside = ((idx >= 0) & (idx < size)).all(1)
+    return idx, inside
+
+
+def _refine(grid: _Grid, peak: torch.Tensor, count: int, idx, weights) -> torch.Tensor:
+    """Vote-weighted centroid of the neighbourhood voxels, metres (3,) float64."""
+    if count == 0:
+        return torch.full((3,), float("nan"), dtype=torch.float64, device=peak.device)
+    w = weights.double()
+    centre = (w[:, None] * idx.double()).sum(0) / w.sum()
+    return grid.origin + grid.rho * centre
+
+
+def _result(grid: _Grid, peaks, counts, keypoints, accumulators=None) -> VoteResult:
+    return VoteResult(
+        keypoints=torch.stack(keypoints).to(grid.out_dtype),
+        counts=torch.stack(counts).long(),
+        peaks=torch.stack(peaks).long(),
+        origin=grid.origin,
+        rho=grid.rho,
+        shape=grid.shape,
+        accumulators=accumulators,
+    )
+
+
+def _from_accumulators(grid: _Grid, accs: list[torch.Tensor], refine_radius: int, keep: bool):
+    """Peaks and refined keypoints read off full accumulators."""
+    peaks, counts, keypoints = [], [], []
+    size = torch.tensor(grid.shape, device=grid.q.device)
+    for acc in accs:
+        flat = int(torch.argmax(acc.reshape(-1)))  # first maximum = lowest flat index
+        peak = torch.tensor(np.unravel_index(flat, grid.shape), device=grid.q.device)
+        count = int(acc.reshape(-1)[flat])
+        idx, inside = _neighbourhood(peak, refine_radius, grid.shape)
+        safe = torch.minimum(idx.clamp(min=0), size - 1)
+        w = torch.where(inside, acc[safe[:, 0], safe[:, 1], safe[:, 2]].long(), 0)
+        peaks.append(peak)
+        counts.append(torch.tensor(count, device=grid.q.device))
+        keypoints.append(_refine(grid, peak, count, idx, w))
+    return _result(grid, peaks, counts, keypoints, accs if keep else None)
+
+
+# --- the oracle ------------------------------------------------------------------------------
+
+
+def _accumulate_bruteforce(grid: _Grid, k: int) -> torch.Tensor:
+    """Every voxel against every voter: (X, Y, Z) int32."""
+    nx, ny, nz = grid.shape
+    dev = grid.q.device
+    i, j, kk = (torch.arange(n, device=dev) for n in grid.shape)
+    idx = torch.stack(torch.meshgrid(i, j, kk, indexing="ij"), -1).reshape(-1, 3)
+    return _counts_at(grid, k, idx).to(torch.int32).reshape(nx, ny, nz)
+
+
+def vote_bruteforce(
+    voters,
+    radii,
+    rho: float,
+    shell: str = "default",
+    valid=None,
+    margin_voxels: int = 2,
+    voxel_budget: int = 64_000_000,
+    return_accumulators: bool = False,
+    refine_radius: int = 1,
+) -> VoteResult:
+    """The oracle: :func:`vote` computed by testing every voxel against every voter.
+
+    voters: (M, 3) metres; radii: (M, K) metres; valid: (M,) bool or None. Same result
+    as :func:`vote` (see there); cost O(X * Y * Z * M). For tests and benchmarks.
+    """
+    grid = _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget)
+    accs = [_accumulate_bruteforce(grid, k) for k in range(grid.lo2.shape[1])]
+    return _from_accumulators(grid, accs, refine_radius, return_accumulators)
+
+
+# --- full accumulator over each voter's shell ---------------------------------------------------
+
+
+def _ragged_arange(starts: torch.Tensor, lengths: torch.Tensor):
+    """For segments (start_s, length_s): (owner segment, value) of every element."""
+    owner = torch.repeat_interleave(torch.arange(lengths.shape[0], device=lengths.device), lengths)
+    first = torch.cumsum(lengths, 0) - lengths
+    pos = torch.arange(owner.shape[0], device=lengths.device) - first[owner]
+    return owner, starts[owner] + pos
+
+
+def _shell_columns_diff(grid: _Grid, k: int, voters: torch.Tensor, diff: torch.Tensor) -> None:
+    """Add the +1/-1 z-interval ends of the given voters' shells into diff (X*Y*(Z+1),)."""
+    nx, ny, nz = grid.shape
+    q, lo2, hi2 = grid.q[voters], grid.lo2[voters, k], grid.hi2[voters, k]
+    reach = hi2.sqrt()
+    # x rows each sphere spans (one voxel of slack each side; empty rows fall out below)
+    i0 = (torch.ceil(q[:, 0] - reach).long() - 1).clamp(0, nx - 1)
+    i1 = (torch.floor(q[:, 0] + reach).long() + 1).clamp(0, nx - 1)
+    row_voter, row_i = _ragged_arange(i0, (i1 - i0 + 1).clamp(min=0))
+    dx = row_i.double() - q[row_voter, 0]
+    sx = dx * dx
+    w2 = hi2[row_voter] - sx
+    w = w2.clamp(min=0).sqrt()
+    qy = q[row_voter, 1]
+    j0 = (torch.ceil(qy - w).long() - 1).clamp(0, ny - 1)
+    j1 = (torch.floor(qy + w).long() + 1).clamp(0, ny - 1)
+    n_cols = torch.where(w2 >= 0, j1 - j0 + 1, 0).clamp(min=0)
+    col_row, col_j = _ragged_arange(j0, n_cols)
+    cv = row_voter[col_row]
+    dy = col_j.double() - q[cv, 1]
+    s = sx[col_row] + dy * dy
+    a2, b2 = lo2[cv] - s, hi2[cv] - s  # the shell in this column: a2 <=(<) dz^2 <=(<) b2
+    qz = q[cv, 2]
+    b = b2.clamp(min=0).sqrt()
+    hole = a2 >= 0 if grid.open else a2 > 0
+    a = torch.where(hole, a2.clamp(min=0).sqrt(), -1.0)  # -1: no inner hole in this column
+    if grid.open:
+        lower = (torch.floor(qz - b) + 1, torch.ceil(qz - a) - 1)
+        upper = (torch.floor(qz + a) + 1, torch.ceil(qz + b) - 1)
+        column_ok = b2 > 0
+    else:
+        lower = (torch.ceil(qz - b), torch.floor(qz - a))
+        upper = (torch.ceil(qz + a), torch.floor(qz + b))
+        column_ok = b2 >= 0
+    kc = torch.ceil(qz)  # lower half: k < qz, upper half: k >= qz (no voxel counted twice)
+    lower = (lower[0], torch.minimum(lower[1], kc - 1))
+    upper = (torch.maximum(upper[0], kc), upper[1])
+    base = (row_i[col_row] * ny + col_j) * (nz + 1)
+    for k_lo, k_hi in (lower, upper):
+        k_lo = k_lo.long().clamp(min=0)
+        k_hi = k_hi.long().clamp(max=nz - 1)
+        ok = column_ok & (k_lo <= k_hi)
+        n = diff.shape[0]
+        diff += torch.bincount((base + k_lo)[ok], minlength=n)
+        diff -= torch.bincount((base + k_hi + 1)[ok], minlength=n)
+
+
+def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch.Tensor:
+    """The accumulator of keypoint k from each voter's shell columns: (X, Y, Z) int32."""
+    nx, ny, nz = grid.shape
+    dev = grid.q.device
+    diff = torch.zeros(nx * ny * (nz + 1), dtype=torch.int64, device=dev)
+    reach = grid.hi2[:, k].sqrt()
+    est = (2 * reach + 3) ** 2  # columns per voter, upper estimate: chunk to bound memory
+    m = grid.q.shape[0]
+    start = 0
+    while start < m:
+        stop = start + 1
+        budget = float(est[start])
+        while stop < m and budget + float(est[stop]) <= max_columns:
+            budget += float(est[stop])
+            stop += 1
+        _shell_columns_diff(grid, k, torch.arange(start, stop, device=dev), diff)
+        start = stop
+    acc = diff.view(nx, ny, nz + 1).cumsum(2)[..., :nz]
+    return acc.to(torch.int32).contiguous()
+
+
+# --- exact branch-and-bound peak search ---------------------------------------------------------
+
+
+def _axis_tables(grid: _Grid, boxes: torch.Tensor, size: int, axis: int):
+    """Per-axis squared distance terms for the distinct box coordinates along one axis.
+
+    Box coordinate c covers voxels [c * size, min(c * size + size - 1, n - 1)]. Returns
+    (near (U, M), far (U, M), row (N,)): the squared distance from each voter to the
+    nearest / farthest voxel centre of that slab, and each box's row in the tables. Both
+    are squares of actual fl(i - q) differences (or 0), so bounds built from them hold in
+    floating point, and for size 1 they equal the oracle's terms bit for bit.
+    """
+    c = boxes[:, axis]
+    n = grid.shape[axis]
+    present = torch.zeros((n + size - 1) // size, dtype=torch.bool, device=c.device)
+    present[c] = True
+    coords = present.nonzero().squeeze(1)
+    lut = torch.empty(present.shape[0], dtype=torch.int64, device=c.device)
+    lut[coords] = torch.arange(coords.shape[0], device=c.device)
+    lo = (coords * size).double()[:, None]
+    hi = (lo + (size - 1)).clamp(max=n - 1)
+    q = grid.q[None, :, axis]
+    d_lo, d_hi = lo - q, q - hi
+    near = torch.maximum(d_lo, d_hi).clamp(min=0)
+    far = torch.minimum(d_lo, d_hi)  # -(largest distance along the axis)
+    return near * near, far * far, lut[c]
+
+
+def _upper_bounds(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad=None):
+    """Upper bound on the vote count of any voxel in each box: (N, 3) -> (N,) int64.
+
+    A voter counts when its shell [lo2, hi2] meets the box's squared distance range
+    [near, far]. For size 1 this is the exact count, in float64 with the oracle's
+    arithmetic. For size > 1 the sums run in float32 against ``pad``: the shell widened
+    by 0.01 voxel each side (far more than float32 rounding), so the bound stays valid.
+    """
+    tables = [_axis_tables(grid, boxes, size, a) for a in range(3)]
+    if size == 1:
+        lo2, hi2 = grid.lo2[None, :, k], grid.hi2[None, :, k]
+    else:
+        lo2, hi2 = pad
+        tables = [(t[0].float(), t[1].float(), t[2]) for t in tables]
+    step = max(1, _CHUNK // grid.q.shape[0])
+    out = []
+    for s in range(0, boxes.shape[0], step):
+        rows = [t[2][s : s + step] for t in tables]
+        if size == 1:
+            d2 = tables[0][0].index_select(0, rows[0])  # in place: (x + y) + z, as the oracle
+            d2 += tables[1][0].index_select(0, rows[1])
+            d2 += tables[2][0].index_select(0, rows[2])
+            hit = _in_shell(d2, lo2, hi2, grid.open)
+        else:
+            near = tables[0][0].index_select(0, rows[0])
+            near += tables[1][0].index_select(0, rows[1])
+            near += tables[2][0].index_select(0, rows[2])
+            far = tables[0][1].index_select(0, rows[0])
+            far += tables[1][1].index_select(0, rows[1])
+            far += tables[2][1].index_select(0, rows[2])
+            hit = (near <= hi2) & (far >= lo2)
+        out.append(torch.count_nonzero(hit, dim=1))
+    return torch.cat(out)
+
+
+def _padded_shell(grid: _Grid, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(1, M) float32 squared shell bounds widened by 0.01 voxel, for float32 bounds."""
+    lo = (grid.lo2[:, k].sqrt() - 0.01).clamp(min=0)
+    hi = grid.hi2[:, k].sqrt() + 0.01
+    return (lo * lo).float()[None, :], (hi * hi).float()[None, :]
+
+
+_OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
+def _children(boxes: torch.Tensor, size: int, shape: torch.Tensor) -> torch.Tensor:
+    """The 8 half-size boxes of each box, (N, 3) -> (N, 8, 3), some maybe outside the grid."""
+    return boxes[:, None, :] * 2 + _OCTANTS.to(boxes.device)
+
+
+def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, shape: torch.Tensor, pad) -> int:
+    """Greedy descent from each box into its best child down to one voxel: the largest
+    exact count found (a lower bound on the peak count, in practice the peak itself)."""
+    rows = torch.arange(boxes.shape[0], device=boxes.device)
+    while size > 1:
+        kids = _children(boxes, size, shape)
+        size //= 2
+        inside = (kids * size < shape).all(2)
+        ub = _upper_bounds(grid, k, kids.reshape(-1, 3), size, pad).view(inside.shape)
+        boxes = kids[rows, torch.where(inside, ub, -1).argmax(1)]
+    return int(_upper_bounds(grid, k, boxes, 1).max())
+
+
+def _search_peak(grid: _Grid, k: int, dives: int = 4) -> tuple[torch.Tensor, int]:
+    """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
+
+    Breadth-first over an octree of boxes: a few greedy dives first give a count that
+    some voxel really has; every box whose upper bound is below it is dropped, the rest
+    are split, down to single voxels (whose bound is the exact count)."""
+    dev = grid.q.device
+    shape = torch.tensor(grid.shape, device=dev)
+    size = 1
+    while size * 4 < max(grid.shape):
+        size *= 2
+    nb = [(n + size - 1) // size for n in grid.shape]
+    axes = [torch.arange(n, device=dev) for n in nb]
+    boxes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    pad = _padded_shell(grid, k)
+    ub = _upper_bounds(grid, k, boxes, size, pad)
+    top = torch.topk(ub, min(dives, ub.shape[0])).indices
+    best = _dive(grid, k, boxes[top], size, shape, pad)
+    while size > 1:
+        kids = _children(boxes[ub >= best], size, shape).reshape(-1, 3)
+        size //= 2
+        boxes = kids[(kids * size < shape).all(1)]
+        ub = _upper_bounds(grid, k, boxes, size, pad)
+    count = int(ub.max())
+    winners = boxes[ub == count]
+    flat = (winners[:, 0] * grid.shape[1] + winners[:, 1]) * grid.shape[2] + winners[:, 2]
+    return winners[int(torch.argmin(flat))], count
+
+
+# --- the public entry point ----------------------------------------------------------------------
+
+
+def vote(
+    voters,
+    radii,
+    rho: float,
+    shell: str = "default",
+    valid=None,
+    margin_voxels: int = 2,
+    voxel_budget: int = 64_000_000,
+    return_accumulators: bool = False,
+    refine_radius: int = 1,
+) -> VoteResult:
+    """Radial voting for K keypoints in one call.
+
+    voters: (M, 3) foreground points p_m, metres (torch or numpy; CPU or CUDA).
+    radii: (M, K) predicted radii r_mi, metres, finite and >= 0.
+    rho: voxel edge, metres (paper: 0.005).
+    shell: "default" (| d - r | <= sqrt(3)/4 rho) or "reference" (RCVPose's rule).
+    valid: (M,) bool, voters that vote (None: all).
+    margin_voxels: extra voxels around the grown bounding box.
+    voxel_budget: refuse (InputError) accumulators with more voxels than this.
+    return_accumulators: also return the K full accumulators (int32 (X, Y, Z)).
+    refine_radius: neighbourhood half-size of the centroid refinement (1 -> 3x3x3).
+
+    Returns a :class:`VoteResult`; tensors on the voters' device. Raises InputError on an
+    empty voter set, NaN/negative radii, mismatched shapes or a grid over budget.
+    """
+    grid = _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget)
+    n_keypoints = grid.lo2.shape[1]
+    if return_accumulators:
+        accs = [_accumulate_shells(grid, k) for k in range(n_keypoints)]
+        return _from_accumulators(grid, accs, refine_radius, True)
+    peaks, counts, keypoints = [], [], []
+    for k in range(n_keypoints):
+        peak, count = _search_peak(grid, k)
+        idx, inside = _neighbourhood(peak, refine_radius, grid.shape)
+        w = torch.zeros(idx.shape[0], dtype=torch.int64, device=idx.device)
+        w[inside] = _counts_at(grid, k, idx[inside])
+        peaks.append(peak)
+        counts.append(torch.tensor(count, device=idx.device))
+        keypoints.append(_refine(grid, peak, count, idx, w))
+    return _result(grid, peaks, counts, keypoints)
+
+
+__all__ = ["VoteResult", "vote", "vote_bruteforce", "H", "SHELLS"]

@@ -71,6 +71,7 @@ def _run_info(args: argparse.Namespace) -> int:
 
 # --- view / rrd-summary / snapshot (rcvbench.recording) ------------------------------------
 
+
 def _args_view(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run directory (holding recording.rrd) or an .rrd file")
     p.add_argument("--web", action="store_true", help="open the web viewer instead of a window")
@@ -87,8 +88,9 @@ def _args_rrd_summary(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="an .rrd file or a run directory")
 
 
-@command("rrd-summary", "entity paths, component types and row counts of a recording",
-         _args_rrd_summary)
+@command(
+    "rrd-summary", "entity paths, component types and row counts of a recording", _args_rrd_summary
+)
 def _run_rrd_summary(args: argparse.Namespace) -> int:
     from rcvbench import recording
 
@@ -104,8 +106,11 @@ def _args_snapshot(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="1600x900", help="viewer window WIDTHxHEIGHT (points)")
 
 
-@command("snapshot", "render the viewer at one frame to a PNG, headless (Vulkan, CPU is fine)",
-         _args_snapshot)
+@command(
+    "snapshot",
+    "render the viewer at one frame to a PNG, headless (Vulkan, CPU is fine)",
+    _args_snapshot,
+)
 def _run_snapshot(args: argparse.Namespace) -> int:
     from rcvbench import recording
     from rcvbench.errors import InputError

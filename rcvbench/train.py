@@ -248,7 +248,7 @@ def fit(
             "seconds": time.perf_counter() - t0,
         }
         rows.append(row)
-        key = [_finite_or(val["score"], -math.inf), -_finite_or(val["val_loss"], math.inf)]
+        key = rank_key(row)
         improved = best is None or key > best
         best = key if improved else best
         state = {
@@ -420,6 +420,20 @@ def _predicted_gt_voter_radii(model: Cascade | Parallel, network: str, batch: Ba
         return model.regress(points_n) * scale[:, None, None]
     _, radii_all = model(batch["points"])
     return gather_points(radii_all, batch["fg_index"]) * batch["norm_scale"].reshape(-1, 1, 1)
+
+
+def rank_key(row: dict[str, float]) -> list[float]:
+    """Order of epochs for ``_best.pt``: higher score, then lower validation loss (NaN last)."""
+    return [_finite_or(row["score"], -math.inf), -_finite_or(row["val_loss"], math.inf)]
+
+
+def best_row(rows: list[dict[str, float]]) -> dict[str, float] | None:
+    """The history row of the epoch kept as ``_best.pt`` (the earliest among equals)."""
+    best = None
+    for row in rows:
+        if best is None or rank_key(row) > rank_key(best):
+            best = row
+    return best
 
 
 def _nanmean(values: list[float]) -> float:
@@ -618,8 +632,17 @@ def load_trained(
 
 
 def _write_history(run_dir: Path, history: dict[int, dict[str, list]]) -> None:
-    out = {f"obj_{obj_id:06d}": nets for obj_id, nets in history.items()}
-    atomic_write_text(run_dir / "history.json", json.dumps(out, indent=1))
+    def plain(v):  # strict JSON: NaN (e.g. no validation voter) becomes null
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    out = {
+        f"obj_{obj_id:06d}": {
+            net: [{k: plain(v) for k, v in row.items()} for row in rows]
+            for net, rows in nets.items()
+        }
+        for obj_id, nets in history.items()
+    }
+    atomic_write_text(run_dir / "history.json", json.dumps(out, indent=1, allow_nan=False))
 
 
 __all__ = [
@@ -631,6 +654,8 @@ __all__ = [
     "reg_step",
     "parallel_step",
     "STEP_LOSSES",
+    "rank_key",
+    "best_row",
     "sample_source",
     "open_dataset",
     "split_train_val",

@@ -257,6 +257,21 @@ def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):
     assert all(isinstance(v, float) for _, _, s in rec.epochs for v in s.values())
 
 
+def test_best_checkpoint_is_the_best_validation_epoch(mlp_backend, tmp_path):
+    cfg = small_cfg(epochs=4)
+    result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
+    for network, rows in result.history[1].items():
+        best = torch.load(train.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
+        assert best["epoch"] == train.best_row(rows)["epoch"]
+    rows = [
+        {"epoch": 0, "score": float("nan"), "val_loss": 1.0},
+        {"epoch": 1, "score": 0.2, "val_loss": 3.0},
+        {"epoch": 2, "score": 0.2, "val_loss": 2.0},
+        {"epoch": 3, "score": 0.2, "val_loss": 2.0},
+    ]
+    assert train.best_row(rows)["epoch"] == 2
+
+
 def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
     cfg = small_cfg(epochs=1)
     train.train(cfg, tmp_path, dataset=fake_source(), progress=False)

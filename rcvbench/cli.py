@@ -164,7 +164,7 @@ def _run_train(args: argparse.Namespace) -> int:
     result = train.train(cfg, out, resume=not args.no_resume, progress=not args.quiet)
     for obj_id, nets in result.history.items():
         for network, rows in nets.items():
-            best = max(rows, key=lambda r: (r["score"], -r["val_loss"]), default=None)
+            best = train.best_row(rows)
             if best is not None:
                 print(f"obj {obj_id} {network}: best epoch {best['epoch']} "
                       f"score {best['score']:.3f} val_loss {best['val_loss']:.4f}")

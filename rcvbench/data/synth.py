@@ -1,0 +1,1014 @@
+"""Generate a synthetic BOP dataset that exercises what LM-O exercises, with no download.
+
+``generate(out, cfg, seed)`` writes, in BOP's scenewise layout (see ``data.bop``)::
+
+    camera.json  models/models_info.json  models/obj_XXXXXX.ply  test_targets_bop19.json
+    train/<scene>/... test/<scene>/...   scene_camera.json scene_gt.json scene_gt_info.json
+                                         depth/<im>.png mask/<im>_<gt>.png mask_visib/...
+    synth_info.json                      seed and config that made it (rcvbench's own)
+
+What is in it:
+
+- Objects: textureless compound meshes built from open3d primitives (boxes, cylinders,
+  spheres, ellipsoids, cones, tori), shaped and sized like LINEMOD objects (diameters
+  100-260 mm). obj 1 ("driller") is asymmetric; obj 2 ("can") is a body of revolution
+  (continuous symmetry about z); obj 3 ("glue") has one discrete symmetry (180 deg about
+  z). Objects beyond the eight recipes are random compounds (seeded by their obj_id).
+  The objects do not depend on the seed; the scenes do.
+- Scenes: ``objects_per_scene`` target objects (obj 1 always among them, as every LM-O
+  object is in every LM-O image) and ``distractors_per_scene`` random primitives resting
+  on a table plane. Each frame is a new viewpoint of the same static scene, looking down
+  at the objects from 0.4-1.5 m. ``train`` spreads the objects out and looks from above
+  (light occlusion); ``test`` packs them together and looks from low elevations, so
+  objects hide each other as in LM-O (visible fractions down to ~0.3 and below).
+- Rendering: the LINEMOD camera (640x480, fx 572.4114, fy 573.57043, cx 325.2611,
+  cy 242.04899). Depth is the z of the first hit of a ray per pixel through its centre
+  (open3d ``RaycastingScene``); the hit's geometry id gives ``mask_visib``. ``mask`` and
+  ``px_count_all`` come from casting the object alone, over its projected bounding box on
+  a canvas three times the image (as bop_toolkit's calc_gt_info, so truncation by the
+  image border lowers ``visib_fract = px_count_visib / px_count_all``).
+- Sensor model (``cfg.noise``): Kinect-like axial noise sigma(z) = 1.2 mm + 1.9 mm/m^2 *
+  (z - 0.4 m)^2 (Nguyen et al. 2012), 1 mm quantisation, and dropouts (depth 0) at depth
+  discontinuities (each pixel within one pixel of a jump > 15 mm is dropped with
+  probability 0.5) and at grazing incidence (|cos| < 0.15). Without noise the exact depth
+  is stored. Depth PNGs use depth_scale 0.1 (0.1 mm per unit, as YCB-V; 6.5 m range), so
+  exact depth keeps 0.1 mm resolution and noisy depth sits on the 1 mm grid.
+
+Deterministic in the seed: every random choice draws from a numpy Generator seeded by
+(seed, split, scene[, image]); JSON keys are sorted; no timestamps. The dataset is written
+to ``<out>.tmp`` and renamed to ``<out>`` when complete, so an interrupted run never
+leaves a dataset that looks complete; an existing ``<out>`` is replaced only if it is an
+earlier rcvbench synthetic dataset (it holds ``synth_info.json``).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import shutil
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+from matplotlib.path import Path as _Path
+from PIL import Image
+from scipy.spatial import ConvexHull
+
+from rcvbench.config import SynthConfig
+from rcvbench.errors import DatasetError
+
+# --- camera and storage --------------------------------------------------------------------
+
+WIDTH, HEIGHT = 640, 480
+FX, FY, CX, CY = 572.4114, 573.57043, 325.2611, 242.04899
+K_LINEMOD = np.array([[FX, 0.0, CX], [0.0, FY, CY], [0.0, 0.0, 1.0]])
+DEPTH_SCALE = 0.1  # millimetres per stored depth unit
+TARGET_MIN_VISIB = 0.1  # BOP'19 targets: instances at least 10 % visible
+FORMAT_VERSION = 1
+_INCOMPLETE = ".rcvbench_synth_incomplete"
+_MARKER = "synth_info.json"
+
+
+@dataclass(frozen=True)
+class SplitStyle:
+    """How a split's scenes are laid out and viewed (distances in metres, angles degrees)."""
+
+    name: str
+    spread: float  # objects are placed within this radius of the table centre (grows if full)
+    gap: float  # minimum clearance between object footprints
+    elevation: tuple[float, float]  # camera elevation above the table plane
+    distance: tuple[float, float]  # camera distance to the look-at point
+    upright: float  # probability an object stands in its natural pose (else on a side)
+    occlude: bool  # aim each view so that some target hides behind another object
+
+
+TRAIN = SplitStyle(
+    "train",
+    spread=0.20,
+    gap=0.04,
+    elevation=(40, 80),
+    distance=(0.6, 1.1),
+    upright=0.6,
+    occlude=False,
+)
+TEST = SplitStyle(
+    "test",
+    spread=0.03,
+    gap=0.0,
+    elevation=(10, 35),
+    distance=(0.65, 1.2),
+    upright=0.7,
+    occlude=True,
+)
+OBJ_DISTANCE = (0.4, 1.5)  # every target's centre lies this far from the camera
+
+
+# --- objects ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SynthObject:
+    """One generated object, in BOP's model units (millimetres, centred on its bbox).
+
+    vertices: (P, 3) float32 mm.  normals: (P, 3) float32.  faces: (F, 3) int32.
+    symmetries_discrete: list of flattened 4x4 (translation mm), as models_info.json.
+    symmetries_continuous: list of {"axis": [3], "offset": [3] mm}.
+    """
+
+    obj_id: int
+    name: str
+    vertices: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray
+    diameter: float
+    symmetries_discrete: list[list[float]] = field(default_factory=list)
+    symmetries_continuous: list[dict[str, list[float]]] = field(default_factory=list)
+
+
+def _rot(rx: float, ry: float, rz: float) -> np.ndarray:
+    return o3d.geometry.get_rotation_matrix_from_xyz(np.radians([rx, ry, rz]))
+
+
+def _box_mesh(sx: float, sy: float, sz: float) -> o3d.geometry.TriangleMesh:
+    """A centred box with 4 vertices per face, so vertex normals stay face normals."""
+    h = np.array([sx, sy, sz]) / 2
+    verts, tris = [], []
+    for axis in range(3):
+        u, v = [a for a in range(3) if a != axis]
+        for sign in (-1.0, 1.0):
+            n = len(verts)
+            for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                p = np.zeros(3)
+                p[axis], p[u], p[v] = sign * h[axis], du * h[u], dv * h[v]
+                verts.append(p)
+            for tri in ((n, n + 1, n + 2), (n, n + 2, n + 3)):
+                a, b, c = (verts[i] for i in tri)
+                # The box is convex and centred: a face normal must point away from 0.
+                outward = np.dot(np.cross(b - a, c - a), a + b + c) > 0
+                tris.append(tri if outward else (tri[0], tri[2], tri[1]))
+    return o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.array(verts)), o3d.utility.Vector3iVector(np.array(tris))
+    )
+
+
+def part(kind: str, *size: float, at=(0.0, 0.0, 0.0), rot=(0.0, 0.0, 0.0)):
+    """One primitive, centred at ``at`` after rotating by xyz Euler angles ``rot`` (deg).
+
+    kinds: box (sx, sy, sz) | cyl (r, h; axis z) | sphere (r) | ellipsoid (rx, ry, rz) |
+    cone (r, h; axis z, apex up) | torus (R, r; in the xy plane).
+    """
+    if kind == "box":
+        m = _box_mesh(*size)
+    elif kind == "cyl":
+        m = o3d.geometry.TriangleMesh.create_cylinder(size[0], size[1], resolution=32, split=1)
+    elif kind == "sphere":
+        m = o3d.geometry.TriangleMesh.create_sphere(size[0], resolution=16)
+    elif kind == "ellipsoid":
+        m = o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=16)
+        m.vertices = o3d.utility.Vector3dVector(np.asarray(m.vertices) * np.array(size))
+    elif kind == "cone":
+        m = o3d.geometry.TriangleMesh.create_cone(size[0], size[1], resolution=32, split=1)
+        m.translate((0.0, 0.0, -size[1] / 2))
+    elif kind == "torus":
+        m = o3d.geometry.TriangleMesh.create_torus(
+            size[0], size[1], radial_resolution=32, tubular_resolution=12
+        )
+    else:
+        raise ValueError(f"unknown primitive {kind!r}")
+    m.rotate(_rot(*rot), center=(0.0, 0.0, 0.0))
+    m.translate(at)
+    return m
+
+
+# name, target diameter (mm), parts, symmetry ("none" | "discrete_z180" | "continuous_z").
+# Each recipe's parts are in millimetres, z up; the mesh is rescaled to the diameter.
+# fmt: off
+RECIPES: list[tuple[str, float, list, str]] = [
+    ("driller", 230.0, [
+        ("box", (120, 55, 65), (10, 0, 150), (0, 0, 0)),
+        ("cyl", (18, 40), (90, 0, 160), (0, 90, 0)),
+        ("cone", (12, 28), (122, 0, 160), (0, 90, 0)),
+        ("box", (45, 45, 110), (-25, 0, 75), (0, 15, 0)),
+        ("box", (90, 65, 35), (-15, 0, 17), (0, 0, 0)),
+    ], "none"),
+    ("can", 185.0, [
+        ("cyl", (50, 140), (0, 0, 0), (0, 0, 0)),
+        ("torus", (46, 4), (0, 0, 70), (0, 0, 0)),
+        ("cyl", (44, 8), (0, 0, 72), (0, 0, 0)),
+    ], "continuous_z"),
+    ("glue", 175.0, [
+        ("box", (110, 60, 130), (0, 0, 0), (0, 0, 0)),
+        ("cyl", (12, 20), (30, 12, 75), (0, 0, 0)),
+        ("cyl", (12, 20), (-30, -12, 75), (0, 0, 0)),
+    ], "discrete_z180"),
+    ("duck", 130.0, [
+        ("ellipsoid", (60, 42, 38), (0, 0, 38), (0, 0, 0)),
+        ("sphere", (28,), (40, 0, 92), (0, 0, 0)),
+        ("cone", (10, 28), (78, 0, 92), (0, 90, 0)),
+        ("cone", (14, 24), (-62, 0, 55), (0, -60, 0)),
+    ], "none"),
+    ("lamp", 245.0, [
+        ("cyl", (55, 20), (0, 0, 10), (0, 0, 0)),
+        ("cyl", (8, 150), (25, 0, 95), (0, -10, 0)),
+        ("sphere", (10,), (12, 0, 170), (0, 0, 0)),
+        ("cyl", (6, 90), (50, 0, 175), (0, 60, 0)),
+        ("cone", (40, 50), (88, 0, 160), (0, 150, 0)),
+    ], "none"),
+    ("cat", 160.0, [
+        ("ellipsoid", (55, 35, 40), (0, 0, 45), (0, 0, 0)),
+        ("sphere", (30,), (55, 0, 90), (0, 0, 0)),
+        ("cone", (10, 22), (60, 14, 122), (0, 0, 0)),
+        ("cone", (10, 22), (60, -14, 122), (0, 0, 0)),
+        ("cyl", (7, 80), (-65, 0, 70), (0, -40, 0)),
+        ("cyl", (8, 30), (30, 18, 12), (0, 0, 0)),
+        ("cyl", (8, 30), (-30, -18, 12), (0, 0, 0)),
+        ("cyl", (8, 30), (30, -18, 12), (0, 0, 0)),
+        ("cyl", (8, 30), (-30, 18, 12), (0, 0, 0)),
+    ], "none"),
+    ("mug", 150.0, [
+        ("cyl", (45, 100), (0, 0, 50), (0, 0, 0)),
+        ("torus", (28, 7), (50, 0, 50), (90, 0, 0)),
+    ], "none"),
+    ("benchvise", 250.0, [
+        ("box", (160, 80, 30), (0, 0, 15), (0, 0, 0)),
+        ("box", (30, 80, 70), (-55, 0, 65), (0, 0, 0)),
+        ("box", (30, 80, 60), (35, 0, 60), (0, 0, 0)),
+        ("cyl", (10, 140), (10, 0, 60), (0, 90, 0)),
+        ("cyl", (6, 100), (85, 0, 60), (90, 0, 0)),
+        ("sphere", (9,), (85, 50, 60), (0, 0, 0)),
+        ("sphere", (9,), (85, -50, 60), (0, 0, 0)),
+    ], "none"),
+]
+# fmt: on
+
+_KINDS = ("box", "cyl", "sphere", "ellipsoid", "cone", "torus")
+
+
+def _random_parts(rng: np.random.Generator, n: int, size: tuple[float, float]) -> list:
+    """n random primitives (mm) near the origin, for extra objects and distractors."""
+    parts = []
+    for _ in range(n):
+        kind = _KINDS[rng.integers(len(_KINDS))]
+        s = rng.uniform(*size, 3)
+        dims = {
+            "box": (s[0], s[1], s[2]),
+            "cyl": (s[0] / 2, s[1]),
+            "sphere": (s[0] / 2,),
+            "ellipsoid": tuple(s / 2),
+            "cone": (s[0] / 2, s[1]),
+            "torus": (s[0] / 2, max(s[1] / 8, 3.0)),
+        }[kind]
+        at = tuple(rng.uniform(-0.4, 0.4, 3) * size[1])
+        rot = tuple(rng.uniform(0, 360, 3))
+        parts.append((kind, dims, at, rot))
+    return parts
+
+
+def _build(parts: list) -> o3d.geometry.TriangleMesh:
+    mesh = o3d.geometry.TriangleMesh()
+    for kind, dims, at, rot in parts:
+        mesh += part(kind, *dims, at=at, rot=rot)
+    return mesh
+
+
+def diameter_of(vertices: np.ndarray) -> float:
+    """Largest distance between two vertices (BOP's ``diameter``). vertices: (P, 3)."""
+    hull = vertices[ConvexHull(vertices).vertices].astype(np.float64)
+    d2 = ((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1)
+    return float(np.sqrt(d2.max()))
+
+
+def make_object(obj_id: int) -> SynthObject:
+    """Object ``obj_id`` (1-based): a recipe for 1-8, a random compound beyond."""
+    if obj_id <= len(RECIPES):
+        name, target, parts, sym = RECIPES[obj_id - 1]
+    else:
+        rng = np.random.default_rng([7, obj_id])
+        name, target, sym = f"compound{obj_id}", float(rng.uniform(120, 240)), "none"
+        parts = _random_parts(rng, int(rng.integers(3, 6)), (30.0, 110.0))
+    mesh = _build(parts)
+    v = np.asarray(mesh.vertices)
+    centre = (v.min(0) + v.max(0)) / 2  # BOP models are centred on their bounding box
+    scale = target / diameter_of(v)
+    mesh.vertices = o3d.utility.Vector3dVector((v - centre) * scale)
+    mesh.compute_vertex_normals()
+    vertices = np.asarray(mesh.vertices).astype(np.float32)
+    discrete, continuous = [], []
+    # The recipe's symmetry axis is its z axis through its origin, now at -centre * scale.
+    axis_point = -centre * scale
+    if sym == "discrete_z180":
+        R = np.diag([-1.0, -1.0, 1.0])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, axis_point - R @ axis_point
+        discrete.append([round(float(x), 6) for x in T.reshape(-1)])
+    elif sym == "continuous_z":
+        continuous.append(
+            {"axis": [0.0, 0.0, 1.0], "offset": [round(float(x), 6) for x in axis_point]}
+        )
+    return SynthObject(
+        obj_id=obj_id,
+        name=name,
+        vertices=vertices,
+        normals=np.asarray(mesh.vertex_normals, np.float32),
+        faces=np.asarray(mesh.triangles, np.int32),
+        diameter=diameter_of(vertices),
+        symmetries_discrete=discrete,
+        symmetries_continuous=continuous,
+    )
+
+
+def ply_bytes(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, comment: str) -> bytes:
+    """A binary little-endian PLY: float x y z nx ny nz, uchar-int vertex_indices lists."""
+    head = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment {comment}\n"
+        f"element vertex {len(vertices)}\n"
+        + "".join(f"property float {p}\n" for p in ("x", "y", "z", "nx", "ny", "nz"))
+        + f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    v = np.concatenate([vertices, normals], 1).astype("<f4")
+    f = np.zeros(len(faces), np.dtype([("n", "u1"), ("i", "<i4", 3)]))
+    f["n"], f["i"] = 3, faces
+    return head.encode() + v.tobytes() + f.tobytes()
+
+
+def models_info(objects: list[SynthObject]) -> dict[str, dict[str, Any]]:
+    """models_info.json content: diameter, min_*, size_* (mm), symmetries as BOP writes them."""
+    out = {}
+    for o in objects:
+        lo, hi = o.vertices.min(0).astype(float), o.vertices.max(0).astype(float)
+        d: dict[str, Any] = {"diameter": round(o.diameter, 6)}
+        for i, a in enumerate("xyz"):
+            d[f"min_{a}"] = round(lo[i], 6)
+            d[f"size_{a}"] = round(hi[i] - lo[i], 6)
+        if o.symmetries_discrete:
+            d["symmetries_discrete"] = o.symmetries_discrete
+        if o.symmetries_continuous:
+            d["symmetries_continuous"] = o.symmetries_continuous
+        out[str(o.obj_id)] = d
+    return out
+
+
+# --- scene layout --------------------------------------------------------------------------
+
+
+@dataclass
+class Placed:
+    """A mesh resting on the table. obj_id 0 is a distractor, -1 the table.
+
+    vertices_world: (P, 3) float32 metres.  R (3, 3), t (3,): model to world (metres).
+    """
+
+    obj_id: int
+    vertices_world: np.ndarray
+    faces: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+
+_SIDE_POSES = [(90, 0, 0), (-90, 0, 0), (0, 90, 0), (0, -90, 0), (180, 0, 0)]
+
+
+def _rest_pose(verts_m: np.ndarray, style: SplitStyle, rng) -> tuple[np.ndarray, float]:
+    """A model-to-world rotation resting the object on z = 0, and the lift that does it."""
+    base = np.eye(3)
+    if rng.random() >= style.upright:
+        base = _rot(*_SIDE_POSES[rng.integers(len(_SIDE_POSES))])
+    R = _rot(0, 0, rng.uniform(0, 360)) @ base
+    return R, float(-(verts_m @ R.T)[:, 2].min())
+
+
+CELL = 0.004  # table occupancy grid, metres
+TABLE_HALF = 1.5  # the table is a 3 m square at z = 0
+
+
+def footprint_cells(xy: np.ndarray, margin: float) -> np.ndarray:
+    """(C, 2) int grid offsets covered by the convex hull of ``xy`` (N, 2) grown by margin."""
+    hull = xy[ConvexHull(xy).vertices]
+    centre = hull.mean(0)
+    out = hull - centre
+    out = hull + out / np.linalg.norm(out, axis=1, keepdims=True) * (margin + CELL)
+    lo, hi = np.floor(out.min(0) / CELL), np.ceil(out.max(0) / CELL)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+    cells = np.stack([gx.ravel(), gy.ravel()], 1)
+    inside = _Path(out).contains_points(cells * CELL)
+    return cells[inside].astype(np.int64)
+
+
+def layout_scene(
+    objects: list[SynthObject], cfg: SynthConfig, style: SplitStyle, rng: np.random.Generator
+) -> list[Placed]:
+    """Targets (obj 1 plus a random subset) and distractors resting on the table, + table.
+
+    Footprints (convex hulls of the resting objects, grown by half the style's gap) must
+    not overlap on an occupancy grid. Positions are drawn from a disc of radius
+    ``style.spread`` that widens when crowded, so a small spread packs objects tightly.
+    """
+    others = [o for o in objects if o.obj_id != 1]
+    pick = rng.permutation(len(others))[: cfg.objects_per_scene - 1]
+    targets = [o for o in objects if o.obj_id == 1][: cfg.objects_per_scene]
+    targets += [others[i] for i in sorted(pick)]
+    items: list[tuple[int, np.ndarray, np.ndarray]] = [
+        (o.obj_id, o.vertices * np.float32(1e-3), o.faces) for o in targets
+    ]
+    for _ in range(cfg.distractors_per_scene):
+        mesh = _build(_random_parts(rng, int(rng.integers(1, 3)), (30.0, 120.0)))
+        v = np.asarray(mesh.vertices)
+        v = (v - (v.min(0) + v.max(0)) / 2).astype(np.float32) * np.float32(1e-3)
+        items.append((0, v, np.asarray(mesh.triangles, np.int32)))
+    n_cells = int(2 * TABLE_HALF / CELL)
+    occupied = np.zeros((n_cells, n_cells), bool)
+    placed = []
+    for idx in rng.permutation(len(items)):
+        obj_id, v, f = items[idx]
+        R, lift = _rest_pose(v.astype(np.float64), style, rng)
+        rested = v.astype(np.float64) @ R.T
+        cells = footprint_cells(rested[:, :2], style.gap / 2)
+        spread = style.spread
+        for attempt in range(1000):
+            xy = np.array(_in_disc(rng, spread))
+            at = cells + np.round((xy + TABLE_HALF) / CELL).astype(np.int64)
+            if not occupied[at[:, 0], at[:, 1]].any():
+                break
+            if attempt % 20 == 19:
+                spread *= 1.1  # crowded: widen the area a little
+        occupied[at[:, 0], at[:, 1]] = True
+        t = np.array([xy[0], xy[1], lift])
+        placed.append(Placed(obj_id, (rested + t).astype(np.float32), f, R, t))
+    placed.sort(key=lambda p: (p.obj_id <= 0, p.obj_id))  # targets first, by obj_id
+    h = TABLE_HALF
+    table_v = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], np.float32)
+    table_f = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    placed.append(Placed(-1, table_v, table_f, np.eye(3), np.zeros(3)))
+    return placed
+
+
+def _in_disc(rng: np.random.Generator, radius: float) -> tuple[float, float]:
+    r, a = radius * math.sqrt(rng.random()), rng.uniform(0, 2 * math.pi)
+    return (r * math.cos(a), r * math.sin(a))
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, roll_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera (R (3,3), t (3,)) of an OpenCV camera at ``eye`` looking at ``target``.
+
+    Camera axes: z forward, x right, y down; world z is up.
+    """
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    x, y = c * x + s * y, -s * x + c * y
+    R_w2c = np.stack([x, y, z])
+    return R_w2c, -R_w2c @ eye
+
+
+def sample_camera(
+    targets: list[Placed], others: list[Placed], style: SplitStyle, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A viewpoint keeping every target's centre in the image, 0.4-1.5 m away.
+
+    With ``style.occlude`` the camera sits on the line from a random target over its nearest
+    neighbour at least 0.6 times as tall (object or distractor), give or take 12 deg, so
+    the target hides behind it as LM-O objects do; otherwise the azimuth is uniform.
+    """
+    centre = np.mean([p.t for p in targets], 0)
+    for _ in range(200):
+        aim = centre + np.array([*rng.normal(0, 0.03, 2), rng.uniform(0.0, 0.08)])
+        el, az = math.radians(rng.uniform(*style.elevation)), rng.uniform(0, 2 * math.pi)
+        dist = rng.uniform(*style.distance)
+        origin = aim
+        if style.occlude:  # the camera on the line from the hidden target over its neighbour
+            hidden = targets[rng.integers(len(targets))]
+            top = float(hidden.vertices_world[:, 2].max())
+            pool = [p for p in targets + others if p is not hidden]
+            tall = [p for p in pool if p.vertices_world[:, 2].max() >= 0.6 * top] or pool
+            front = min(tall, key=lambda p: float(np.linalg.norm((p.t - hidden.t)[:2])))
+            dx, dy = (front.t - hidden.t)[:2]
+            az = math.atan2(dy, dx) + math.radians(rng.normal(0, 12))
+            origin = hidden.t
+        eye = origin + dist * np.array(
+            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+        )
+        R, t = look_at(eye, aim, rng.uniform(-15, 15))
+        cam = np.array([R @ p.t + t for p in targets])
+        u = FX * cam[:, 0] / cam[:, 2] + CX
+        v = FY * cam[:, 1] / cam[:, 2] + CY
+        d = np.linalg.norm(cam, axis=1)
+        in_range = (d >= OBJ_DISTANCE[0]) & (d <= OBJ_DISTANCE[1])
+        if (in_range & (u >= 0) & (u < WIDTH) & (v >= 0) & (v < HEIGHT)).all():
+            return R, t
+    raise RuntimeError("no camera viewpoint keeps all targets in view; layout too wide")
+
+
+# --- rendering -------------------------------------------------------------------------------
+
+
+def pixel_xy(us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised camera coordinates (x, y), float32, of pixel centres (u, v). Any shape.
+
+    Pixel (u, v) is centred at integer (u, v), as BOP/OpenCV project: u = fx x / z + cx.
+    """
+    return ((us - CX) / FX).astype(np.float32), ((vs - CY) / FY).astype(np.float32)
+
+
+def pixel_rays(x: np.ndarray, y: np.ndarray, R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
+    """World rays (..., 6) float32 through camera points (x, y, 1) of :func:`pixel_xy`.
+
+    The direction has camera-frame z = 1, so a hit's ray parameter is its depth z.
+    Element-wise float32 arithmetic: a pixel's ray is bitwise the same in any batch.
+    """
+    Rc = R_w2c.T.astype(np.float32)  # camera to world
+    eye = (-R_w2c.T @ t_w2c).astype(np.float32)
+    rays = np.empty((*x.shape, 6), np.float32)
+    for i in range(3):
+        rays[..., i] = eye[i]
+        rays[..., 3 + i] = Rc[i, 0] * x + Rc[i, 1] * y + Rc[i, 2]
+    return rays
+
+
+def _cast(scene: o3d.t.geometry.RaycastingScene, rays: np.ndarray) -> dict[str, np.ndarray]:
+    hit = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)))
+    return {k: v.numpy() for k, v in hit.items()}
+
+
+@dataclass
+class Render:
+    """One frame's ray cast of the whole scene.
+
+    z: (H, W) float32 depth, metres (0: no hit).  inst: (H, W) int16 index of the first-hit
+    placed item (-1: none).  cos: (H, W) float32 |cos| of the incidence angle, or None.
+    """
+
+    z: np.ndarray
+    inst: np.ndarray
+    cos: np.ndarray | None
+
+
+class SceneRenderer:
+    """Ray casts one static scene from many viewpoints.
+
+    One RaycastingScene holds everything (first hits: depth and instance ids); one more per
+    target holds that object alone, for its full silhouette (``mask``, ``px_count_all``).
+    """
+
+    def __init__(self, placed: list[Placed]):
+        self.placed = placed
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.alone: dict[int, o3d.t.geometry.RaycastingScene] = {}
+        gids = []
+        for k, p in enumerate(placed):
+            v = o3d.core.Tensor(p.vertices_world)
+            f = o3d.core.Tensor(p.faces.astype(np.uint32))
+            gids.append(self.scene.add_triangles(v, f))
+            if p.obj_id > 0:
+                self.alone[k] = o3d.t.geometry.RaycastingScene()
+                self.alone[k].add_triangles(v, f)
+        # geometry id -> item index; the last slot (-1) catches misses.
+        self.lookup = np.full(max(gids) + 2, -1, np.int16)
+        self.lookup[gids] = np.arange(len(placed))
+        us, vs = np.meshgrid(
+            np.arange(WIDTH, dtype=np.float64), np.arange(HEIGHT, dtype=np.float64)
+        )
+        self.x, self.y = pixel_xy(us, vs)
+        self.ray_norm = np.sqrt(self.x**2 + self.y**2 + 1.0)
+
+    def render(self, R_w2c: np.ndarray, t_w2c: np.ndarray, incidence: bool = True) -> Render:
+        """The whole scene from one viewpoint (``incidence``: also compute ``cos``)."""
+        rays = pixel_rays(self.x, self.y, R_w2c, t_w2c)
+        hit = _cast(self.scene, rays.reshape(-1, 6))
+        z = hit["t_hit"].reshape(HEIGHT, WIDTH)
+        miss = ~np.isfinite(z)
+        ids = hit["geometry_ids"].reshape(HEIGHT, WIDTH).astype(np.int64)
+        ids[miss] = len(self.lookup) - 1
+        z[miss] = 0.0
+        cos = None
+        if incidence:
+            n = hit["primitive_normals"].reshape(HEIGHT, WIDTH, 3)
+            cos = np.abs(np.einsum("hwc,hwc->hw", n, rays[..., 3:])) / self.ray_norm
+        return Render(z.astype(np.float32), self.lookup[ids], cos)
+
+    def silhouette(self, k: int, R_w2c: np.ndarray, t_w2c: np.ndarray, r: Render):
+        """Item k alone: (mask (H, W) bool inside the image, px_count_all, bbox_obj).
+
+        px_count_all and bbox_obj cover the whole silhouette, also outside the image (a
+        canvas 3x the image, as bop_toolkit). Only the rays the full render ``r`` cannot
+        decide are cast: a pixel whose first hit is k is in; one that hits nothing, or
+        something farther than k's farthest vertex, is out; the rest (k may hide behind
+        the first hit) and the pixels outside the image are cast against k alone.
+        """
+        cam = self.placed[k].vertices_world.astype(np.float64) @ R_w2c.T + t_w2c
+        zc = np.maximum(cam[:, 2], 1e-3)
+        u, v = FX * cam[:, 0] / zc + CX, FY * cam[:, 1] / zc + CY
+        u0 = int(max(math.floor(u.min()), -WIDTH))
+        u1 = int(min(math.ceil(u.max()), 2 * WIDTH - 1))
+        v0 = int(max(math.floor(v.min()), -HEIGHT))
+        v1 = int(min(math.ceil(v.max()), 2 * HEIGHT - 1))
+        mask = np.zeros((HEIGHT, WIDTH), bool)
+        if u1 < u0 or v1 < v0:
+            return mask, 0, [-1, -1, -1, -1]
+        sil = np.zeros((v1 - v0 + 1, u1 - u0 + 1), bool)
+        need = np.ones_like(sil)
+        a0, a1, b0, b1 = max(u0, 0), min(u1, WIDTH - 1), max(v0, 0), min(v1, HEIGHT - 1)
+        inner = (slice(b0 - v0, b1 - v0 + 1), slice(a0 - u0, a1 - u0 + 1))
+        if a0 <= a1 and b0 <= b1:
+            first = r.inst[b0 : b1 + 1, a0 : a1 + 1]
+            z = r.z[b0 : b1 + 1, a0 : a1 + 1]
+            sil[inner] = first == k
+            need[inner] = (first != k) & (z > 0) & (z <= cam[:, 2].max() + 1e-4)
+        rows, cols = np.nonzero(need)
+        if len(rows):
+            x, y = pixel_xy(cols + float(u0), rows + float(v0))
+            hit = _cast(self.alone[k], pixel_rays(x, y, R_w2c, t_w2c))
+            sil[rows, cols] = np.isfinite(hit["t_hit"])
+        count = int(np.count_nonzero(sil))
+        if count == 0:
+            return mask, 0, [-1, -1, -1, -1]
+        if a0 <= a1 and b0 <= b1:
+            mask[b0 : b1 + 1, a0 : a1 + 1] = sil[inner]
+        x0, y0, w, h = mask_bbox(sil)
+        return mask, count, [x0 + u0, y0 + v0, w, h]
+
+
+def mask_bbox(mask: np.ndarray) -> list[int]:
+    """[x, y, w, h] of a (H, W) bool mask as bop_toolkit's calc_2d_bbox (w = max - min);
+    [-1, -1, -1, -1] if empty."""
+    cols, rows = np.flatnonzero(mask.any(0)), np.flatnonzero(mask.any(1))
+    if len(cols) == 0:
+        return [-1, -1, -1, -1]
+    return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0]), int(rows[-1] - rows[0])]
+
+
+# --- sensor ------------------------------------------------------------------------------------
+
+
+def kinect_sigma(z: np.ndarray) -> np.ndarray:
+    """Axial noise std (metres) at depth z (metres), Nguyen et al. 2012. z: any shape."""
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2
+
+
+def depth_edges(z: np.ndarray, jump: float = 0.015) -> np.ndarray:
+    """(H, W) bool: pixels within one pixel of a depth jump > ``jump`` m or a missing value."""
+    valid = z > 0
+    edge = np.zeros(z.shape, bool)
+    for axis in (0, 1):
+        dz = np.abs(np.diff(z, axis=axis))
+        dv = np.diff(valid.astype(np.int8), axis=axis) != 0
+        e = (dz > jump) | dv
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        edge[tuple(lo)] |= e
+        edge[tuple(hi)] |= e
+    grown = edge.copy()  # dilate by one pixel (4-neighbourhood)
+    grown[1:] |= edge[:-1]
+    grown[:-1] |= edge[1:]
+    grown[:, 1:] |= edge[:, :-1]
+    grown[:, :-1] |= edge[:, 1:]
+    return grown & valid
+
+
+def sensor_depth(r: Render, noise: bool, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) uint16 depth PNG values (units of DEPTH_SCALE mm) from a ray cast."""
+    valid = r.z > 0
+    if not noise:  # exact depth at the storage resolution (0.1 mm)
+        units = np.round(r.z * np.float32(1000.0 / DEPTH_SCALE))
+        return np.where(valid, units, 0).clip(0, 65535).astype(np.uint16)
+    noisy = r.z + kinect_sigma(r.z) * rng.standard_normal(r.z.shape, dtype=np.float32)
+    mm = np.round(noisy * np.float32(1000.0))  # 1 mm quantisation
+    drop = depth_edges(r.z) & (rng.random(r.z.shape, dtype=np.float32) < 0.5)
+    keep = valid & ~drop & (r.cos >= 0.15) & (mm > 0)
+    return (
+        np.where(keep, mm * np.float32(1.0 / DEPTH_SCALE), 0)
+        .round()
+        .clip(0, 65535)
+        .astype(np.uint16)
+    )
+
+
+# --- writing ----------------------------------------------------------------------------------
+
+
+def _png(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def _write(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def json_text(d: dict[str, Any]) -> str:
+    """BOP-style JSON: one top-level key per line, keys sorted (numerically if ints)."""
+    keys = sorted(d, key=lambda k: (0, int(k)) if str(k).isdigit() else (1, str(k)))
+    body = ",\n".join(f"  {json.dumps(str(k))}: {json.dumps(d[k], sort_keys=True)}" for k in keys)
+    return "{\n" + body + "\n}\n"
+
+
+def _floats(a: np.ndarray, digits: int) -> list[float]:
+    return [round(float(x), digits) for x in np.asarray(a).reshape(-1)]
+
+
+@dataclass
+class SynthReport:
+    """What ``generate`` wrote and how fast. splits: name -> counts and visib_fract stats."""
+
+    out: str
+    seed: int
+    noise: bool
+    frames: int
+    seconds: float
+    objects: list[dict[str, Any]]
+    splits: dict[str, dict[str, Any]]
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def _prepare_out(out: Path) -> Path:
+    """The temporary folder to write into; refuses to replace what synth did not write."""
+    if out.exists() and not (out / _MARKER).exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DatasetError(
+            f"{out}: exists and is not an rcvbench synthetic dataset "
+            f"(no {_MARKER}); refusing to overwrite it"
+        )
+    tmp = out.with_name(out.name + ".tmp")
+    if tmp.exists():
+        if not (tmp / _INCOMPLETE).exists():
+            raise DatasetError(
+                f"{tmp}: exists and was not left by an interrupted synth; "
+                "remove it or choose another --out"
+            )
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    (tmp / _INCOMPLETE).write_text("written by rcvbench synth; incomplete until renamed\n")
+    return tmp
+
+
+def _finish(tmp: Path, out: Path) -> None:
+    (tmp / _INCOMPLETE).unlink()
+    if out.exists():
+        old = out.with_name(out.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, out)
+
+
+def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True) -> SynthReport:
+    """Write the synthetic BOP dataset to ``out`` and report what was written and how fast."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    if cfg.objects_per_scene > cfg.n_objects or cfg.n_objects < 1:
+        raise DatasetError(
+            f"synth: objects_per_scene = {cfg.objects_per_scene} must lie in "
+            f"[1, n_objects = {cfg.n_objects}]"
+        )
+    start = time.perf_counter()
+    tmp = _prepare_out(out)
+    objects = [make_object(i) for i in range(1, cfg.n_objects + 1)]
+    for o in objects:
+        ply = ply_bytes(o.vertices, o.normals, o.faces, f"rcvbench synthetic object {o.name} (mm)")
+        (tmp / "models").mkdir(exist_ok=True)
+        _write(tmp / "models" / f"obj_{o.obj_id:06d}.ply", ply)
+    (tmp / "models/models_info.json").write_text(json_text(models_info(objects)))
+    camera = {
+        "cx": CX,
+        "cy": CY,
+        "depth_scale": DEPTH_SCALE,
+        "fx": FX,
+        "fy": FY,
+        "height": HEIGHT,
+        "width": WIDTH,
+    }
+    (tmp / "camera.json").write_text(json.dumps(camera, indent=2, sort_keys=True) + "\n")
+
+    plan = [
+        (TRAIN, cfg.train_scenes, cfg.train_frames_per_scene),
+        (TEST, cfg.test_scenes, cfg.test_frames_per_scene),
+    ]
+    n_total = sum(s * f for _, s, f in plan)
+    stats: dict[str, dict[str, Any]] = {}
+    targets: list[dict[str, int]] = []
+    bar = tqdm(total=n_total, desc="synth", unit="frame", disable=not progress)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for split_index, (style, n_scenes, n_frames) in enumerate(plan):
+            fracs: list[float] = []
+            for scene_id in range(n_scenes):
+                found = _write_scene(
+                    tmp / style.name / f"{scene_id:06d}",
+                    objects,
+                    cfg,
+                    style,
+                    n_frames,
+                    (seed, split_index, scene_id),
+                    pool,
+                    bar,
+                )
+                for im_id, obj_id, vf in found:
+                    fracs.append(vf)
+                    if style is TEST and vf >= TARGET_MIN_VISIB:
+                        targets.append(
+                            {
+                                "im_id": im_id,
+                                "inst_count": 1,
+                                "obj_id": obj_id,
+                                "scene_id": scene_id,
+                            }
+                        )
+            stats[style.name] = _split_stats(n_scenes, n_scenes * n_frames, fracs)
+    bar.close()
+    targets.sort(key=lambda t: (t["scene_id"], t["im_id"], t["obj_id"]))
+    (tmp / "test_targets_bop19.json").write_text(
+        "[\n" + ",\n".join("  " + json.dumps(t, sort_keys=True) for t in targets) + "\n]\n"
+    )
+    report_objects = [
+        {
+            "id": o.obj_id,
+            "name": o.name,
+            "diameter_mm": round(o.diameter, 1),
+            "symmetry": _sym_kind(o),
+        }
+        for o in objects
+    ]
+    info = {
+        "generator": "rcvbench.data.synth",
+        "format_version": FORMAT_VERSION,
+        "seed": seed,
+        "synth": asdict(cfg),
+        "objects": report_objects,
+    }
+    (tmp / _MARKER).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    _finish(tmp, out)
+    return SynthReport(
+        str(out), seed, cfg.noise, n_total, time.perf_counter() - start, report_objects, stats
+    )
+
+
+def _sym_kind(o: SynthObject) -> str:
+    kinds = [
+        k
+        for k, v in (("discrete", o.symmetries_discrete), ("continuous", o.symmetries_continuous))
+        if v
+    ]
+    return "+".join(kinds) or "none"
+
+
+def _split_stats(scenes: int, frames: int, fracs: list[float]) -> dict[str, Any]:
+    v = np.asarray(fracs, np.float64)
+    s: dict[str, Any] = {"scenes": scenes, "frames": frames, "instances": len(v)}
+    if len(v):
+        s.update(
+            visib_min=float(v.min()),
+            visib_mean=float(v.mean()),
+            visib_median=float(np.median(v)),
+            below_half=int((v < 0.5).sum()),
+            invisible=int((v == 0).sum()),
+        )
+    return s
+
+
+def _write_scene(
+    d: Path,
+    objects: list[SynthObject],
+    cfg: SynthConfig,
+    style: SplitStyle,
+    n_frames: int,
+    key: tuple[int, int, int],
+    pool: ThreadPoolExecutor,
+    bar,
+) -> list[tuple[int, int, float]]:
+    """One scene: lay it out, render every frame, write images and the three JSONs.
+
+    Returns (im_id, obj_id, visib_fract) of every target instance.
+    """
+    rng = np.random.default_rng(list(key))
+    placed = layout_scene(objects, cfg, style, rng)
+    renderer = SceneRenderer(placed)
+    items = [k for k, p in enumerate(placed) if p.obj_id > 0]
+    for sub in ("depth", "mask", "mask_visib"):
+        (d / sub).mkdir(parents=True, exist_ok=True)
+    scene_camera, scene_gt, scene_gt_info = {}, {}, {}
+    found: list[tuple[int, int, float]] = []
+    pending: list[Future] = []
+    for im_id in range(n_frames):
+        frame_rng = np.random.default_rng([*key, im_id])
+        R_w2c, t_w2c = sample_camera(
+            [placed[k] for k in items], [p for p in placed if p.obj_id == 0], style, frame_rng
+        )
+        r = renderer.render(R_w2c, t_w2c, incidence=cfg.noise)
+        depth = sensor_depth(r, cfg.noise, frame_rng)
+        pending.append(
+            pool.submit(lambda p=d / f"depth/{im_id:06d}.png", a=depth: _write(p, _png(a)))
+        )
+        scene_camera[im_id] = {
+            "cam_K": _floats(K_LINEMOD, 8),
+            "depth_scale": DEPTH_SCALE,
+            "cam_R_w2c": _floats(R_w2c, 10),
+            "cam_t_w2c": _floats(t_w2c * 1000, 6),
+        }
+        gts, infos = [], []
+        for gt_id, k in enumerate(items):
+            p = placed[k]
+            R = R_w2c @ p.R
+            t = R_w2c @ p.t + t_w2c
+            gts.append(
+                {"cam_R_m2c": _floats(R, 10), "cam_t_m2c": _floats(t * 1000, 6), "obj_id": p.obj_id}
+            )
+            mask, px_all, bbox_obj = renderer.silhouette(k, R_w2c, t_w2c, r)
+            visib = r.inst == k
+            n_visib = int(np.count_nonzero(visib))
+            vf = n_visib / px_all if px_all else 0.0
+            infos.append(
+                {
+                    "bbox_obj": bbox_obj,
+                    "bbox_visib": mask_bbox(visib),
+                    "px_count_all": px_all,
+                    "px_count_valid": int((depth[mask] > 0).sum()),
+                    "px_count_visib": n_visib,
+                    "visib_fract": round(vf, 6),
+                }
+            )
+            found.append((im_id, p.obj_id, vf))
+            name = f"{im_id:06d}_{gt_id:06d}.png"
+            for sub, m in (("mask", mask), ("mask_visib", visib)):
+                a = m.astype(np.uint8) * 255
+                pending.append(pool.submit(lambda p=d / sub / name, a=a: _write(p, _png(a))))
+        scene_gt[im_id], scene_gt_info[im_id] = gts, infos
+        pending = _drain(pending, limit=64)
+        bar.update(1)
+    _drain(pending, limit=0)
+    (d / "scene_camera.json").write_text(json_text(scene_camera))
+    (d / "scene_gt.json").write_text(json_text(scene_gt))
+    (d / "scene_gt_info.json").write_text(json_text(scene_gt_info))
+    return found
+
+
+def _drain(pending: list[Future], limit: int) -> list[Future]:
+    """Wait for the oldest writes until at most ``limit`` are in flight (bounds memory)."""
+    while len(pending) > limit:
+        pending.pop(0).result()
+    return pending
+
+
+def format_report(report: SynthReport) -> str:
+    """The summary ``rcvbench synth`` prints."""
+    lines = [
+        f"wrote {report.out}  (seed {report.seed}, noise {'on' if report.noise else 'off'})",
+        f"{report.frames} frames in {report.seconds:.1f} s = {report.frames_per_s:.1f} frames/s",
+        "",
+        "objects",
+    ]
+    for o in report.objects:
+        lines.append(
+            f"  {o['id']:>3}  {o['name']:<12} {o['diameter_mm']:>6.1f} mm  {o['symmetry']}"
+        )
+    lines += ["", "splits"]
+    for name, s in report.splits.items():
+        line = (
+            f"  {name:<6} {s['scenes']:>3} scenes {s['frames']:>5} frames "
+            f"{s['instances']:>6} instances"
+        )
+        if s["instances"]:
+            line += (
+                f"   visib_fract min {s['visib_min']:.2f} median {s['visib_median']:.2f} "
+                f"mean {s['visib_mean']:.2f}, {s['below_half']} below 0.5, "
+                f"{s['invisible']} hidden"
+            )
+        lines.append(line)
+    return "\n".join(lines)
+
+
+__all__ = [
+    "generate",
+    "format_report",
+    "SynthReport",
+    "make_object",
+    "RECIPES",
+    "K_LINEMOD",
+    "WIDTH",
+    "HEIGHT",
+    "DEPTH_SCALE",
+    "SceneRenderer",
+    "pixel_rays",
+    "sensor_depth",
+    "layout_scene",
+    "look_at",
+    "diameter_of",
+    "ply_bytes",
+    "models_info",
+]

@@ -1,0 +1,305 @@
+"""data.synth: the generated dataset is valid BOP that data.bop reads back exactly.
+
+Datasets are generated once per module (tiny configs, a few frames each). The round trip
+checks the generator against an independent ray cast: each object's model, read back by
+data.bop, at its ground-truth pose, with the camera rays built here from K.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+from PIL import Image
+from scipy.spatial.transform import Rotation
+
+from rcvbench.cli import main
+from rcvbench.config import SynthConfig, preset
+from rcvbench.data import synth
+from rcvbench.data.bop import BopDataset
+from rcvbench.errors import DatasetError
+
+CFG = SynthConfig(
+    n_objects=8,
+    train_scenes=1,
+    train_frames_per_scene=2,
+    test_scenes=1,
+    test_frames_per_scene=4,
+    objects_per_scene=4,
+    distractors_per_scene=2,
+    noise=False,
+)
+NOISY = replace(CFG, noise=True)
+
+
+@pytest.fixture(scope="module")
+def exact(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("synth") / "exact"
+    synth.generate(out, CFG, seed=0, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def noisy(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("synth") / "noisy"
+    synth.generate(out, NOISY, seed=0, progress=False)
+    return out
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def _cast_model(model, R, t, K, shape) -> np.ndarray:
+    """(H, W) depth (m, inf where missed) of the model alone at pose (R, t): rays from K."""
+    scene = o3d.t.geometry.RaycastingScene()
+    verts = (model.points.astype(np.float64) @ R.T.astype(np.float64) + t).astype(np.float32)
+    scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(model.faces.astype(np.uint32)))
+    v, u = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    rays = np.concatenate([np.zeros_like(d), d], -1).astype(np.float32)
+    return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+
+
+# --- the files -------------------------------------------------------------------------------
+
+
+def test_every_bop_file_with_bop_keys(exact):
+    for name in (
+        "camera.json",
+        "models/models_info.json",
+        "test_targets_bop19.json",
+        "synth_info.json",
+    ):
+        assert (exact / name).is_file(), name
+    for i in range(1, CFG.n_objects + 1):
+        assert (exact / f"models/obj_{i:06d}.ply").is_file()
+    assert not (exact.parent / "exact.tmp").exists()
+    cam = json.loads((exact / "camera.json").read_text())
+    assert (cam["width"], cam["height"], cam["fx"], cam["cy"]) == (640, 480, 572.4114, 242.04899)
+    for split, n_frames in (("train", 2), ("test", 4)):
+        d = exact / split / "000000"
+        sc = json.loads((d / "scene_camera.json").read_text())
+        gt = json.loads((d / "scene_gt.json").read_text())
+        info = json.loads((d / "scene_gt_info.json").read_text())
+        assert sorted(sc) == sorted(gt) == sorted(info) == [str(i) for i in range(n_frames)]
+        assert sc["0"]["depth_scale"] == 0.1 and len(sc["0"]["cam_K"]) == 9
+        assert set(gt["0"][0]) == {"cam_R_m2c", "cam_t_m2c", "obj_id"}
+        assert set(info["0"][0]) == {
+            "bbox_obj",
+            "bbox_visib",
+            "px_count_all",
+            "px_count_valid",
+            "px_count_visib",
+            "visib_fract",
+        }
+        assert len(gt["0"]) == CFG.objects_per_scene and gt["0"][0]["obj_id"] == 1
+        for im in range(n_frames):
+            assert (d / f"depth/{im:06d}.png").is_file()
+            for k in range(CFG.objects_per_scene):
+                assert (d / f"mask/{im:06d}_{k:06d}.png").is_file()
+                assert (d / f"mask_visib/{im:06d}_{k:06d}.png").is_file()
+    targets = json.loads((exact / "test_targets_bop19.json").read_text())
+    assert targets and set(targets[0]) == {"im_id", "inst_count", "obj_id", "scene_id"}
+
+
+def test_objects_linemod_sized_with_symmetries_recorded_as_bop(exact):
+    ds = BopDataset(exact)
+    info = json.loads((exact / "models/models_info.json").read_text())
+    assert len(info) >= 8
+    assert "symmetries_discrete" not in info["1"] and "symmetries_continuous" not in info["1"]
+    assert not ds.model(1).is_symmetric  # the default training target
+    assert any("symmetries_discrete" in d for d in info.values())
+    assert any("symmetries_continuous" in d for d in info.values())
+    for obj_id in ds.object_ids():
+        m = ds.model(obj_id)
+        assert 0.100 <= m.diameter <= 0.260
+        assert m.normals is not None and m.faces is not None and len(m.faces) > 100
+        span = m.points.max(0) - m.points.min(0)
+        np.testing.assert_allclose(span, m.extent, atol=1e-5)
+        d = np.linalg.norm(
+            m.points[:, None] - m.points[None, :: max(1, len(m.points) // 300)], axis=-1
+        )
+        assert d.max() <= m.diameter + 1e-5
+
+
+def _surface_distance(model, pts: np.ndarray) -> np.ndarray:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(model.points), o3d.core.Tensor(model.faces.astype(np.uint32))
+    )
+    return scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+
+
+def test_symmetries_map_each_model_onto_itself(exact):
+    ds = BopDataset(exact)
+    for obj_id in ds.object_ids():
+        m = ds.model(obj_id)
+        for T in m.symmetry.discrete:
+            moved = m.points @ T[:3, :3].T + T[:3, 3]
+            assert _surface_distance(m, moved).max() < 1e-4
+        for axis, offset in m.symmetry.continuous:
+            for angle in (0.3, 1.7, 2.9):
+                R = Rotation.from_rotvec(axis * angle).as_matrix()
+                moved = (m.points - offset) @ R.T + offset
+                assert _surface_distance(m, moved).max() < 0.5e-3  # tessellation of a circle
+
+
+# --- round trip --------------------------------------------------------------------------------
+
+
+def test_gt_pose_and_model_reproduce_depth_and_masks(exact):
+    ds = BopDataset(exact)
+    n = 0
+    for split in ("train", "test"):
+        for frame in ds.frames(split):
+            for inst in frame.instances:
+                model = ds.model(inst.obj_id)
+                z = _cast_model(model, inst.R, inst.t, frame.K, frame.depth.shape)
+                alone = np.isfinite(z)
+                visib = ds.load_mask(inst)
+                full = np.asarray(Image.open(inst.mask_path.replace("mask_visib", "mask"))) > 0
+                assert visib.sum() == inst.px_count_visib
+                assert not (visib & ~full).any()
+                # The object alone, cast here, covers its mask and its visible mask.
+                assert (alone ^ full).sum() <= 0.002 * max(full.sum(), 1) + 2
+                on = visib & alone
+                assert on.sum() >= 0.998 * visib.sum() - 2
+                err = np.abs(frame.depth[on] - z[on])
+                assert err.max() < 2e-3, (split, frame.key, inst.obj_id, err.max())
+                # Where the object is hidden, something nearer is in front of it.
+                hidden = ((alone & ~full) | (full & ~visib)) & (frame.depth > 0)
+                if hidden.any():
+                    assert (frame.depth[hidden] <= z[hidden] + 1e-4).mean() > 0.99
+                n += 1
+    assert n == CFG.objects_per_scene * 6
+
+
+def test_visibility_counts_consistent_and_test_split_occluded(exact):
+    ds = BopDataset(exact)
+    fracs = {}
+    for split in ("train", "test"):
+        scene = json.loads((exact / split / "000000/scene_gt_info.json").read_text())
+        fracs[split] = [i["visib_fract"] for im in scene.values() for i in im]
+        for im in scene.values():
+            for i in im:
+                assert i["px_count_visib"] <= i["px_count_all"]
+                assert i["px_count_valid"] <= i["px_count_all"]
+                assert i["visib_fract"] == pytest.approx(i["px_count_visib"] / i["px_count_all"])
+    assert min(fracs["test"]) < 0.5
+    assert np.mean(fracs["train"]) > np.mean(fracs["test"])
+    info = ds.info()["splits"]
+    assert info["test"]["instances"] == 4 * CFG.objects_per_scene
+
+
+def test_objects_between_04_and_15_m_from_the_camera(exact):
+    ds = BopDataset(exact)
+    for split in ("train", "test"):
+        for scene_id, im in ds.frame_keys(split):
+            for inst in ds.frame(split, scene_id, im).instances:
+                assert 0.4 <= np.linalg.norm(inst.t) <= 1.5
+
+
+def test_targets_are_the_test_instances_at_least_10_percent_visible(exact):
+    ds = BopDataset(exact)
+    targets = json.loads((exact / "test_targets_bop19.json").read_text())
+    expected = {
+        (f.scene_id, f.im_id, i.obj_id) for f, i in ds.instances("test", min_visib_fract=0.1)
+    }
+    assert {(t["scene_id"], t["im_id"], t["obj_id"]) for t in targets} == expected
+
+
+# --- sensor model ------------------------------------------------------------------------------
+
+
+def test_noise_is_distance_dependent_quantised_and_drops_edges(exact, noisy):
+    clean, dirty = BopDataset(exact), BopDataset(noisy)
+    for split, key in (("train", (0, 0)), ("test", (0, 2))):
+        a, b = clean.frame(split, *key), dirty.frame(split, *key)
+        for ia, ib in zip(a.instances, b.instances):  # same scenes and viewpoints
+            np.testing.assert_array_equal(ia.R, ib.R)
+        raw = np.asarray(Image.open(noisy / split / "000000/depth" / f"{key[1]:06d}.png"))
+        assert (raw % 10 == 0).all()  # 1 mm steps at depth_scale 0.1
+        both = (a.depth > 0) & (b.depth > 0)
+        diff = b.depth[both] - a.depth[both]
+        sigma = synth.kinect_sigma(a.depth[both])
+        assert np.abs(diff).max() < 6 * sigma.max() + 1e-3
+        assert 0.5 < np.std(diff / sigma) < 1.5
+        near, far = (
+            a.depth[both] < np.median(a.depth[both]),
+            a.depth[both] >= np.median(a.depth[both]),
+        )
+        assert np.std(diff[far]) > np.std(diff[near])
+        dropped = (a.depth > 0) & (b.depth == 0)
+        edges = synth.depth_edges(a.depth)
+        assert dropped.sum() > 100
+        assert dropped[edges].mean() > 0.3 and dropped[~edges].mean() < 0.05
+
+
+# --- determinism and atomic output -----------------------------------------------------------
+
+
+def test_same_seed_identical_files_different_seed_different(noisy, tmp_path):
+    synth.generate(tmp_path / "again", NOISY, seed=0, progress=False)
+    assert _hashes(tmp_path / "again") == _hashes(noisy)
+    synth.generate(tmp_path / "other", NOISY, seed=1, progress=False)
+    a, b = _hashes(noisy), _hashes(tmp_path / "other")
+    assert a.keys() == b.keys()
+    assert a["models/models_info.json"] == b["models/models_info.json"]  # objects are fixed
+    assert a["test/000000/scene_gt.json"] != b["test/000000/scene_gt.json"]
+    assert a["test/000000/depth/000000.png"] != b["test/000000/depth/000000.png"]
+
+
+def test_interrupted_synth_leaves_no_complete_dataset(tmp_path, monkeypatch):
+    small = replace(CFG, train_frames_per_scene=1, test_frames_per_scene=1)
+    calls = []
+
+    def stop(*args, **kwargs):
+        calls.append(1)
+        raise KeyboardInterrupt
+
+    out = tmp_path / "ds"
+    with monkeypatch.context() as m:
+        m.setattr(synth, "_write_scene", stop)
+        with pytest.raises(KeyboardInterrupt):
+            synth.generate(out, small, seed=0, progress=False)
+    assert calls and not out.exists()
+    assert (tmp_path / "ds.tmp" / ".rcvbench_synth_incomplete").exists()
+    synth.generate(out, small, seed=0, progress=False)  # cleans up and completes
+    assert not (tmp_path / "ds.tmp").exists() and (out / "synth_info.json").exists()
+    synth.generate(out, small, seed=1, progress=False)  # replaces an earlier synth dataset
+    assert json.loads((out / "synth_info.json").read_text())["seed"] == 1
+
+
+def test_refuses_to_overwrite_a_folder_it_did_not_write(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep")
+    with pytest.raises(DatasetError, match="refusing to overwrite"):
+        synth.generate(out, CFG, seed=0, progress=False)
+    assert (out / "precious.txt").read_text() == "keep"
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+
+
+def test_cli_synth_ci_preset_then_info(tmp_path, capsys):
+    out = tmp_path / "ci"
+    assert main(["synth", "--out", str(out), "--preset", "ci", "--seed", "0", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "frames/s" in text and "driller" in text
+    ds = BopDataset(out)
+    s = preset("ci").synth
+    assert len(ds.frame_keys("train")) == s.train_scenes * s.train_frames_per_scene
+    assert main(["info", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "train" in table and "test" in table and "continuous" in table

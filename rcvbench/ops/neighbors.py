@@ -50,11 +50,21 @@ def _block_dist2(q: torch.Tensor, r: torch.Tensor, r2: torch.Tensor) -> torch.Te
 
 
 def _exact_dist2(query: torch.Tensor, ref: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """(B, S, 3), (B, N, 3), (B, S, k) -> (B, S, k) direct-difference squared distances."""
+    """(B, S, 3), (B, N, 3), (B, S, k) -> (B, S, k) direct-difference squared distances.
+
+    Uncentred on purpose: the difference of two nearby float32 coordinates is exact.
+    Summed as (dx^2 + dy^2) + dz^2, like :func:`_exact_dist2_np`, so both paths agree.
+    """
     b, s, k = idx.shape
     nb = ref.gather(1, idx.reshape(b, s * k, 1).expand(-1, -1, 3)).reshape(b, s, k, 3)
-    diff = nb - query.unsqueeze(2)
-    return (diff * diff).sum(-1)
+    d = nb - query.unsqueeze(2)
+    return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
+
+
+def _exact_dist2_np(query: np.ndarray, ref: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """NumPy twin of :func:`_exact_dist2` for one batch element: (S, 3), (N, 3), (S, k)."""
+    d = ref[idx] - query[:, None, :]
+    return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
 
 
 def _sort_by_dist_then_index(dist2: torch.Tensor, idx: torch.Tensor):
@@ -88,44 +98,53 @@ def knn(
     impl = _resolve(check_impl("knn", impl, IMPLS), query.device)
     with torch.no_grad():
         if impl == "kdtree":
-            idx = _knn_kdtree(query, ref, k)
+            dist2, idx = _knn_kdtree(query, ref, k)
         else:
-            idx = _knn_torch(query, ref, k, chunk_elems)
-        dist2 = _exact_dist2(query.detach(), ref.detach(), idx)
-        if not bool((dist2[..., 1:] > dist2[..., :-1]).all()):  # ties or float64 order
-            dist2, idx = _sort_by_dist_then_index(dist2, idx)
+            dist2, idx = _knn_torch(query, ref, k, chunk_elems)
     if query.requires_grad or ref.requires_grad:
         dist2 = _exact_dist2(query, ref, idx)  # same values, now with a graph
     return dist2, idx
 
 
-def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
-    q = query.detach().cpu().double().numpy()
-    r = ref.detach().cpu().double().numpy()
-    out = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
+def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int):
+    """SciPy KD-tree search, exact float32 distances and tie order, all in NumPy (no torch
+    intra-op threads competing with the tree's workers)."""
+    q = query.detach().cpu().float().numpy()
+    r = ref.detach().cpu().float().numpy()
+    idx = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
+    dist2 = np.empty((q.shape[0], q.shape[1], k), dtype=np.float32)
     for b in range(q.shape[0]):
-        _, idx = cKDTree(r[b]).query(q[b], k=k, workers=_workers())
-        out[b] = idx.reshape(q.shape[1], k)
-    return torch.from_numpy(out).to(query.device)
+        _, i = cKDTree(r[b].astype(np.float64)).query(
+            q[b].astype(np.float64), k=k, workers=_workers()
+        )
+        i = i.reshape(q.shape[1], k)
+        d2 = _exact_dist2_np(q[b], r[b], i)
+        if not (d2[:, 1:] > d2[:, :-1]).all():  # ties, or float64 and float32 orders differ
+            order = np.lexsort((i, d2), axis=-1)  # by distance, then index
+            i, d2 = np.take_along_axis(i, order, -1), np.take_along_axis(d2, order, -1)
+        idx[b], dist2[b] = i, d2
+    device = query.device
+    return torch.from_numpy(dist2).to(device, query.dtype), torch.from_numpy(idx).to(device)
 
 
-def _knn_torch(
-    query: torch.Tensor, ref: torch.Tensor, k: int, chunk_elems: int | None
-) -> torch.Tensor:
+def _knn_torch(query: torch.Tensor, ref: torch.Tensor, k: int, chunk_elems: int | None):
     b, s, _ = query.shape
     n = ref.shape[1]
-    centre = ref.detach().mean(dim=1, keepdim=True)
-    q, r = (query.detach() - centre).float(), (ref.detach() - centre).float()
+    query, ref = query.detach(), ref.detach()
+    centre = ref.mean(dim=1, keepdim=True)
+    q, r = (query - centre).float(), (ref - centre).float()
     r2 = (r * r).sum(-1)
     n_cand = min(n, k + _RERANK_MARGIN)
     rows = _chunk_rows(b, n, query.device, chunk_elems)
-    out = []
+    out_d2, out_idx = [], []
     for s0 in range(0, s, rows):
         qc = q[:, s0 : s0 + rows]
         cand = _block_dist2(qc, r, r2).topk(n_cand, dim=-1, largest=False, sorted=False).indices
-        d2, cand = _sort_by_dist_then_index(_exact_dist2(qc, r, cand), cand)
-        out.append(cand[..., :k])
-    return torch.cat(out, dim=1)
+        exact = _exact_dist2(query[:, s0 : s0 + rows], ref, cand)
+        d2, cand = _sort_by_dist_then_index(exact, cand)
+        out_d2.append(d2[..., :k])
+        out_idx.append(cand[..., :k])
+    return torch.cat(out_d2, dim=1), torch.cat(out_idx, dim=1)
 
 
 def ball_query(
@@ -217,8 +236,8 @@ def _ball_kdtree(query, ref, radius, k, block: int = 4096) -> torch.Tensor:
                 itertools.chain.from_iterable(lists), dtype=np.int64, count=int(lengths.sum())
             )
             owner = np.repeat(np.arange(len(qb)), lengths)
-            diff = r32[b][flat] - qb[owner]
-            keep = (diff * diff).sum(-1) < r2
+            d = r32[b][flat] - qb[owner]  # the float32 test of the torch path, exactly
+            keep = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < r2
             flat, owner = flat[keep], owner[keep]
             count = np.bincount(owner, minlength=len(qb))
             offset = np.concatenate([[0], np.cumsum(count)[:-1]])

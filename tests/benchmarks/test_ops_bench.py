@@ -1,0 +1,79 @@
+"""Point ops on CPU at the backends' sizes: fast path (KD-tree / NumPy / Open3D) vs the pure
+torch reference. Points lie on a surface at 0.6-1.5 m depth, like a sampled depth frame.
+
+Run with ``nox -s bench`` or ``pytest tests/benchmarks/test_ops_bench.py --benchmark-only``.
+The brute-force references at N = 2^15 take seconds per call, so they run a single round.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rcvbench.ops import ball_query, estimate_normals, fpfh, fps, gather, knn
+
+
+def surface(n: int, seed: int = 0) -> torch.Tensor:
+    """(1, n, 3): a tilted plane (0.6 m wide, 0.8-1.4 m deep) with a 10 cm bump."""
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(n, 2, generator=g) * 0.6 - 0.3
+    bump = 0.1 * torch.exp(-(xy**2).sum(-1) / 0.01)
+    z = 1.1 + xy[:, 1] - bump + 0.002 * torch.randn(n, generator=g)
+    return torch.cat([xy, z[:, None]], dim=1)[None]
+
+
+@pytest.fixture(scope="module")
+def clouds():
+    return {n: surface(n) for n in (4096, 2**15)}
+
+
+def _rounds(impl: str, n: int) -> int:
+    return 1 if impl == "torch" and n == 2**15 else 3
+
+
+@pytest.mark.benchmark(group="fps N=2^15 -> 1024")
+@pytest.mark.parametrize("impl", ["numpy", "torch"])
+def test_fps(benchmark, clouds, impl):
+    x = clouds[2**15]
+    idx = benchmark.pedantic(fps, (x, 1024), {"impl": impl}, rounds=3, iterations=1)
+    assert idx.shape == (1, 1024)
+
+
+@pytest.mark.benchmark(group="knn S=N")
+@pytest.mark.parametrize("n", [4096, 2**15])
+@pytest.mark.parametrize("k", [16, 20])
+@pytest.mark.parametrize("impl", ["kdtree", "torch"])
+def test_knn(benchmark, clouds, impl, k, n):
+    x = clouds[n]
+    rounds = _rounds(impl, n)
+    _, idx = benchmark.pedantic(knn, (x, x, k), {"impl": impl}, rounds=rounds, iterations=1)
+    assert idx.shape == (1, n, k)
+
+
+@pytest.mark.benchmark(group="ball_query 1024 centres in N=2^15, r=5cm, k=32")
+@pytest.mark.parametrize("impl", ["kdtree", "torch"])
+def test_ball_query(benchmark, clouds, impl):
+    x = clouds[2**15]
+    centres = gather(x, fps(x, 1024))
+    idx = benchmark.pedantic(
+        ball_query, (centres, x, 0.05, 32), {"impl": impl}, rounds=3, iterations=1
+    )
+    assert idx.shape == (1, 1024, 32)
+
+
+@pytest.mark.benchmark(group="normals k=16 N=2^15")
+@pytest.mark.parametrize("impl", ["open3d", "kdtree", "torch"])
+def test_normals(benchmark, clouds, impl):
+    x = clouds[2**15]
+    rounds = _rounds(impl, 2**15)
+    n = benchmark.pedantic(estimate_normals, (x, 16), {"impl": impl}, rounds=rounds, iterations=1)
+    assert n.shape == x.shape
+
+
+@pytest.mark.benchmark(group="fpfh N=4096 r=5cm max_nn=100")
+@pytest.mark.parametrize("impl", ["open3d", "kdtree", "torch"])
+def test_fpfh(benchmark, clouds, impl):
+    x = clouds[4096]
+    n = estimate_normals(x, 16)
+    f = benchmark.pedantic(fpfh, (x, n, 0.05, 100), {"impl": impl}, rounds=3, iterations=1)
+    assert f.shape == (1, 4096, 33)

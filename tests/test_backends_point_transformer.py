@@ -1,0 +1,94 @@
+"""Point Transformer backend: the shared backend checks plus its attention layer's maths."""
+
+from __future__ import annotations
+
+import torch
+from backend_checks import (
+    check_bad_inputs,
+    check_gradients_reach_every_parameter,
+    check_output_shapes,
+    check_overfit,
+    check_permutation_equivariance,
+    one_thread,
+    random_cloud,
+)
+
+from rcvbench.backends import build_backend, count_parameters
+from rcvbench.backends.point_transformer import PointTransformerLayer, TransitionDown
+from rcvbench.ops import knn
+
+NAME = "point_transformer"
+
+
+def test_output_shapes_with_and_without_features():
+    check_output_shapes(NAME)
+
+
+def test_permutation_keeping_the_fps_start_permutes_the_output():
+    check_permutation_equivariance(NAME, fix_first=True)
+
+
+def test_gradients_reach_every_parameter():
+    check_gradients_reach_every_parameter(NAME)
+
+
+def test_overfits_a_toy_scene():
+    check_overfit(NAME)
+
+
+def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
+    check_bad_inputs(NAME)
+
+
+def _attention_loop(layer: PointTransformerLayer, xyz, x, idx) -> torch.Tensor:
+    """Zhao et al. Eq. 3 written point by point, neighbour by neighbour (the oracle)."""
+    b, n, c = x.shape
+    out = torch.zeros_like(x)
+    for bi in range(b):
+        for i in range(n):
+            logits, values = [], []
+            for j in idx[bi, i].tolist():
+                delta = layer.delta(xyz[bi, i] - xyz[bi, j])
+                logits.append(layer.gamma(layer.phi(x[bi, i]) - layer.psi(x[bi, j]) + delta))
+                values.append(layer.alpha(x[bi, j]) + delta)
+            weights = torch.softmax(torch.stack(logits), dim=0)  # (k, C / share)
+            weights = weights.repeat_interleave(layer.share, dim=1)  # one weight per channel
+            out[bi, i] = (weights * torch.stack(values)).sum(0)
+    return out
+
+
+@one_thread
+def test_vector_attention_matches_the_per_point_formula():
+    torch.manual_seed(0)
+    for share in (1, 4):
+        layer = PointTransformerLayer(8, share).eval()
+        for module in layer.modules():  # non-trivial BatchNorm statistics
+            if isinstance(module, torch.nn.BatchNorm1d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+        xyz, x = random_cloud(2, 12, 8)
+        _, idx = knn(xyz, xyz, 5)
+        with torch.no_grad():
+            expected = _attention_loop(layer, xyz, x, idx)
+            assert torch.allclose(layer(xyz, x, idx), expected, atol=1e-5), share
+
+
+@one_thread
+def test_transition_down_keeps_a_quarter_and_pools_its_neighbourhood():
+    torch.manual_seed(0)
+    layer = TransitionDown(4, 6, neighbours=5, stride=4).eval()
+    xyz, x = random_cloud(1, 40, 4)
+    centres, pooled = layer(xyz, x)
+    assert centres.shape == (1, 10, 3) and pooled.shape == (1, 10, 6)
+    _, idx = knn(centres, xyz, 5)
+    grouped = torch.cat([xyz[0, idx[0]] - centres[0, :, None], x[0, idx[0]]], dim=-1)
+    with torch.no_grad():
+        assert torch.allclose(pooled[0], layer.mlp(grouped).amax(dim=1), atol=1e-6)
+    assert layer(xyz[:, :3], x[:, :3])[0].shape == (1, 1, 3)  # small N: one centre
+
+
+def test_paper_size_is_the_one_block_per_stage_segmentation_network():
+    model = build_backend(NAME, 0, 4, "paper")
+    assert len(model.encoder) == 5 and all(len(stage) == 1 for stage in model.encoder)
+    # Public count of this network: ~4.85M; the paper reports 4.7M.
+    assert 4.6e6 < count_parameters(model) < 5.0e6

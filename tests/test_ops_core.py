@@ -58,6 +58,11 @@ def test_fps_random_start_follows_generator():
         assert torch.equal(a[i], fps(x[i : i + 1], 16, start=int(a[i, 0]))[0])
 
 
+def test_fps_of_every_point_is_a_permutation():
+    x = cloud(1, 64, seed=16)
+    assert sorted(fps(x, 64)[0].tolist()) == list(range(64))
+
+
 def test_fps_rejects_bad_input():
     x = cloud(1, 10)
     with pytest.raises(InputError, match="n_samples = 11 exceeds the 10 points"):
@@ -164,6 +169,21 @@ def test_ball_query_empty_ball_gives_nearest_and_k_may_exceed_n():
         assert idx[0, 0].tolist() == [1] * 5 and idx[0, 1].tolist() == [1] * 5
         idx = ball_query(q, r, 10.0, 5, impl=impl)
         assert idx[0, 0].tolist() == [0, 1, 2, 0, 0]
+
+
+def test_ball_query_keeps_millimetre_balls_at_depth():
+    x = torch.arange(64, dtype=torch.float32).reshape(1, 64, 1) * 1e-3
+    x = torch.cat([x, torch.zeros(1, 64, 1), torch.full((1, 64, 1), 1.5)], dim=-1)
+    for impl in ("kdtree", "torch"):
+        idx = ball_query(x, x, 1.5e-3, 4, impl=impl)
+        assert idx[0, 10].tolist() == [9, 10, 11, 9]
+        assert idx[0, 0].tolist() == [0, 1, 0, 0]
+
+
+def test_ball_query_chunking_does_not_change_result():
+    r, q = cloud(2, 500, seed=14), cloud(2, 64, seed=15)
+    a = ball_query(q, r, 0.05, 16, impl="torch")
+    assert torch.equal(a, ball_query(q, r, 0.05, 16, impl="torch", chunk_elems=1000))
 
 
 def test_ball_query_rejects_bad_radius():

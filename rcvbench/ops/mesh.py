@@ -38,8 +38,10 @@ def triangulate_grid(pixels, height: int, width: int) -> torch.Tensor:
     Returns faces: (F, 3) long indices into the points, two per 2x2 cell whose pixels all
     carry points: (a, c, d) and (a, d, b) with a = (u, v), b = (u+1, v), c = (u, v+1),
     d = (u+1, v+1); cells in row-major order. A full H x W grid gives 2 (H-1)(W-1) faces.
+    Built on the CPU (it is integer bookkeeping), returned on the device of ``pixels``.
     """
-    px = _check_pairs("triangulate_grid", "pixels", pixels, integer=True).long().cpu()
+    px = _check_pairs("triangulate_grid", "pixels", pixels, integer=True)
+    device, px = px.device, px.long().cpu()
     u, v = px[:, 0], px[:, 1]
     if len(px) and (u.min() < 0 or v.min() < 0 or u.max() >= width or v.max() >= height):
         raise InputError(
@@ -58,7 +60,7 @@ def triangulate_grid(pixels, height: int, width: int) -> torch.Tensor:
     c, d = grid[1:, :-1], grid[1:, 1:]
     faces = torch.stack([torch.stack([a, c, d], -1), torch.stack([a, d, b], -1)], dim=2)
     faces = faces.reshape(-1, 3)
-    return faces[(faces >= 0).all(dim=1)]
+    return faces[(faces >= 0).all(dim=1)].to(device)
 
 
 def triangulate_delaunay(uv) -> torch.Tensor:
@@ -83,7 +85,7 @@ def triangulate_delaunay(uv) -> torch.Tensor:
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     flip = area > 0
     faces[flip] = faces[flip][:, [0, 2, 1]]
-    return torch.from_numpy(faces)
+    return torch.from_numpy(faces).to(t.device)
 
 
 def face_adjacency(faces) -> torch.Tensor:

@@ -115,6 +115,15 @@ def test_knn_chunking_does_not_change_result():
     assert torch.equal(a[1], b[1]) and torch.equal(a[0], b[0])
 
 
+@pytest.mark.parametrize("impl", ["auto", "kdtree", "torch"])
+def test_knn_in_feature_space_matches_cdist(impl):
+    g = torch.Generator().manual_seed(17)
+    f = torch.randn(2, 300, 16, generator=g)
+    _, idx = knn(f, f, 20, impl=impl)
+    ref = (torch.cdist(f.double(), f.double()) ** 2).topk(20, dim=-1, largest=False).indices
+    assert torch.equal(idx, ref)
+
+
 def test_knn_dist2_is_differentiable():
     q = cloud(1, 20, seed=8).requires_grad_()
     r = cloud(1, 50, seed=9)
@@ -128,8 +137,10 @@ def test_knn_rejects_bad_input():
     q, r = cloud(1, 5), cloud(1, 8)
     with pytest.raises(InputError, match="k = 9 exceeds the 8 points of ref"):
         knn(q, r, 9)
-    with pytest.raises(InputError, match=r"query must have shape \(B, N, 3\)"):
+    with pytest.raises(InputError, match=r"query must have shape \(B, N, D\)"):
         knn(q[0], r, 2)
+    with pytest.raises(InputError, match="the same D"):
+        knn(q[..., :2], r, 2)
     with pytest.raises(InputError, match="batch size"):
         knn(cloud(2, 5), r, 2)
     with pytest.raises(InputError, match="impl"):

@@ -7,14 +7,17 @@ import torch
 from rcvbench.errors import InputError
 
 
-def check_points(op: str, name: str, x: object, dim: int = 3, finite: bool = True) -> torch.Tensor:
-    """``x`` must be a floating tensor of shape (B, N, dim) with finite values."""
+def check_points(
+    op: str, name: str, x: object, dim: int | None = 3, finite: bool = True
+) -> torch.Tensor:
+    """``x`` must be a floating tensor of shape (B, N, dim) (any dim if None), all finite."""
+    want = f"(B, N, {dim if dim is not None else 'D'})"
     if not isinstance(x, torch.Tensor):
         raise InputError(
-            f"{op}: {name} must be a torch.Tensor of shape (B, N, {dim}), got {type(x).__name__}"
+            f"{op}: {name} must be a torch.Tensor of shape {want}, got {type(x).__name__}"
         )
-    if x.ndim != 3 or x.shape[-1] != dim:
-        raise InputError(f"{op}: {name} must have shape (B, N, {dim}), got {tuple(x.shape)}")
+    if x.ndim != 3 or (dim is not None and x.shape[-1] != dim) or x.shape[-1] == 0:
+        raise InputError(f"{op}: {name} must have shape {want}, got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise InputError(f"{op}: {name} must be a floating tensor, got {x.dtype}")
     # one reduction: a sum is finite iff every entry is (a full check confirms an overflow)

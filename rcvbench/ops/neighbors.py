@@ -30,8 +30,13 @@ CHUNK_ELEMS = {"cpu": 2**23, "cuda": 2**26}  # distances per brute-force block (
 _RERANK_MARGIN = 8  # extra expansion candidates re-ranked with exact differences
 
 
-def _resolve(impl: str, device: torch.device) -> str:
-    return ("kdtree" if device.type == "cpu" else "torch") if impl == "auto" else impl
+KDTREE_MAX_DIM = 4  # beyond a few dimensions a KD-tree is no faster than brute force
+
+
+def _resolve(impl: str, device: torch.device, dim: int = 3) -> str:
+    if impl != "auto":
+        return impl
+    return "kdtree" if device.type == "cpu" and dim <= KDTREE_MAX_DIM else "torch"
 
 
 def _workers() -> int:
@@ -53,17 +58,22 @@ def _exact_dist2(query: torch.Tensor, ref: torch.Tensor, idx: torch.Tensor) -> t
     """(B, S, 3), (B, N, 3), (B, S, k) -> (B, S, k) direct-difference squared distances.
 
     Uncentred on purpose: the difference of two nearby float32 coordinates is exact.
-    Summed as (dx^2 + dy^2) + dz^2, like :func:`_exact_dist2_np`, so both paths agree.
+    Summed as (dx^2 + dy^2) + dz^2 for 3-D, like :func:`_exact_dist2_np`, so both agree.
     """
     b, s, k = idx.shape
-    nb = ref.gather(1, idx.reshape(b, s * k, 1).expand(-1, -1, 3)).reshape(b, s, k, 3)
+    c = ref.shape[-1]
+    nb = ref.gather(1, idx.reshape(b, s * k, 1).expand(-1, -1, c)).reshape(b, s, k, c)
     d = nb - query.unsqueeze(2)
+    if c != 3:
+        return (d * d).sum(-1)
     return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
 
 
 def _exact_dist2_np(query: np.ndarray, ref: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """NumPy twin of :func:`_exact_dist2` for one batch element: (S, 3), (N, 3), (S, k)."""
+    """NumPy twin of :func:`_exact_dist2` for one batch element: (S, D), (N, D), (S, k)."""
     d = ref[idx] - query[:, None, :]
+    if d.shape[-1] != 3:
+        return (d * d).sum(-1)
     return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
 
 
@@ -90,12 +100,20 @@ def knn(
     ``idx: (B, S, k)`` long indices into ref; equal distances in ascending index order.
     A point of ``query`` that is also in ``ref`` finds itself first.
     ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA), ``"kdtree"`` or ``"torch"``.
+    Feature-space neighbours (DGCNN's dynamic graph): any last dimension D works, (B, S, D)
+    and (B, N, D); ``"auto"`` then uses brute force for D > 4. Pass detached inputs when
+    only ``idx`` is needed, or the graph of ``dist2`` holds a (B, S, k, D) tensor.
     """
-    check_points("knn", "query", query)
-    check_points("knn", "ref", ref)
+    check_points("knn", "query", query, dim=None)
+    check_points("knn", "ref", ref, dim=None)
     check_same_batch("knn", ("query", "ref"), query, ref)
+    if query.shape[-1] != ref.shape[-1]:
+        raise InputError(
+            f"knn: query has {query.shape[-1]} coordinates per point, ref has "
+            f"{ref.shape[-1]} (expected (B, S, D) and (B, N, D), the same D)"
+        )
     check_count("knn", "k", k, ref.shape[1], "ref")
-    impl = _resolve(check_impl("knn", impl, IMPLS), query.device)
+    impl = _resolve(check_impl("knn", impl, IMPLS), query.device, query.shape[-1])
     with torch.no_grad():
         if impl == "kdtree":
             dist2, idx = _knn_kdtree(query, ref, k)

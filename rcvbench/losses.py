@@ -56,7 +56,8 @@ def _masked_mean(values: torch.Tensor, valid: torch.Tensor | None) -> torch.Tens
     while weight.dim() < values.dim():
         weight = weight.unsqueeze(-1)
     weight = weight.expand_as(values)
-    return (values * weight).sum() / weight.sum().clamp_min(1.0)
+    # where, not a product: a NaN computed for a padded entry must not leak into the mean.
+    return torch.where(weight > 0, values, 0.0).sum() / weight.sum().clamp_min(1.0)
 
 
 # --- segmentation ------------------------------------------------------------------------

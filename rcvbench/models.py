@@ -217,6 +217,27 @@ class Cascade(nn.Module):
         """ED_M: fg_points_n (B, M, 3) re-normalised voters -> radii (B, M, K) in their units."""
         return self.reg_net(fg_points_n, None)
 
+    def regress_voters(
+        self, voters: torch.Tensor, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """ED_M on voters in metres: normalise each cloud, regress, keep the scale.
+
+        voters: (B, M, 3) camera metres.  valid: (B, M) bool.
+        Returns radii (B, M, K) in each cloud's normalised units (x ``scale`` -> metres;
+        0 for clouds without a valid voter, which ED_M never sees) and scale (B,) metres.
+        """
+        radii = voters.new_zeros(*valid.shape, self.n_keypoints)
+        scale = voters.new_ones(valid.shape[0])
+        rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
+        if len(rows) == len(valid):
+            voters_n, _, scale = normalise_voters(voters, valid)
+            radii = self.regress(voters_n)
+        elif len(rows):
+            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows])
+            radii = radii.index_put((rows,), self.regress(voters_n))
+            scale = scale.index_put((rows,), scale_rows)
+        return radii, scale
+
     @torch.no_grad()
     def predict(
         self,
@@ -241,12 +262,8 @@ class Cascade(nn.Module):
         voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
         clock.lap("sample")
 
-        radii = torch.zeros(*valid.shape, self.n_keypoints, device=points.device)
-        rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
-        if len(rows):
-            voters_n, _, scale = normalise_voters(voters[rows], valid[rows])
-            radii[rows] = self.regress(voters_n) * scale[:, None, None]
-        radii = torch.where(valid.unsqueeze(-1), radii, 0.0)
+        radii, scale = self.regress_voters(voters, valid)
+        radii = torch.where(valid.unsqueeze(-1), radii * scale[:, None, None], 0.0)
         clock.lap("regress")
         return Prediction(probs, voters, radii, valid, index, clock.timings)
 

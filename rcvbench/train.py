@@ -66,7 +66,7 @@ from rcvbench import losses
 from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, save, to_dict
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
-from rcvbench.models import Cascade, Parallel, build_model, gather_points, normalise_voters
+from rcvbench.models import Cascade, Parallel, build_model, gather_points
 
 # A source of samples: (split, obj_id) -> torch Dataset of sample dicts (data.samples).
 SampleSource = Callable[[str, int], Dataset]
@@ -225,8 +225,9 @@ def fit(
             batch = to_device(batch, device)
             loss, parts = step_loss(model, batch, variant, alpha, beta)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
+            if loss.requires_grad:  # False only for a batch without a single GT voter
+                loss.backward()
+                optimizer.step()
             total, count, step = total + loss.item(), count + 1, step + 1
             bar.update(1)
             bar.set_postfix(epoch=epoch, loss=f"{loss.item():.4f}", lr=f"{lr:.1e}")
@@ -309,9 +310,9 @@ def reg_step(
     model: Cascade, batch: Batch, variant: losses.LossVariant, alpha: float, beta: float
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """ED_M on the GT foreground: L_r (or L_eps) in foreground-normalised units."""
-    points_n, _, scale = normalise_voters(batch["fg_points"], batch["fg_valid"])
+    pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
     target = batch["radii"] / scale[:, None, None]
-    return _reg_loss(model.regress(points_n), target, batch["fg_valid"], variant, alpha, beta)
+    return _reg_loss(pred, target, batch["fg_valid"], variant, alpha, beta)
 
 
 def parallel_step(
@@ -416,8 +417,8 @@ def validate(
 def _predicted_gt_voter_radii(model: Cascade | Parallel, network: str, batch: Batch):
     """Radii (B, M, K) in metres that the network predicts for the GT voters."""
     if network == "ed_m":
-        points_n, _, scale = normalise_voters(batch["fg_points"], batch["fg_valid"])
-        return model.regress(points_n) * scale[:, None, None]
+        pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
+        return pred * scale[:, None, None]
     _, radii_all = model(batch["points"])
     return gather_points(radii_all, batch["fg_index"]) * batch["norm_scale"].reshape(-1, 1, 1)
 

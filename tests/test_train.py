@@ -367,3 +367,23 @@ def test_cli_trains_on_a_generated_dataset_and_resumes(mlp_backend, tmp_path, ca
     toml.write_text(f'preset = "ci"\n[data]\nroot = "{out / "dataset"}"\nobjects = [99]\n')
     assert cli.main(["train", "--config", str(toml), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
     assert "99" in capsys.readouterr().err
+
+
+def test_samples_without_foreground_are_masked_not_fatal(mlp_backend):
+    """A frame whose N points hold no GT voter (fg_valid all False) adds nothing to L_r, and
+    a batch of only such frames makes no step."""
+    cfg = small_cfg()
+    model = models.build_model(cfg)
+    variant = train.losses.loss_variant("Lr+Lbce")
+    samples = [fake_sample(i) for i in range(3)]
+    empty = dict(
+        samples[0],
+        fg_valid=torch.zeros(M, dtype=torch.bool),
+        fg_points=torch.zeros(M, 3),
+        radii=torch.zeros(M, K),
+    )
+    mixed, _ = train.reg_step(model, collate(samples[1:] + [empty]), variant, 0.8, 0.2)
+    alone, _ = train.reg_step(model, collate(samples[1:]), variant, 0.8, 0.2)
+    assert mixed.item() == pytest.approx(alone.item(), rel=1e-6)
+    none, parts = train.reg_step(model, collate([empty, empty]), variant, 0.8, 0.2)
+    assert none.item() == 0.0 and not none.requires_grad

@@ -127,6 +127,16 @@ def test_fpfh_auto_on_cpu_matches_the_torch_path():
     )
 
 
+def test_fpfh_batches_and_blocks_do_not_change_the_result():
+    a, _ = sphere(120, seed=6, noise=0.002)
+    b, _ = sphere(120, seed=7, noise=0.002)
+    x = torch.cat([a, b])
+    n = estimate_normals(x, k=12)
+    batched = fpfh(x, n, 0.05, 20, impl="torch")
+    torch.testing.assert_close(batched[1], fpfh(b, n[1:], 0.05, 20, impl="torch")[0])
+    torch.testing.assert_close(batched, fpfh(x, n, 0.05, 20, impl="torch", chunk_elems=500))
+
+
 def test_fpfh_unbatched_input_and_bad_input():
     x, _ = sphere(50, seed=3, noise=0.001)
     n = estimate_normals(x, k=8)

@@ -207,42 +207,60 @@ def fpfh(
     if impl == "open3d":
         out = _fpfh_open3d(xyz, normals, float(radius), max_nn)
         return out[0] if squeeze else out
-    _, idx = knn(xyz, xyz, min(max_nn, n), impl=impl)  # (B, N, K) ascending, self first
+    # Open3D's hybrid search: the max_nn nearest (the point itself first), then d^2 < r^2
+    _, idx = knn(xyz, xyz, min(max_nn, n), impl=impl)  # (B, N, K)
     p, nrm = xyz.double(), normals.double()
-    k = idx.shape[-1]
+    d2 = _exact_dist2_f64(p, idx)
+    inside = d2 < float(radius) ** 2
+    spfh = _spfh(p, nrm, idx, inside, chunk_elems)
+    out = _fpfh_from_spfh(spfh, idx, d2, inside, chunk_elems).float()
+    return out[0] if squeeze else out
+
+
+def _exact_dist2_f64(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """(B, N, 3) float64, (B, N, K) -> (B, N, K) squared distances, as Open3D's search."""
+    d = gather(p, idx) - p.unsqueeze(2)
+    return (d * d).sum(-1)
+
+
+def _spfh(p, nrm, idx, inside, chunk_elems: int) -> torch.Tensor:
+    """(B, N, 33) Simplified PFH: each point's pair-feature histograms over its neighbours
+    (itself excluded), 11 bins per feature, each group summing to 100 (Open3D's hist_incr).
+    Points with no neighbour keep zeros."""
+    b, n, k = idx.shape
+    spfh = torch.zeros(b, n, 3 * FPFH_BINS, dtype=torch.float64, device=p.device)
+    offset = torch.arange(3, device=p.device) * FPFH_BINS
     rows = max(1, chunk_elems // max(1, b * k * 3))
-    d2 = torch.empty(idx.shape, dtype=torch.float64, device=xyz.device)
-    spfh = torch.zeros(b, n, 3 * FPFH_BINS, dtype=torch.float64, device=xyz.device)
-    offset = torch.arange(3, device=xyz.device) * FPFH_BINS
-    for s0 in range(0, n, rows):  # SPFH of a block of points
-        i = idx[:, s0 : s0 + rows]
+    for s0 in range(0, n, rows):  # a block of points: (B, c, K, 3) pair tensors
+        i, ins = idx[:, s0 : s0 + rows], inside[:, s0 : s0 + rows]
         p1, n1 = p[:, s0 : s0 + rows].unsqueeze(2), nrm[:, s0 : s0 + rows].unsqueeze(2)
-        p2, n2 = gather(p, i), gather(nrm, i)
-        d2[:, s0 : s0 + rows] = ((p2 - p1) ** 2).sum(-1)
-        inside = d2[:, s0 : s0 + rows] < float(radius) ** 2
-        count = inside.sum(-1, keepdim=True)  # neighbours incl. the point itself
-        weight = torch.where(count > 1, 100.0 / (count - 1).clamp(min=1).double(), 0.0)
-        weight = weight * inside
-        weight[..., 0] = 0.0  # skip the point itself (first, at distance 0)
-        bins = _bins(_open3d_pair_features(p1, n1, p2, n2)) + offset  # (B, c, K, 3)
+        count = ins.sum(-1, keepdim=True)  # neighbours, the point itself included
+        weight = torch.where(count > 1, 100.0 / (count - 1).clamp(min=1).double(), 0.0) * ins
+        weight[..., 0] = 0.0  # the point itself (first: distance 0)
+        bins = _bins(_open3d_pair_features(p1, n1, gather(p, i), gather(nrm, i))) + offset
         w3 = weight.unsqueeze(-1).expand_as(bins)
         spfh[:, s0 : s0 + rows].scatter_add_(2, bins.flatten(2), w3.flatten(2))
+    return spfh
+
+
+def _fpfh_from_spfh(spfh, idx, d2, inside, chunk_elems: int) -> torch.Tensor:
+    """FPFH(p) = SPFH(p) + sum_j SPFH(p_j) / d_j^2 over neighbours at d_j > 0, each 11-bin
+    group of the sum rescaled to 100; zeros for points with no neighbour (Open3D)."""
+    b, n, k = idx.shape
     out = torch.zeros_like(spfh)
     rows = max(1, chunk_elems // max(1, b * k * 3 * FPFH_BINS))
-    for s0 in range(0, n, rows):  # FPFH: weighted neighbour SPFHs, renormalised per group
-        i, dd = idx[:, s0 : s0 + rows], d2[:, s0 : s0 + rows]
-        use = (dd < float(radius) ** 2) & (dd != 0)
+    for s0 in range(0, n, rows):  # a block of points: (B, c, K, 33) gathered histograms
+        i, dd, ins = idx[:, s0 : s0 + rows], d2[:, s0 : s0 + rows], inside[:, s0 : s0 + rows]
+        use = ins & (dd != 0)
         use[..., 0] = False
-        has_nb = (dd < float(radius) ** 2).sum(-1) > 1
         w = torch.where(use, 1.0 / torch.where(dd == 0, 1.0, dd), 0.0)
-        acc = torch.einsum("bck,bckf->bcf", w, gather(spfh, i))
-        sums = acc.unflatten(-1, (3, FPFH_BINS)).sum(-1, keepdim=True)
-        scale = torch.where(sums != 0, 100.0 / torch.where(sums == 0, 1.0, sums), 0.0)
-        acc = (acc.unflatten(-1, (3, FPFH_BINS)) * scale).flatten(-2)
-        acc = acc + spfh[:, s0 : s0 + rows]
-        out[:, s0 : s0 + rows] = torch.where(has_nb.unsqueeze(-1), acc, 0.0)
-    out = out.float()
-    return out[0] if squeeze else out
+        acc = torch.einsum("bck,bckf->bcf", w, gather(spfh, i)).unflatten(-1, (3, FPFH_BINS))
+        sums = acc.sum(-1, keepdim=True)
+        acc = acc * torch.where(sums != 0, 100.0 / torch.where(sums == 0, 1.0, sums), 0.0)
+        acc = acc.flatten(-2) + spfh[:, s0 : s0 + rows]
+        has_neighbour = ins.sum(-1, keepdim=True) > 1
+        out[:, s0 : s0 + rows] = torch.where(has_neighbour, acc, 0.0)
+    return out
 
 
 def _fpfh_open3d(xyz, normals, radius: float, max_nn: int) -> torch.Tensor:

@@ -1,0 +1,70 @@
+"""DGCNN backend: the shared backend checks plus EdgeConv and the feature-space kNN."""
+
+from __future__ import annotations
+
+import torch
+from backend_checks import (
+    check_bad_inputs,
+    check_gradients_reach_every_parameter,
+    check_output_shapes,
+    check_overfit,
+    check_permutation_equivariance,
+    one_thread,
+    random_cloud,
+)
+
+from rcvbench.backends import build_backend, count_parameters
+from rcvbench.backends.dgcnn import EdgeConv, knn_features, knn_features_reference
+
+NAME = "dgcnn"
+
+
+def test_output_shapes_with_and_without_features():
+    check_output_shapes(NAME)
+    check_output_shapes(NAME, size="standard", n_points=64, batch=1)
+
+
+def test_any_permutation_permutes_the_output():
+    # No sampling anywhere: every permutation, point 0 included, must carry through.
+    check_permutation_equivariance(NAME, fix_first=False)
+
+
+def test_gradients_reach_every_parameter():
+    check_gradients_reach_every_parameter(NAME)
+
+
+def test_overfits_a_toy_scene():
+    check_overfit(NAME)
+
+
+def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
+    check_bad_inputs(NAME)
+
+
+@one_thread
+def test_blockwise_feature_knn_matches_the_full_distance_matrix():
+    x, _ = random_cloud(2, 200)
+    features = torch.randn(2, 200, 16, generator=torch.Generator().manual_seed(1)) + 5.0
+    for points in (x, features):
+        expected = knn_features_reference(points, 7)
+        # 1000 distances per block: 2 query rows at a time, 100 blocks per cloud.
+        assert torch.equal(knn_features(points, 7, block_elems=1000), expected)
+        assert torch.equal(knn_features(points, 7), expected)
+        assert torch.equal(expected[..., 0], torch.arange(200).expand(2, -1))  # itself first
+
+
+@one_thread
+def test_edge_conv_split_weights_match_explicit_edge_features():
+    torch.manual_seed(0)
+    conv = EdgeConv(5, (8, 6)).train()
+    x = torch.randn(2, 30, 5)
+    idx = knn_features(x, 4)
+    assert torch.allclose(conv(x, idx), conv.forward_reference(x, idx), atol=1e-5)
+
+
+def test_paper_size_is_widened_and_standard_is_the_published_width():
+    standard = build_backend(NAME, 6, 13, "standard")  # the published S3DIS setting (9 in)
+    assert 0.95e6 < count_parameters(standard) < 1.0e6
+    paper = build_backend(NAME, 0, 4, "paper")  # the paper reports 10.2M
+    assert 10.0e6 < count_parameters(paper) < 10.5e6
+    assert all(conv.neighbours == 20 for conv in (standard, paper))

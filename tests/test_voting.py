@@ -1,0 +1,179 @@
+"""Radial voting: the fast paths give the oracle's counts, keypoints come back, bad input fails."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rcvbench import voting
+from rcvbench.errors import InputError
+
+
+def _random_case(seed: int, m_max: int = 30, k: int = 2):
+    """Small random voter sets: grids of ~30^3 voxels at rho = 4 mm keep the oracle quick."""
+    g = torch.Generator().manual_seed(seed)
+    m = int(torch.randint(1, m_max, (1,), generator=g))
+    voters = torch.rand(m, 3, generator=g) * 0.04 - 0.02
+    radii = torch.rand(m, k, generator=g) * 0.03
+    return voters, radii
+
+
+def _sphere_voters(m: int, seed: int, noise: float, centre=(0.0, 0.0, 0.5), keypoint_offset=0.06):
+    """Voters on a sphere of radius 3 cm; radii to a keypoint 6 cm from its centre (+ noise)."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randn(m, 3, generator=g)
+    voters = torch.tensor(centre) + 0.03 * d / d.norm(dim=1, keepdim=True)
+    keypoint = torch.tensor(centre) + torch.tensor([keypoint_offset, 0.01, -0.02])
+    radii = (voters - keypoint).norm(dim=1) + noise * torch.randn(m, generator=g)
+    return voters, radii.clamp(min=0)[:, None], keypoint
+
+
+@pytest.mark.parametrize("shell", voting.SHELLS)
+@pytest.mark.parametrize("seed", range(3))
+def test_fast_accumulator_matches_oracle(shell, seed):
+    voters, radii = _random_case(seed)
+    fast = voting.vote(voters, radii, 0.004, shell=shell, return_accumulators=True)
+    oracle = voting.vote_bruteforce(voters, radii, 0.004, shell=shell, return_accumulators=True)
+    assert fast.shape == oracle.shape
+    for a, b in zip(fast.accumulators, oracle.accumulators):
+        assert a.dtype == torch.int32 and a.shape == fast.shape
+        assert torch.equal(a, b)
+    assert int(oracle.accumulators[0].sum()) > 0  # the comparison is not vacuous
+    assert torch.equal(fast.counts, oracle.counts)
+    assert torch.equal(fast.keypoints, oracle.keypoints)
+
+
+@pytest.mark.parametrize("shell", voting.SHELLS)
+@pytest.mark.parametrize("seed", range(4, 8))
+def test_peak_search_matches_oracle(shell, seed):
+    voters, radii = _random_case(seed, m_max=60, k=2)
+    fast = voting.vote(voters, radii, 0.004, shell=shell)
+    oracle = voting.vote_bruteforce(voters, radii, 0.004, shell=shell, return_accumulators=True)
+    assert fast.accumulators is None
+    assert torch.equal(fast.counts, oracle.counts)
+    assert torch.equal(fast.peaks, oracle.peaks)
+    assert torch.equal(fast.keypoints, oracle.keypoints)
+    for acc, count in zip(oracle.accumulators, oracle.counts):
+        assert int(acc.max()) == int(count)
+
+
+def test_ties_go_to_the_lowest_flat_index():
+    # One voter at a voxel centre: every shell voxel has count 1, a maximal tie.
+    voters = torch.zeros(1, 3, dtype=torch.float64)
+    radii = torch.full((1, 1), 0.02, dtype=torch.float64)
+    res = voting.vote(voters, radii, 0.005, margin_voxels=1)
+    acc = voting.vote_bruteforce(voters, radii, 0.005, margin_voxels=1, return_accumulators=True)
+    first = int(torch.nonzero(acc.accumulators[0].reshape(-1) == 1)[0])
+    assert int(res.counts[0]) == 1
+    assert np.ravel_multi_index(tuple(res.peaks[0].tolist()), res.shape) == first
+    assert torch.equal(res.peaks, acc.peaks)
+
+
+def test_shell_rules_on_a_worked_voxel():
+    # A voter at the centre of voxel [5, 5, 5] with radius 3 rho votes for [8, 5, 5]
+    # (d = r exactly) under the default rule; the reference rule needs R - d > 0.
+    rho = 0.25  # exact in binary
+    voters = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    radii = torch.tensor([[0.75]], dtype=torch.float64)  # 3 voxels
+    for shell, expected in (("default", 1), ("reference", 0)):
+        res = voting.vote_bruteforce(
+            voters, radii, rho, shell=shell, margin_voxels=2, return_accumulators=True
+        )
+        acc = res.accumulators[0]
+        centre = torch.round(-res.origin / rho).long()  # the voter's voxel
+        assert int(acc[centre[0] + 3, centre[1], centre[2]]) == expected
+        assert int(acc[tuple(centre.tolist())]) == 0
+        assert torch.equal(voting.vote(voters, radii, rho, shell=shell).counts, res.counts)
+
+
+@pytest.mark.parametrize("shell", voting.SHELLS)
+def test_keypoint_recovered_within_rho_from_noisy_voters(shell):
+    rho = 0.005
+    voters, radii, keypoint = _sphere_voters(400, seed=1, noise=0.001)
+    res = voting.vote(voters, radii, rho, shell=shell)
+    assert res.keypoints.shape == (1, 3) and res.keypoints.dtype == torch.float32
+    assert float((res.keypoints[0] - keypoint).norm()) < rho
+    assert int(res.counts[0]) > 0.2 * 400
+
+
+def test_all_keypoints_in_one_call_match_separate_calls():
+    voters, radii = _random_case(11, m_max=40, k=3)
+    together = voting.vote(voters, radii, 0.004)
+    assert together.keypoints.shape == (3, 3) and together.counts.shape == (3,)
+    for k in range(3):
+        # the shared grid is sized by the largest radius of all keypoints: pass it along
+        radii_k = torch.stack([radii[:, k], radii.max().expand(radii.shape[0])], 1)
+        alone = voting.vote(voters, radii_k, 0.004)
+        assert torch.equal(alone.counts[0], together.counts[k])
+        assert torch.equal(alone.keypoints[0], together.keypoints[k])
+
+
+def test_grid_geometry_and_valid_mask():
+    voters, radii = _random_case(3, m_max=40)
+    valid = torch.arange(voters.shape[0]) % 2 == 0
+    res = voting.vote(voters, radii, 0.004, valid=valid, margin_voxels=3)
+    sub = voting.vote(voters[valid], radii[valid], 0.004, margin_voxels=3)
+    assert torch.equal(res.counts, sub.counts) and torch.equal(res.keypoints, sub.keypoints)
+    grow = float(radii[valid].max()) + 3 * 0.004
+    expected_origin = voters[valid].double().min(0).values - grow
+    assert torch.allclose(res.origin, expected_origin)
+    span = voters[valid].double().max(0).values - voters[valid].double().min(0).values
+    assert res.shape == tuple(int(math.floor((s + 2 * grow) / 0.004)) + 1 for s in span.tolist())
+
+
+def test_numpy_input_gives_torch_output():
+    voters, radii = _random_case(5)
+    a = voting.vote(voters.numpy(), radii.numpy(), 0.004)
+    b = voting.vote(voters, radii, 0.004)
+    assert isinstance(a.keypoints, torch.Tensor)
+    assert torch.equal(a.keypoints, b.keypoints) and torch.equal(a.counts, b.counts)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    voters, radii = _random_case(7, m_max=50, k=3)
+    cpu = voting.vote(voters, radii, 0.003, return_accumulators=True)
+    for accs in (True, False):
+        gpu = voting.vote(voters.cuda(), radii.cuda(), 0.003, return_accumulators=accs)
+        assert gpu.keypoints.device.type == "cuda"
+        assert torch.equal(gpu.counts.cpu(), cpu.counts)
+        assert torch.equal(gpu.peaks.cpu(), cpu.peaks)
+        if accs:
+            for a, b in zip(gpu.accumulators, cpu.accumulators):
+                assert torch.equal(a.cpu(), b)
+
+
+@pytest.mark.parametrize(
+    "voters, radii, kwargs, match",
+    [
+        (torch.zeros(0, 3), torch.zeros(0, 1), {}, "empty voter set"),
+        (torch.zeros(2, 3), torch.tensor([[0.1], [float("nan")]]), {}, "NaN"),
+        (torch.zeros(2, 3), torch.tensor([[0.1], [-0.01]]), {}, "negative radius"),
+        (torch.zeros(2, 3), torch.zeros(3, 1), {}, "one row per voter"),
+        (torch.zeros(2, 2), torch.zeros(2, 1), {}, r"\(M, 3\)"),
+        (torch.zeros(2, 3), torch.zeros(2), {}, r"\(M, K\)"),
+        (torch.zeros(2, 3), torch.full((2, 1), 0.1), {"voxel_budget": 1000}, "voxel_budget"),
+        (torch.zeros(2, 3), torch.full((2, 1), 0.1), {"shell": "fancy"}, "shell"),
+        (
+            torch.zeros(2, 3),
+            torch.full((2, 1), 0.1),
+            {"valid": torch.zeros(2, dtype=torch.bool)},
+            "empty voter set",
+        ),
+        (
+            torch.zeros(2, 3),
+            torch.full((2, 1), 0.1),
+            {"valid": torch.ones(3, dtype=torch.bool)},
+            "valid",
+        ),
+        (torch.zeros(2, 3), torch.full((2, 1), 0.1), {"rho": 0.0}, "rho"),
+    ],
+)
+def test_bad_input_raises(voters, radii, kwargs, match):
+    kwargs = {"rho": 0.005, **kwargs}
+    for fn in (voting.vote, voting.vote_bruteforce):
+        with pytest.raises(InputError, match=match):
+            fn(voters, radii, **kwargs)

@@ -570,12 +570,14 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 def training_hash(cfg: Config) -> str:
     """12-hex digest of everything that shapes training: seed, synth, data, model, loss,
-    train, minus what does not (run name, preset label, device, threads, the test split;
-    eval, voting and record are left out: they do not change the weights)."""
+    train, minus what does not: run name, preset label, train.device, train.threads,
+    data.test_split, data.objects (each object's checkpoints live in their own folder, so
+    objects can be added to a run), and the eval, voting and record sections (voting.rho
+    only enters through the VCS that ranks epochs for ``_best.pt``)."""
     d = to_dict(cfg)
     d = {k: d[k] for k in ("seed", "synth", "data", "model", "loss", "train")}
     d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
-    d["data"] = {k: v for k, v in d["data"].items() if k != "test_split"}
+    d["data"] = {k: v for k, v in d["data"].items() if k not in ("test_split", "objects")}
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

@@ -283,11 +283,31 @@ def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
     assert train.training_hash(cfg) in message and train.training_hash(other) in message
     # nothing of the refused run was written
     assert config.load(tmp_path / "config.toml") == cfg
-    # the device and thread count are not part of the training config
-    same = replace(cfg, train=replace(cfg.train, threads=2), name="again")
+    # the device, thread count, run name and object list are not part of the training config
+    same = replace(
+        cfg,
+        train=replace(cfg.train, threads=2),
+        name="again",
+        data=replace(cfg.data, objects=(1, 2)),
+    )
+    assert train.training_hash(same) == train.training_hash(cfg)
     train.train(same, tmp_path, dataset=fake_source(), progress=False)
     # --no-resume starts over instead
     train.train(other, tmp_path, dataset=fake_source(), progress=False, resume=False)
+
+
+def test_cli_preset_flag_replaces_the_files_preset(tmp_path):
+    from rcvbench import cli
+
+    toml = tmp_path / "c.toml"
+    toml.write_text('preset = "ci"\n[train]\nepochs = 7\n')
+    args = cli.build_parser().parse_args(["train", "--config", str(toml), "--preset", "smoke"])
+    cfg = cli._train_config(args)
+    assert cfg.preset == "smoke" and cfg.train.epochs == 7
+    assert cfg.data.n_points == config.preset("smoke").data.n_points
+    args = cli.build_parser().parse_args(["train", "--preset", "ci"])
+    assert cli._train_config(args) == config.preset("ci")
+    assert cli.main(["train"]) == 2
 
 
 def test_a_corrupt_checkpoint_is_a_checkpoint_error(tmp_path):

@@ -254,6 +254,80 @@ def _run_backends(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- eval ----------------------------------------------------------------------------------
+
+def _args_eval(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", type=Path, help="run directory written by `rcvbench train`")
+    p.add_argument("--oracle", action="store_true",
+                   help="GT foreground and GT radii into voting + fit (no network)")
+    p.add_argument("--no-icp", action="store_true", help="skip the ICP refinement")
+    p.add_argument("--no-record", action="store_true",
+                   help="do not add the evaluated frames to recording.rrd")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+@command("eval", "evaluate a trained run on its test split (results.parquet, summary.json, "
+         "bop_results.csv)", _args_eval)
+def _run_eval(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from rcvbench import config, evaluate
+    from rcvbench.pipeline import run_id
+    from rcvbench.recording import open_recorder
+
+    cfg = config.load(args.run / "config.toml")
+    if args.no_icp:
+        cfg = replace(cfg, eval=replace(cfg.eval, icp=False))
+    rec = open_recorder(args.run / "recording.rrd", run_id(cfg), config=cfg.record,
+                        enabled=not args.no_record, append=True)
+    with rec:
+        summary = evaluate.evaluate(args.run, cfg, oracle=args.oracle, recorder=rec,
+                                    progress=not args.quiet)
+    print(evaluate.format_summary(summary))
+    print(f"results -> {args.run}/results.parquet, summary.json, bop_results.csv")
+    return 0
+
+
+# --- demo ----------------------------------------------------------------------------------
+
+def _args_demo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="smoke", help="ci (about a minute) | smoke | paper")
+    p.add_argument("--out", type=Path, default=Path("demo"), help="everything goes here")
+    p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")
+    p.add_argument("--no-record", action="store_true", help="no recording.rrd")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+@command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary",
+         _args_demo)
+def _run_demo(args: argparse.Namespace) -> int:
+    import time
+    from dataclasses import replace
+
+    from rcvbench import config, evaluate, pipeline
+    from rcvbench.data import synth
+    from rcvbench.data.bop import BopDataset
+
+    cfg = replace(config.preset(args.preset), name="demo", seed=args.seed)
+    cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", backend="pointnet2"))
+    start = time.perf_counter()
+    root = args.out / "dataset"
+    if not (root / "models_info.json").exists():
+        print(f"[1/3] synthetic BOP dataset -> {root}")
+        print(synth.format_report(synth.generate(root, cfg.synth, seed=cfg.seed,
+                                                 progress=not args.quiet)))
+    dataset = BopDataset(root)
+    cfg = replace(cfg, data=replace(cfg.data, root=str(root.resolve())))
+    print(f"[2/3] train the cascade (ED_S, ED_M; pointnet2, {args.preset} preset) "
+          f"and [3/3] evaluate on the test split -> {args.out / 'run'}")
+    summary = pipeline.run(cfg, args.out / "run", dataset=dataset, record=not args.no_record,
+                           progress=not args.quiet)
+    print(evaluate.format_summary(summary))
+    print(f"done in {time.perf_counter() - start:.0f} s; results, checkpoints and "
+          f"recording.rrd in {args.out / 'run'}")
+    return 0
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:

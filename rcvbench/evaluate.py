@@ -1,0 +1,485 @@
+"""The inference pipeline over a test split: one result row per (frame, object).
+
+For every annotated instance of a target object in the split::
+
+    ED_S segment -> sample <= M voters -> ED_M regress radii      (models.predict)
+      -> radial voting per keypoint                                 (voting.vote)
+      -> Horn fit of model keypoints onto voted keypoints           (pose.fit_rigid)
+      -> optional ICP of the model onto the predicted foreground    (pose.icp)
+      -> ADD, ADD-S, ADD(S), keypoint errors, VCS, mIoU             (metrics)
+
+Each stage is timed. A frame whose prediction is empty (no point above the threshold, or
+voting/fitting refused the voters) gives a row marked ``failed`` with infinite errors,
+which count as incorrect and add no AUC area; the run goes on.
+
+``oracle=True`` skips the networks: the GT foreground and GT radii go straight into voting
+and the fit. On noise-free synthetic frames it scores ADD(S) ~ 1.0, which proves the chain
+from voting to metrics.
+
+Outputs in the run directory: ``results.parquet`` (the rows), ``summary.json`` (per object
+and mean), ``bop_results.csv`` (BOP challenge format). All written atomically.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rcvbench import export, metrics, pose, voting
+from rcvbench.config import Config, atomic_write_bytes, atomic_write_text
+from rcvbench.errors import InputError
+
+STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
+
+
+@dataclass
+class FrameResult:
+    """What one (frame, object) produced: the row plus arrays kept for recording."""
+
+    row: dict[str, Any]
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+def _np(x: Any) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _failed_row_metrics(icp: bool) -> dict[str, float]:
+    """Errors of a frame without a pose: infinite (incorrect, no AUC area); with ICP off
+    the ICP columns are NaN (not evaluated)."""
+    inf, icp_err = math.inf, (math.inf if icp else math.nan)
+    return {
+        "add": inf,
+        "adds": inf,
+        "add_s": inf,
+        "add_icp": icp_err,
+        "adds_icp": icp_err,
+        "add_s_icp": icp_err,
+        "kp_err_mm": math.nan,
+    }
+
+
+def pose_from_voters(
+    voters: torch.Tensor,
+    radii: torch.Tensor,
+    valid: torch.Tensor,
+    keypoints_model: np.ndarray,
+    cfg: Config,
+    want_accumulators: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, voting.VoteResult, dict[str, float]]:
+    """Vote K keypoints from (M,3) voters and (M,K) radii, then fit the model keypoints.
+
+    Returns (R (3,3), t (3,), keypoints_est (K,3), vote result, timings in seconds).
+    Raises InputError when the voters cannot give a pose (empty, degenerate).
+    """
+    timings = {}
+    t0 = time.perf_counter()
+    result = voting.vote(
+        voters,
+        radii,
+        cfg.voting.rho,
+        shell=cfg.voting.shell,
+        valid=valid,
+        margin_voxels=cfg.voting.margin_voxels,
+        voxel_budget=cfg.voting.voxel_budget,
+        return_accumulators=want_accumulators,
+    )
+    timings["vote"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    keypoints_est = _np(result.keypoints).astype(np.float64)
+    R, t = pose.fit_rigid(np.asarray(keypoints_model, np.float64), keypoints_est)
+    timings["fit"] = time.perf_counter() - t0
+    return _np(R), _np(t), keypoints_est, result, timings
+
+
+def evaluate_sample(
+    sample: dict[str, Any],
+    model: Any,
+    obj: Any,
+    cfg: Config,
+    generator: torch.Generator | None,
+    oracle: bool = False,
+    want_detail: bool = False,
+) -> FrameResult:
+    """Run the whole inference for one sample (see module docstring) and score it."""
+    timings = dict.fromkeys(STAGES, 0.0)
+    keypoints_model = _np(sample["keypoints_model"])
+    R_gt, t_gt = _np(sample["R"]).astype(np.float64), _np(sample["t"]).astype(np.float64)
+    labels = _np(sample["labels"]) > 0.5
+    point_valid = _np(sample["point_valid"]).astype(bool)
+    row: dict[str, Any] = {
+        "scene_id": int(sample["scene_id"]),
+        "im_id": int(sample["im_id"]),
+        "obj_id": int(sample["obj_id"]),
+        "gt_index": int(sample.get("gt_index", -1)),
+        "visib_fract": float(sample.get("visib_fract", math.nan)),
+        "symmetric": bool(obj.is_symmetric),
+        "diameter": float(obj.diameter),
+        "failed": False,
+        "failure": "",
+    }
+
+    if oracle:
+        voters = torch.as_tensor(sample["fg_points"], dtype=torch.float32)
+        radii = torch.as_tensor(sample["radii"], dtype=torch.float32)
+        voter_valid = torch.as_tensor(sample["fg_valid"], dtype=torch.bool)
+        probs = labels.astype(np.float32)
+    else:
+        batch = {
+            k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in sample.items()
+        }
+        with torch.no_grad():
+            pred = model.predict(batch, generator=generator)
+        for stage, seconds in pred.timings.items():
+            timings[stage] = float(seconds)
+        voters, radii = pred.voters[0].cpu(), pred.radii[0].cpu()
+        voter_valid = pred.voter_valid[0].cpu()
+        probs = _np(pred.probs[0])
+
+    pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid
+    row["miou"] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
+    row["n_voters"] = int(voter_valid.sum())
+    row["vcs"] = _voter_vcs(sample, voters, radii, voter_valid, cfg) if not oracle else 1.0
+    row.update(_failed_row_metrics(cfg.eval.icp))
+
+    estimate = None
+    try:
+        if row["n_voters"] < 3:
+            raise InputError(f"only {row['n_voters']} voters above the threshold")
+        R, t, kp_est, vote_result, vote_t = pose_from_voters(
+            voters, radii, voter_valid, keypoints_model, cfg, want_accumulators=want_detail
+        )
+        timings.update(vote_t)
+        estimate = (R, t)
+    except InputError as e:
+        row["failed"], row["failure"] = True, str(e)
+
+    model_points = obj.points
+    if estimate is not None:
+        R, t = estimate
+        kp_gt = _np(sample["keypoints_cam"])
+        row["kp_err_mm"] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
+        row.update(_pose_errors(R, t, R_gt, t_gt, model_points, obj, ""))
+        row["R_est"], row["t_est"] = R.reshape(-1).tolist(), t.tolist()
+        if cfg.eval.icp:
+            t0 = time.perf_counter()
+            scene = _np(sample["points_cam"])[pred_fg]
+            if len(scene) >= 3:
+                icp = pose.icp(
+                    model_points,
+                    scene,
+                    R,
+                    t,
+                    obj.diameter,
+                    mode=cfg.eval.icp_mode,
+                    max_corr_rel=cfg.eval.icp_max_corr_rel,
+                    iterations=cfg.eval.icp_iterations,
+                )
+                R_icp, t_icp = _np(icp.R), _np(icp.t)
+                row["icp_fitness"], row["icp_rmse"] = float(icp.fitness), float(icp.rmse)
+            else:
+                R_icp, t_icp = R, t
+            timings["icp"] = time.perf_counter() - t0
+            row.update(_pose_errors(R_icp, t_icp, R_gt, t_gt, model_points, obj, "_icp"))
+            row["R_est_icp"], row["t_est_icp"] = R_icp.reshape(-1).tolist(), t_icp.tolist()
+    row["correct"] = bool(metrics.is_correct(row["add_s"], obj.diameter))
+    row["icp"] = bool(cfg.eval.icp)
+    row["correct_icp"] = (
+        bool(metrics.is_correct(row["add_s_icp"], obj.diameter)) if cfg.eval.icp else False
+    )
+    for stage in STAGES:
+        row[f"t_{stage}"] = timings[stage]
+    row["t_total"] = sum(timings.values())
+    row["fps"] = 1.0 / row["t_total"] if row["t_total"] > 0 else math.inf
+
+    detail: dict[str, Any] = {}
+    if want_detail:
+        detail = {
+            "points": _np(sample["points_cam"]),
+            "probs": probs,
+            "labels": labels,
+            "voters": _np(voters)[_np(voter_valid).astype(bool)],
+            "keypoints_gt": _np(sample["keypoints_cam"]),
+            "pose_gt": (R_gt, t_gt),
+        }
+        if estimate is not None:
+            detail.update(keypoints_est=kp_est, pose_est=estimate, vote=vote_result)
+            if cfg.eval.icp:
+                detail["pose_icp"] = (R_icp, t_icp)
+    return FrameResult(row=row, detail=detail)
+
+
+def _voter_vcs(sample, voters, radii, valid, cfg) -> float:
+    """VCS against the radii each predicted voter truly has to the GT keypoints."""
+    kp = torch.as_tensor(sample["keypoints_cam"], dtype=torch.float32)
+    true_r = torch.cdist(voters.float(), kp)
+    return float(metrics.vcs(true_r, radii.float(), cfg.voting.rho, valid))
+
+
+def _pose_errors(R, t, R_gt, t_gt, pts, obj, suffix: str) -> dict[str, float]:
+    add = float(metrics.add(R, t, R_gt, t_gt, pts))
+    adds = float(metrics.adds(R, t, R_gt, t_gt, pts))
+    return {
+        f"add{suffix}": add,
+        f"adds{suffix}": adds,
+        f"add_s{suffix}": adds if obj.is_symmetric else add,
+    }
+
+
+# --- summaries and files ---------------------------------------------------------------
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-object and mean summaries of result rows (accuracies in %, AUC in %)."""
+    by_obj: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_obj.setdefault(int(r["obj_id"]), []).append(r)
+    per_object = {str(o): _summary_of(rs) for o, rs in sorted(by_obj.items())}
+    keys = next(iter(per_object.values())).keys() if per_object else []
+    mean = {k: float(np.mean([s[k] for s in per_object.values()])) for k in keys}
+    return {"objects": per_object, "mean": mean, "n_rows": len(rows)}
+
+
+def _summary_of(rs: list[dict[str, Any]]) -> dict[str, float]:
+    def col(name):
+        return np.array([r[name] for r in rs], dtype=np.float64)
+
+    def finite_mean(a):
+        return float(np.mean(a[np.isfinite(a)])) if np.isfinite(a).any() else math.nan
+
+    icp = all(r["icp"] for r in rs)  # ICP columns are NaN unless every row ran ICP
+    pct = lambda x: 100.0 * x if icp else math.nan  # noqa: E731
+    return {
+        "n": float(len(rs)),
+        "add_s_acc": 100.0 * float(np.mean(col("correct"))),
+        "add_s_acc_icp": pct(float(np.mean(col("correct_icp")))),
+        "adds_auc": 100.0 * metrics.auc(col("adds")),
+        "add_s_auc": 100.0 * metrics.auc(col("add_s")),
+        "adds_auc_icp": pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
+        "add_s_auc_icp": pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
+        "miou": 100.0 * finite_mean(col("miou")),
+        "vcs": 100.0 * finite_mean(col("vcs")),
+        "kp_err_mm": finite_mean(col("kp_err_mm")),
+        "failed": float(np.sum(col("failed"))),
+        "fps": float(1.0 / np.mean(col("t_total"))) if np.mean(col("t_total")) > 0 else math.inf,
+        **{f"t_{s}_ms": 1000.0 * float(np.mean(col(f"t_{s}"))) for s in STAGES},
+    }
+
+
+def write_results(run_dir: Path, rows: list[dict[str, Any]], summary: dict[str, Any]) -> None:
+    """results.parquet, summary.json and bop_results.csv, each written atomically."""
+    import pandas as pd
+
+    buf = io.BytesIO()
+    pd.DataFrame(rows).to_parquet(buf, index=False)
+    atomic_write_bytes(run_dir / "results.parquet", buf.getvalue())
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
+    export.write_bop_csv(_bop_rows(rows), run_dir / "bop_results.csv")
+
+
+def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for r in rows:
+        if r["failed"]:
+            continue
+        suffix = "_icp" if "R_est_icp" in r else ""
+        R = np.asarray(r[f"R_est{suffix}"]).reshape(3, 3)
+        t = np.asarray(r[f"t_est{suffix}"])
+        out.append(
+            {
+                "scene_id": r["scene_id"],
+                "im_id": r["im_id"],
+                "obj_id": r["obj_id"],
+                "score": 1.0,
+                "R": R,
+                "t": t,
+                "time": r["t_total"],
+            }
+        )
+    return out
+
+
+class WorstFrames:
+    """Keep the details of the ``n`` frames with the largest ADD error (bounded memory)."""
+
+    def __init__(self, n: int):
+        self.n, self._heap = n, []
+
+    def offer(self, index: int, error: float, detail: dict[str, Any]) -> None:
+        item = (error if math.isfinite(error) else 1e30, -index, index, detail)
+        if len(self._heap) < self.n:
+            heapq.heappush(self._heap, item)
+        elif self.n and item[:2] > self._heap[0][:2]:
+            heapq.heapreplace(self._heap, item)
+
+    def items(self) -> list[tuple[int, dict[str, Any]]]:
+        return [(idx, d) for *_, idx, d in sorted(self._heap, reverse=True)]
+
+
+# --- the whole split -------------------------------------------------------------------
+
+
+def evaluate(
+    run_dir: str | Path,
+    cfg: Config | None = None,
+    dataset: Any = None,
+    oracle: bool = False,
+    recorder: Any = None,
+    progress: bool = True,
+    out_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Evaluate the trained networks of ``run_dir`` on ``cfg.data.test_split``.
+
+    cfg: defaults to ``run_dir/config.toml``. dataset: as for :func:`rcvbench.train.train`.
+    out_dir: where the result files go (default ``run_dir``), so that evaluation settings
+    (ICP, thresholds) can be varied over one trained run.
+    oracle: GT foreground and GT radii instead of the networks (no checkpoint needed).
+    recorder: a ``recording`` recorder (or None): a summary of every frame, full detail for
+    the first ``record.detail_first`` and the ``record.detail_worst`` worst frames by ADD.
+    Writes results.parquet, summary.json and bop_results.csv; returns the summary.
+    """
+    from tqdm import tqdm
+
+    from rcvbench import config as config_mod
+    from rcvbench import train as train_mod
+
+    run_dir = Path(run_dir)
+    cfg = cfg or config_mod.load(run_dir / "config.toml")
+    device = train_mod.resolve_device(cfg.train.device)
+    torch.set_num_threads(cfg.train.threads or torch.get_num_threads())
+    source = train_mod.sample_source(cfg, run_dir, dataset, progress)
+    record_detail = recorder is not None and getattr(recorder, "enabled", False)
+    first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
+
+    rows: list[dict[str, Any]] = []
+    for obj_id in cfg.data.objects:
+        samples = source(cfg.data.test_split, obj_id)
+        obj = samples.model
+        model = None if oracle else train_mod.load_trained(cfg, run_dir, obj_id, device=device)
+        gen = torch.Generator(device=device).manual_seed(
+            train_mod.derive_seed(cfg.seed, obj_id, "eval") % 2**63
+        )
+        bar = tqdm(
+            range(len(samples)), desc=f"eval obj {obj_id}", disable=not progress, leave=False
+        )
+        for i in bar:
+            index = len(rows)
+            result = evaluate_sample(
+                samples[i], model, obj, cfg, gen, oracle=oracle, want_detail=record_detail
+            )
+            rows.append(result.row)
+            if record_detail:
+                _record_summary(recorder, index, result.row)
+                detail = _frame_detail(result, obj, samples[i])
+                if index < first:
+                    recorder.log_frame_detail(index, detail)
+                else:
+                    worst.offer(index, result.row["add"], detail)
+            key = "correct_icp" if cfg.eval.icp else "correct"
+            bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
+    for index, detail in worst.items():
+        recorder.log_frame_detail(index, detail)
+    summary = summarise(rows)
+    summary.update(oracle=oracle, run_dir=str(run_dir), config_hash=cfg.hash())
+    write_results(Path(out_dir) if out_dir else run_dir, rows, summary)
+    return summary
+
+
+def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
+    scalars = {
+        k: float(row[k])
+        for k in (
+            "add",
+            "adds",
+            "add_s",
+            "add_s_icp",
+            "miou",
+            "vcs",
+            "kp_err_mm",
+            "n_voters",
+            "t_total",
+        )
+        if k in row and math.isfinite(float(row[k]))
+    }
+    scalars["correct"] = float(row["correct"])
+    scalars["correct_icp"] = float(row["correct_icp"])
+    text = (
+        f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']}: "
+        f"ADD(S) {row['add_s'] * 1000:.1f} mm"
+        + (f" -> ICP {row['add_s_icp'] * 1000:.1f} mm" if row["icp"] else "")
+        + f", {'correct' if row['correct_icp' if row['icp'] else 'correct'] else 'WRONG'}"
+        + (f" (failed: {row['failure']})" if row["failed"] else "")
+    )
+    recorder.log_frame_summary(index, text=text, **scalars)
+
+
+def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any]) -> Any:
+    from rcvbench.recording import AccumulatorGrid, FrameDetail
+
+    d, row = result.detail, result.row
+    grids = None
+    vote = d.get("vote")
+    if vote is not None and vote.accumulators is not None:
+        grids = [
+            AccumulatorGrid(
+                _np(a),
+                _np(vote.origin[i] if _np(vote.origin).ndim == 2 else vote.origin),
+                float(vote.rho),
+            )
+            for i, a in enumerate(vote.accumulators)
+        ]
+    return FrameDetail(
+        K=_np(sample["K"]),
+        points=d["points"],
+        probs=d["probs"],
+        gt_labels=d["labels"].astype(np.int32),
+        voters=d["voters"],
+        accumulators=grids,
+        keypoints_gt=d["keypoints_gt"],
+        keypoints_est=d.get("keypoints_est"),
+        model_points=obj.points,
+        pose_gt=d["pose_gt"],
+        pose_est=d.get("pose_est"),
+        pose_icp=d.get("pose_icp"),
+        label=(
+            f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']} "
+            f"ADD(S) {row['add_s'] * 1000:.1f} mm"
+        ),
+    )
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The summary as a plain-text table: one line per object, then the mean."""
+    cols = [
+        ("n", "n", "{:.0f}"),
+        ("ADD(S)%", "add_s_acc", "{:.1f}"),
+        ("+ICP%", "add_s_acc_icp", "{:.1f}"),
+        ("ADD-S AUC", "adds_auc", "{:.1f}"),
+        ("ADD(S) AUC", "add_s_auc", "{:.1f}"),
+        ("mIoU%", "miou", "{:.1f}"),
+        ("VCS%", "vcs", "{:.1f}"),
+        ("kp mm", "kp_err_mm", "{:.1f}"),
+        ("failed", "failed", "{:.0f}"),
+        ("fps", "fps", "{:.1f}"),
+    ]
+    head = f"{'object':>8} " + " ".join(f"{c[0]:>10}" for c in cols)
+    lines = [head, "-" * len(head)]
+    entries = [(f"obj {o}", s) for o, s in summary["objects"].items()]
+    entries.append(("mean", summary["mean"]))
+    for name, s in entries:
+        lines.append(
+            f"{name:>8} "
+            + " ".join(f"{fmt.format(s.get(key, math.nan)):>10}" for _, key, fmt in cols)
+        )
+    return "\n".join(lines)

@@ -245,6 +245,8 @@ def check_bad_inputs(name: str, size: str = "ci", in_channels: int = 2) -> None:
     for argument, bad_xyz, bad_features in cases:
         with pytest.raises(InputError, match=argument):
             model(bad_xyz, bad_features)
+    with pytest.raises(InputError, match="features"):  # built without extra channels
+        build_backend(name, 0, 3, size)(xyz, features)
     # Fewer points than any layer samples: the backend adapts (documented per backend).
     with torch.no_grad():
         for n in (1, 2, 7):

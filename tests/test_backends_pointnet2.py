@@ -9,6 +9,7 @@ from backend_checks import (
     check_output_shapes,
     check_overfit,
     check_permutation_equivariance,
+    one_thread,
     random_cloud,
 )
 
@@ -41,6 +42,7 @@ def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
     check_bad_inputs(NAME)
 
 
+@one_thread
 def test_canonical_order_depends_only_on_coordinates():
     xyz, _ = random_cloud(2, 100)
     perm = torch.randperm(100, generator=torch.Generator().manual_seed(3))
@@ -52,6 +54,7 @@ def test_canonical_order_depends_only_on_coordinates():
     assert sorted(order[0].tolist()) == list(range(100))
 
 
+@one_thread
 def test_set_abstraction_keeps_a_quarter_of_the_points_at_least_one():
     layer = SetAbstractionMSG(0, PAPER.sa[0])
     assert [layer.n_centres(n) for n in (4096, 10, 3, 1)] == [1024, 2, 1, 1]

@@ -98,41 +98,32 @@ CI = PointNet2Config(
 CONFIGS = {"ci": CI, "smoke": SMOKE, "paper": PAPER}
 
 
-def check_inputs(
-    backend: str, xyz: object, features: object, in_channels: int
-) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Validate a backend's ``xyz: (B, N, 3)`` and ``features: (B, N, in_channels)`` or None.
-
-    Raises :class:`InputError` naming the argument and the expected shape. Returns the
-    features to use (None when the backend takes none).
-    """
+def _check_inputs(xyz: object, features: object, in_channels: int) -> torch.Tensor | None:
+    """``xyz: (B, N, 3)`` finite, ``features: (B, N, in_channels)`` or None; InputError else."""
     if not isinstance(xyz, torch.Tensor) or xyz.ndim != 3 or xyz.shape[-1] != 3:
         got = tuple(xyz.shape) if isinstance(xyz, torch.Tensor) else type(xyz).__name__
-        raise InputError(f"{backend}: xyz must have shape (B, N, 3), got {got}")
+        raise InputError(f"{NAME}: xyz must have shape (B, N, 3), got {got}")
     if not xyz.is_floating_point():
-        raise InputError(f"{backend}: xyz must be a floating tensor, got {xyz.dtype}")
+        raise InputError(f"{NAME}: xyz must be a floating tensor, got {xyz.dtype}")
     b, n, _ = xyz.shape
     if n == 0:
-        raise InputError(f"{backend}: xyz has no points, expected shape (B, N >= 1, 3)")
+        raise InputError(f"{NAME}: xyz has no points, expected shape (B, N >= 1, 3)")
     if not bool(torch.isfinite(xyz).all()):
-        raise InputError(f"{backend}: xyz contains NaN or infinite coordinates")
+        raise InputError(f"{NAME}: xyz contains NaN or infinite coordinates")
     if in_channels == 0:
-        if features is not None and features.shape[-1] != 0:
-            raise InputError(
-                f"{backend}: features given, but the backend was built with in_channels = 0 "
-                f"(expected None)"
-            )
-        return xyz, None
+        if features is not None:
+            raise InputError(f"{NAME}: features given, but in_channels = 0 (expected None)")
+        return None
     expected = f"({b}, {n}, {in_channels})"
     if not isinstance(features, torch.Tensor):
-        raise InputError(f"{backend}: features must have shape {expected}, got None")
+        raise InputError(f"{NAME}: features must have shape {expected}, got None")
     if tuple(features.shape) != (b, n, in_channels):
         raise InputError(
-            f"{backend}: features must have shape {expected}, got {tuple(features.shape)}"
+            f"{NAME}: features must have shape {expected}, got {tuple(features.shape)}"
         )
     if not bool(torch.isfinite(features).all()):
-        raise InputError(f"{backend}: features contain NaN or infinite values")
-    return xyz, features
+        raise InputError(f"{NAME}: features contain NaN or infinite values")
+    return features
 
 
 def canonical_order(xyz: torch.Tensor) -> torch.Tensor:
@@ -266,7 +257,7 @@ class PointNet2(nn.Module):
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
-        xyz, features = check_inputs(NAME, xyz, features, self.in_channels)
+        features = _check_inputs(xyz, features, self.in_channels)
         order = canonical_order(xyz)  # (B, N)
         xyz, features = gather(xyz, order), None if features is None else gather(features, order)
         levels = [(xyz, features)]

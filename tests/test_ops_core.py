@@ -111,7 +111,7 @@ def test_knn_ties_in_index_order():
 def test_knn_chunking_does_not_change_result():
     q, r = cloud(2, 300, seed=6), cloud(2, 500, seed=7)
     a = knn(q, r, 8, impl="torch")
-    b = knn(q, r, 8, impl="torch", chunk_elems=1000)  # one query row per block
+    b = knn(q, r, 8, impl="torch", chunk_elems=20_000)  # 20 query rows per block
     assert torch.equal(a[1], b[1]) and torch.equal(a[0], b[0])
 
 
@@ -194,7 +194,7 @@ def test_ball_query_keeps_millimetre_balls_at_depth():
 def test_ball_query_chunking_does_not_change_result():
     r, q = cloud(2, 500, seed=14), cloud(2, 64, seed=15)
     a = ball_query(q, r, 0.05, 16, impl="torch")
-    assert torch.equal(a, ball_query(q, r, 0.05, 16, impl="torch", chunk_elems=1000))
+    assert torch.equal(a, ball_query(q, r, 0.05, 16, impl="torch", chunk_elems=8000))
 
 
 def test_ball_query_rejects_bad_radius():

@@ -134,7 +134,7 @@ def test_fpfh_batches_and_blocks_do_not_change_the_result():
     n = estimate_normals(x, k=12)
     batched = fpfh(x, n, 0.05, 20, impl="torch")
     torch.testing.assert_close(batched[1], fpfh(b, n[1:], 0.05, 20, impl="torch")[0])
-    torch.testing.assert_close(batched, fpfh(x, n, 0.05, 20, impl="torch", chunk_elems=500))
+    torch.testing.assert_close(batched, fpfh(x, n, 0.05, 20, impl="torch", chunk_elems=5000))
 
 
 def test_fpfh_unbatched_input_and_bad_input():

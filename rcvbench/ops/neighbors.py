@@ -127,10 +127,11 @@ def knn(
 def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int):
     """SciPy KD-tree search, exact float32 distances and tie order, all in NumPy (no torch
     intra-op threads competing with the tree's workers)."""
-    q = query.detach().cpu().float().numpy()
-    r = ref.detach().cpu().float().numpy()
+    dtype = torch.float64 if query.dtype == torch.float64 else torch.float32
+    q = query.detach().cpu().to(dtype).numpy()
+    r = ref.detach().cpu().to(dtype).numpy()
     idx = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
-    dist2 = np.empty((q.shape[0], q.shape[1], k), dtype=np.float32)
+    dist2 = np.empty((q.shape[0], q.shape[1], k), dtype=q.dtype)
     for b in range(q.shape[0]):
         _, i = cKDTree(r[b].astype(np.float64)).query(
             q[b].astype(np.float64), k=k, workers=_workers()

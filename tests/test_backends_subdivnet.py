@@ -113,6 +113,21 @@ def test_collinear_points_fall_back_to_one_face_per_point():
     assert out.shape == (1, 20, 3) and torch.isfinite(out).all()
 
 
+def test_points_sharing_x_y_take_their_nearest_face():
+    # Two points on one camera ray (same x, y): Delaunay keeps one, the other is in no face.
+    xyz, _ = random_cloud(1, 100)
+    xyz[0, 1, :2] = xyz[0, 0, :2]
+    mesh = subdivnet.build_hierarchy(xyz, 3, subdivnet.SIZES["ci"])
+    in_faces = set(mesh.faces.flatten().tolist())
+    lonely = [p for p in (0, 1) if p not in in_faces]
+    assert len(lonely) == 1
+    rows = mesh.point_index == lonely[0]
+    assert int(rows.sum()) == 1 and float(mesh.weight[rows]) == 1.0
+    with torch.no_grad():
+        out = build_backend(NAME, 0, 3, "ci").eval()(xyz)
+    assert torch.isfinite(out).all()
+
+
 def test_a_cloud_gives_the_same_output_alone_or_in_a_batch():
     torch.manual_seed(0)
     model = build_backend(NAME, 2, 4, "ci").eval()

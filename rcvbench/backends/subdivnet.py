@@ -367,6 +367,8 @@ def _check_inputs(xyz: object, features: object, in_channels: int) -> None:
     if not isinstance(xyz, torch.Tensor) or xyz.ndim != 3 or xyz.shape[-1] != 3:
         shape = tuple(xyz.shape) if isinstance(xyz, torch.Tensor) else type(xyz).__name__
         raise InputError(f"subdivnet: xyz must have shape (B, N, 3), got {shape}")
+    if not xyz.is_floating_point():
+        raise InputError(f"subdivnet: xyz must be a floating tensor, got {xyz.dtype}")
     if xyz.shape[1] < 1:
         raise InputError(
             "subdivnet: xyz must hold at least 1 point, got shape "

@@ -18,6 +18,8 @@ backend needs it, a smaller or sparser cloud). They build through
   with eval-mode accuracy >= ``min_accuracy`` within at most a few hundred Adam steps.
 - :func:`check_bad_inputs`: wrong shapes / NaN / missing features raise
   :class:`rcvbench.errors.InputError` naming the argument; small N is adapted, not crashed.
+- :func:`check_unknown_size`: a size the backend does not have is a ConfigError on
+  ``model.size``.
 
 All checks are CPU-sized: a few hundred points, ``size="ci"`` by default, and run with one
 torch thread (:func:`one_thread`): on tensors this small intra-op threads buy nothing, and
@@ -33,7 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from rcvbench.backends import build_backend
-from rcvbench.errors import InputError
+from rcvbench.errors import ConfigError, InputError
 
 
 def one_thread(check):
@@ -254,3 +256,9 @@ def check_bad_inputs(name: str, size: str = "ci", in_channels: int = 2) -> None:
             out = model(small_xyz, small_features)
             assert out.shape == (1, n, 3), (n, out.shape)
             assert torch.isfinite(out).all()
+
+
+def check_unknown_size(name: str) -> None:
+    """``build_backend(name, ..., size="huge")`` raises ConfigError naming ``model.size``."""
+    with pytest.raises(ConfigError, match="model.size"):
+        build_backend(name, 0, 3, "huge")

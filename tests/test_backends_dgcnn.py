@@ -9,6 +9,7 @@ from backend_checks import (
     check_output_shapes,
     check_overfit,
     check_permutation_equivariance,
+    check_unknown_size,
     one_thread,
     random_cloud,
 )
@@ -39,6 +40,10 @@ def test_overfits_a_toy_scene():
 
 def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
     check_bad_inputs(NAME)
+
+
+def test_unknown_size_is_a_config_error():
+    check_unknown_size(NAME)
 
 
 @one_thread

@@ -1,0 +1,859 @@
+"""Ablation matrices: a TOML file -> cells -> trained and evaluated runs -> one results table.
+
+A matrix file (``ablations/*.toml``) names the dataset, the preset, base overrides, the axes
+to vary, excluded combinations, the metrics and the paper tables it regenerates::
+
+    name = "cascade_vs_parallel"            # default: the file's stem
+    description = "..."
+    dataset = "synthetic"                   # or a BOP root (LM-O, YCB-V)
+    benchmark = "lmo"                       # lmo | ycbv: which paper columns ours sit beside
+    preset = "smoke"
+    tables = ["e2evs2s_combined", "e2evs2s_occLINEMOD"]
+    metrics = ["miou", "vcs", "add_s_acc"]
+    figures = ["per_object", "training_curves", "runtime"]
+    record = false                          # a recording.rrd per cell (for snapshots)
+
+    [base]                                  # config overrides, as in a config TOML
+    data.objects = [1]
+
+    [axes]                                  # dotted config key -> values
+    "model.architecture" = ["parallel", "cascade"]
+    "loss.name" = ["Ls", "Lr+Lbce"]
+    "eval.icp" = [false, true]
+
+    [[exclude]]                             # every key/value must match to exclude
+    "model.architecture" = "cascade"
+    "loss.name" = "Ls"
+
+    [resources]                             # per training job (Ray: task resources)
+    num_cpus = 1
+    num_gpus = 0
+
+Cells are the product of the axes minus the excludes, in file order. A cell's id is a hash
+of its resolved config (without the run name, device and threads, and with the dataset
+named by its label, never by an absolute path), so ids are the same on every machine.
+
+Reuse: cells whose configs differ only in what does not change the weights (``eval``,
+``voting``, ``record``: :func:`rcvbench.train.training_hash`) share one training job; the
+network is trained once into ``train/<group>/`` and each cell is evaluated from it.
+(Reusing ED_S across regression variants needs per-network hashes in ``train``; not done.)
+
+The run store, ``runs/<matrix>/``::
+
+    matrix.toml            the spec this store was run with (copied)
+    cells.json             the manifest: every cell's id, axis values, group, config
+    dataset/               the synthetic dataset (dataset = "synthetic"), generated once
+    train/<group>/         one training run per group (train.train's layout) + trained.json
+    cells/<cell_id>/       evaluate()'s files + cell.json, and ``done`` written last
+    results.parquet        every done cell: one row per (cell, object)
+
+A cell counts as finished only when its ``done`` marker exists (written atomically after its
+results), so an interrupted run resumes where it stopped: finished cells are skipped,
+training resumes from its last checkpoint, and ``results.parquet`` is rebuilt from the done
+cells each time (no duplicate, no lost row).
+
+Executors: ``local`` (a process pool of ``workers`` processes, one training job each, torch
+threads = ``threads``; ``workers = 0`` runs in this process) and ``ray`` (one Ray task per
+training job with the matrix's ``num_cpus``/``num_gpus``; ``address`` names a cluster, none
+starts or joins a local Ray). Every process needs rcvbench installed and the run store on
+a shared filesystem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import resource
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, from_dict, to_dict
+from rcvbench.errors import AblationError, ConfigError
+
+SPEC_KEYS = (
+    "name",
+    "description",
+    "dataset",
+    "benchmark",
+    "preset",
+    "tables",
+    "metrics",
+    "figures",
+    "record",
+    "base",
+    "axes",
+    "exclude",
+    "resources",
+)
+BENCHMARKS = ("lmo", "ycbv")
+# Keys a cell may not vary: the dataset is shared by the matrix, the rest is not a setting.
+FIXED_PREFIXES = ("synth.", "data.root", "name", "preset", "train.device", "train.threads")
+EXECUTORS = ("local", "ray")
+FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots")
+# Columns of results.parquet a matrix may list under ``metrics`` (the report's cells table).
+METRICS = (
+    "add_s_acc",
+    "add_s_acc_icp",
+    "adds_auc",
+    "add_s_auc",
+    "adds_auc_icp",
+    "add_s_auc_icp",
+    "miou",
+    "vcs",
+    "kp_err_mm",
+    "failed",
+    "fps",
+    "t_segment_ms",
+    "t_sample_ms",
+    "t_regress_ms",
+    "t_vote_ms",
+    "t_fit_ms",
+    "t_icp_ms",
+    "score_add_s",
+    "score_add_s_auc",
+    "score_adds_auc",
+    "train_miou",
+    "train_vcs",
+    "train_seconds",
+    "converge_seconds",
+    "params",
+    "memory_mb",
+)
+
+
+# --- the matrix spec --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Matrix:
+    """A parsed matrix file (see the module docstring)."""
+
+    name: str
+    path: str
+    description: str = ""
+    dataset: str = "synthetic"
+    benchmark: str = "lmo"
+    preset: str = "smoke"
+    tables: tuple[str, ...] = ()
+    metrics: tuple[str, ...] = ()
+    figures: tuple[str, ...] = ()
+    record: bool = False
+    base: dict[str, Any] = field(default_factory=dict)
+    axes: dict[str, tuple[Any, ...]] = field(default_factory=dict)
+    excludes: tuple[dict[str, Any], ...] = ()
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+
+    @property
+    def dataset_label(self) -> str:
+        """The dataset as it enters cell ids: "synthetic" or the BOP root's folder name."""
+        return "synthetic" if self.dataset == "synthetic" else Path(self.dataset).name
+
+    def base_config(self) -> Config:
+        d = {"preset": self.preset, "name": self.name, **self.base}
+        try:
+            return from_dict(d, f"{self.path} [base]")
+        except ConfigError as e:
+            raise AblationError(str(e)) from None
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One combination of axis values: its id, values, resolved config and training group."""
+
+    cell_id: str
+    values: dict[str, Any]
+    config: Config
+    group: str  # training group: cells of a group share one trained network
+
+
+def load_matrix(
+    path: str | os.PathLike[str], dataset: str | None = None, benchmark: str | None = None
+) -> Matrix:
+    """Read and check a matrix file; ``dataset``/``benchmark`` override the file's.
+
+    Raises AblationError naming the file and the key for anything malformed.
+    """
+    path = Path(path)
+    try:
+        d = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise AblationError(f"{path}: no such matrix file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise AblationError(f"{path}: not valid TOML ({e})") from None
+    return parse_matrix(d, str(path), dataset=dataset, benchmark=benchmark)
+
+
+def parse_matrix(
+    d: dict[str, Any], source: str, dataset: str | None = None, benchmark: str | None = None
+) -> Matrix:
+    """A :class:`Matrix` from the dict of a matrix file (``source`` names it in errors)."""
+    for key in d:
+        if key not in SPEC_KEYS:
+            raise AblationError(
+                f"{source}: unknown key {key!r} (expected one of {', '.join(SPEC_KEYS)})"
+            )
+
+    def want(key: str, kind: type | tuple[type, ...], default: Any) -> Any:
+        value = d.get(key, default)
+        if not isinstance(value, kind) or (
+            kind is not bool and isinstance(value, bool) and kind in (int, float)
+        ):
+            raise AblationError(f"{source}: {key} = {value!r} has the wrong type")
+        return value
+
+    name = want("name", str, Path(source).stem)
+    bench = benchmark or want("benchmark", str, "lmo")
+    if bench not in BENCHMARKS:
+        raise AblationError(
+            f"{source}: benchmark = {bench!r} is not one of {', '.join(BENCHMARKS)}"
+        )
+    from rcvbench import paper
+
+    tables = tuple(want("tables", list, []))
+    for t in tables:
+        if t not in paper.TABLES and t != "NoofVotes":
+            raise AblationError(
+                f"{source}: tables: unknown paper table {t!r} (expected one "
+                f"of {', '.join([*paper.TABLES, 'NoofVotes'])})"
+            )
+    for key, names, known in (
+        ("metrics", want("metrics", list, []), METRICS),
+        ("figures", want("figures", list, []), FIGURES),
+    ):
+        for n in names:
+            if n not in known:
+                raise AblationError(
+                    f"{source}: {key}: unknown name {n!r} (expected one of {', '.join(known)})"
+                )
+    resources = want("resources", dict, {})
+    for key in resources:
+        if key not in ("num_cpus", "num_gpus"):
+            raise AblationError(
+                f"{source}: unknown key resources.{key} (expected num_cpus, num_gpus)"
+            )
+    axes_raw = want("axes", dict, {})
+    excludes = want("exclude", list, [])
+    matrix = Matrix(
+        name=name,
+        path=source,
+        description=want("description", str, ""),
+        dataset=dataset or want("dataset", str, "synthetic"),
+        benchmark=bench,
+        preset=want("preset", str, "smoke"),
+        tables=tables,
+        metrics=tuple(want("metrics", list, [])),
+        figures=tuple(want("figures", list, [])),
+        record=want("record", bool, False),
+        base=want("base", dict, {}),
+        axes={k: tuple(v) if isinstance(v, list) else v for k, v in _flatten(axes_raw).items()},
+        excludes=tuple(_flatten(e) if isinstance(e, dict) else e for e in excludes),
+        num_cpus=float(resources.get("num_cpus", 1)),
+        num_gpus=float(resources.get("num_gpus", 0)),
+    )
+    _check_axes(matrix)
+    return matrix
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested and dotted keys alike -> ``{"model.backend": x}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """``{"model.backend": x}`` -> ``{"model": {"backend": x}}``."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def _is_config_key(key: str) -> bool:
+    node: Any = Config()
+    for part in key.split("."):
+        if not is_dataclass(node) or part not in {f.name for f in fields(node)}:
+            return False
+        node = getattr(node, part)
+    return not is_dataclass(node)
+
+
+def _check_axes(m: Matrix) -> None:
+    base = m.base_config()
+    if not m.axes:
+        raise AblationError(
+            f"{m.path}: axes: no axis (expected at least one dotted config key "
+            "with a list of values)"
+        )
+    for key, values in m.axes.items():
+        if not _is_config_key(key):
+            raise AblationError(f"{m.path}: axes: unknown config key {key!r}")
+        if key.startswith(FIXED_PREFIXES):
+            raise AblationError(
+                f"{m.path}: axes: {key!r} cannot vary per cell (the dataset, "
+                "preset, name, device and threads are the matrix's)"
+            )
+        if not isinstance(values, tuple) or not values:
+            raise AblationError(f"{m.path}: axes.{key} must be a non-empty list of values")
+        for v in values:
+            try:
+                from_dict(_nest({key: v}), f"{m.path} axes", base=base)
+            except ConfigError as e:
+                raise AblationError(f"{m.path}: axes.{key} = {v!r}: {e}") from None
+    for i, ex in enumerate(m.excludes):
+        if not isinstance(ex, dict) or not ex:
+            raise AblationError(f"{m.path}: exclude[{i}] must be a table of axis = value")
+        for key in ex:
+            if key not in m.axes:
+                raise AblationError(
+                    f"{m.path}: exclude[{i}]: {key!r} is not an axis (axes: {', '.join(m.axes)})"
+                )
+
+
+# --- cells ------------------------------------------------------------------------------------
+
+
+def _digest(obj: Any) -> str:
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _hashable_config(cfg: Config) -> dict[str, Any]:
+    """The config as it enters a cell id: no name, root, device or threads."""
+    d = to_dict(cfg)
+    d.pop("name")
+    d["data"] = {k: v for k, v in d["data"].items() if k != "root"}
+    d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
+    return d
+
+
+def cell_id(cfg: Config, dataset_label: str) -> str:
+    """12-hex id of a resolved cell config on a dataset (stable across runs and machines)."""
+    return _digest({"config": _hashable_config(cfg), "dataset": dataset_label})
+
+
+def group_id(cfg: Config, dataset_label: str) -> str:
+    """12-hex id of the training job a cell needs: training_hash + dataset label."""
+    from rcvbench.train import training_hash
+
+    return _digest({"training": training_hash(cfg), "dataset": dataset_label})
+
+
+def expand(m: Matrix) -> list[Cell]:
+    """The cells of ``m``: the axes' product in file order, minus the excludes.
+
+    Raises AblationError when nothing is left or two cells resolve to the same config.
+    """
+    base = m.base_config()
+    keys = list(m.axes)
+    cells, seen = [], {}
+    for combo in itertools.product(*(m.axes[k] for k in keys)):
+        values = dict(zip(keys, combo))
+        if any(all(values[k] == v for k, v in ex.items()) for ex in m.excludes):
+            continue
+        try:
+            cfg = from_dict(_nest(values), f"{m.path} axes", base=base)
+        except ConfigError as e:
+            raise AblationError(f"{m.path}: cell {values}: {e}") from None
+        cid = cell_id(cfg, m.dataset_label)
+        if cid in seen:
+            raise AblationError(
+                f"{m.path}: cells {seen[cid]} and {values} resolve to the same "
+                "config (duplicate axis values?)"
+            )
+        seen[cid] = values
+        cells.append(Cell(cid, values, cfg, group_id(cfg, m.dataset_label)))
+    if not cells:
+        raise AblationError(
+            f"{m.path}: axes/exclude: the matrix is empty (every combination is excluded)"
+        )
+    return cells
+
+
+# --- the run store ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Store:
+    """Paths of a matrix's run store (``runs/<matrix>/``)."""
+
+    root: Path
+
+    def train_dir(self, group: str) -> Path:
+        return self.root / "train" / group
+
+    def cell_dir(self, cid: str) -> Path:
+        return self.root / "cells" / cid
+
+    def is_done(self, cid: str) -> bool:
+        return (self.cell_dir(cid) / "done").exists()
+
+    @property
+    def results(self) -> Path:
+        return self.root / "results.parquet"
+
+
+def prepare_store(
+    m: Matrix, cells: list[Cell], runs: str | os.PathLike[str] = "runs", progress: bool = True
+) -> tuple[Store, str]:
+    """Create ``runs/<matrix>/`` (spec copy, cells.json, dataset); returns (store, dataset root)."""
+    store = Store(Path(runs) / m.name)
+    store.root.mkdir(parents=True, exist_ok=True)
+    if Path(m.path).exists():
+        atomic_write_text(store.root / "matrix.toml", Path(m.path).read_text())
+    manifest = [
+        {"cell_id": c.cell_id, "group": c.group, "values": c.values, "config": to_dict(c.config)}
+        for c in cells
+    ]
+    atomic_write_text(store.root / "cells.json", json.dumps(manifest, indent=1))
+    return store, str(_dataset_root(m, store, progress))
+
+
+def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
+    """The matrix's BOP root; the synthetic one is generated once under the store."""
+    if m.dataset != "synthetic":
+        root = Path(m.dataset)
+        if not root.is_dir():
+            raise AblationError(f"{m.path}: dataset = {m.dataset!r} is not a directory")
+        return root
+    cfg = m.base_config()
+    root = store.root / "dataset"
+    want = {"seed": cfg.seed, "synth": to_dict(cfg.synth)}
+    info = root / "synth_info.json"  # written last by synth.generate
+    have = json.loads(info.read_text()) if info.exists() else {}
+    if {k: have.get(k) for k in want} != want:
+        from rcvbench.data import synth
+
+        synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)
+    return root
+
+
+# --- one training job (runs in a worker) ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Job:
+    """What a worker needs for one training group: plain data, picklable for any executor."""
+
+    store: str
+    dataset_root: str
+    group: str
+    cells: tuple[tuple[str, dict[str, Any], dict[str, Any]], ...]  # (cell_id, values, config)
+    threads: int = 1
+    record: bool = False
+    progress: bool = False
+
+
+def run_job(job: Job) -> list[str]:
+    """Train the group's network (resuming) and evaluate each of its unfinished cells.
+
+    Returns the ids of the cells it finished. Everything is written into the store.
+    """
+    import torch
+
+    from rcvbench import evaluate
+    from rcvbench.data.bop import BopDataset
+
+    torch.set_num_threads(job.threads)
+    store = Store(Path(job.store))
+    dataset = BopDataset(job.dataset_root)
+    configs = [(cid, values, _runtime_config(d, job.threads)) for cid, values, d in job.cells]
+    train_dir = store.train_dir(job.group)
+    trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress)
+    finished = []
+    for cid, values, cfg in configs:
+        if store.is_done(cid):
+            continue
+        cell_dir = store.cell_dir(cid)
+        cell_dir.mkdir(parents=True, exist_ok=True)
+        recorder = _recorder(cfg, cell_dir, cid) if job.record else None
+        t0 = time.perf_counter()
+        try:
+            evaluate.evaluate(
+                train_dir,
+                cfg,
+                dataset=dataset,
+                out_dir=cell_dir,
+                recorder=recorder,
+                progress=job.progress,
+            )
+        finally:
+            if recorder is not None:
+                recorder.close()
+        meta = {
+            "cell_id": cid,
+            "group": job.group,
+            "values": values,
+            "eval_seconds": time.perf_counter() - t0,
+            **trained,
+        }
+        atomic_write_text(cell_dir / "cell.json", json.dumps(meta, indent=1))
+        atomic_write_text(cell_dir / "done", f"{time.time()}\n")  # last: the cell is finished
+        finished.append(cid)
+    return finished
+
+
+def _runtime_config(d: dict[str, Any], threads: int) -> Config:
+    cfg = from_dict(d, "cells.json")
+    return replace(cfg, train=replace(cfg.train, threads=threads))
+
+
+def _recorder(cfg: Config, cell_dir: Path, cid: str) -> Any:
+    from rcvbench import recording
+
+    return recording.open_recorder(cell_dir / "recording.rrd", cid, config=cfg.record)
+
+
+def _ensure_trained(cfg: Config, train_dir: Path, dataset: Any, progress: bool) -> dict[str, Any]:
+    """Train into ``train_dir`` unless ``trained.json`` says it is done; returns its facts."""
+    import torch
+
+    from rcvbench import train
+    from rcvbench.backends import count_parameters
+    from rcvbench.models import build_model
+
+    marker = train_dir / "trained.json"
+    if marker.exists():
+        return json.loads(marker.read_text())
+    cuda = torch.cuda.is_available() and train.resolve_device(cfg.train.device).type == "cuda"
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+    t0 = time.perf_counter()
+    train.train(cfg, train_dir, dataset=dataset, resume=True, progress=progress)
+    seconds = time.perf_counter() - t0
+    if cuda:
+        memory, memory_kind = torch.cuda.max_memory_allocated() / 2**20, "cuda_max_allocated"
+    else:
+        memory, memory_kind = _peak_rss_mb(), "cpu_peak_rss"
+    networks = build_model(cfg).networks()
+    facts = {
+        "params": sum(count_parameters(n) for n in networks.values()),
+        **{f"params_{name}": count_parameters(n) for name, n in networks.items()},
+        "memory_mb": memory,
+        "memory_kind": memory_kind,
+        "train_wall_seconds": seconds,
+        "history": _history_facts(train_dir),
+    }
+    atomic_write_text(marker, json.dumps(facts, indent=1))
+    return facts
+
+
+def _peak_rss_mb() -> float:
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return rss / (2**20 if sys.platform == "darwin" else 2**10)
+
+
+def _history_facts(train_dir: Path) -> dict[str, dict[str, float]]:
+    """Per object: best-epoch validation mIoU/VCS (%), training and convergence seconds.
+
+    Convergence time (Tab. geoLoss, convergenceTrainableParam): the seconds of every epoch
+    up to and including each network's best epoch, summed over the object's networks.
+    """
+    from rcvbench.train import best_row
+
+    path = train_dir / "history.json"
+    history = json.loads(path.read_text()) if path.exists() else {}
+    out = {}
+    for obj_key, nets in history.items():
+        facts = {"train_seconds": 0.0, "converge_seconds": 0.0}
+        for network, rows in nets.items():
+            rows = [{k: (math.nan if v is None else v) for k, v in r.items()} for r in rows]
+            best = best_row(rows)
+            facts["train_seconds"] += sum(r["seconds"] for r in rows)
+            if best is None:
+                continue
+            facts["converge_seconds"] += sum(
+                r["seconds"] for r in rows if r["epoch"] <= best["epoch"]
+            )
+            for metric in ("val_miou", "val_vcs"):
+                if metric in best:
+                    facts[f"train_{metric[4:]}_{network}"] = 100.0 * best[metric]
+        out[str(int(obj_key.split("_")[-1]))] = facts
+    return out
+
+
+# --- gathering --------------------------------------------------------------------------------
+
+# Timing and machine-dependent columns: excluded when comparing runs for equality.
+VOLATILE_PREFIXES = (
+    "t_",
+    "fps",
+    "memory",
+    "train_wall",
+    "train_seconds",
+    "converge_seconds",
+    "eval_seconds",
+)
+
+
+def gather(store: Store, cells: list[Cell]) -> Any:
+    """One row per (done cell, object), in cell order; written atomically to results.parquet.
+
+    Columns: matrix-independent ``cell_id``, ``group``, the axis keys (dotted), ``seed``,
+    ``icp``, ``obj_id``, every per-object summary metric, ``score_*`` (the cell's ICP
+    setting applied), ``train_miou``/``train_vcs`` (best-epoch validation on held-out
+    training frames), ``params*``, ``memory_mb``, ``train_seconds``, ``converge_seconds``.
+    """
+    import pandas as pd
+
+    rows = []
+    for cell in cells:
+        if not store.is_done(cell.cell_id):
+            continue
+        cell_dir = store.cell_dir(cell.cell_id)
+        meta = json.loads((cell_dir / "cell.json").read_text())
+        summary = json.loads((cell_dir / "summary.json").read_text())
+        for obj, metrics in summary["objects"].items():
+            rows.append(_row(cell, meta, int(obj), metrics))
+    df = pd.DataFrame(rows)
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    atomic_write_bytes(store.results, buf.getvalue())
+    return df
+
+
+def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float]):
+    icp = cell.config.eval.icp
+    sfx = "_icp" if icp else ""
+    hist = meta.get("history", {}).get(str(obj_id), {})
+    values = {
+        k: (json.dumps(v) if isinstance(v, list | tuple) else v) for k, v in cell.values.items()
+    }
+    row = {
+        "cell_id": cell.cell_id,
+        "group": cell.group,
+        **values,
+        "seed": cell.config.seed,
+        "icp": icp,
+        "obj_id": obj_id,
+        **metrics,
+        "score_add_s": metrics[f"add_s_acc{sfx}"],
+        "score_add_s_auc": metrics[f"add_s_auc{sfx}"],
+        "score_adds_auc": metrics[f"adds_auc{sfx}"],
+        "train_miou": _first(hist, "train_miou_ed_s", "train_miou_ed_sm"),
+        "train_vcs": _first(hist, "train_vcs_ed_m", "train_vcs_ed_sm"),
+        "train_seconds": hist.get("train_seconds", math.nan),
+        "converge_seconds": hist.get("converge_seconds", math.nan),
+    }
+    for key in ("params", "params_ed_s", "params_ed_m", "params_ed_sm", "memory_mb"):
+        row[key] = meta.get(key, math.nan)
+    return row
+
+
+def _first(d: dict[str, float], *keys: str) -> float:
+    return next((d[k] for k in keys if k in d), math.nan)
+
+
+# --- executors --------------------------------------------------------------------------------
+
+
+def make_jobs(
+    store: Store,
+    dataset_root: str,
+    cells: list[Cell],
+    threads: int = 1,
+    record: bool = False,
+    progress: bool = False,
+) -> list[Job]:
+    """One job per training group that still has an unfinished cell (in cell order)."""
+    groups: dict[str, list[Cell]] = {}
+    for c in cells:
+        if not store.is_done(c.cell_id):
+            groups.setdefault(c.group, []).append(c)
+    return [
+        Job(
+            str(store.root),
+            dataset_root,
+            g,
+            tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs),
+            threads=threads,
+            record=record,
+            progress=progress,
+        )
+        for g, cs in groups.items()
+    ]
+
+
+def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]], None]) -> None:
+    if workers <= 0:
+        for job in jobs:
+            on_done(job, run_job(job))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn + one job per process: a fresh torch per job, and peak RSS is that job's own.
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        errors = []
+        for fut in as_completed(futures):
+            try:
+                on_done(futures[fut], fut.result())
+            except Exception as e:  # keep the other jobs going; report them all at the end
+                errors.append((futures[fut], e))
+        _raise_first(errors)
+
+
+def _run_ray(
+    jobs: list[Job],
+    address: str | None,
+    num_cpus: float,
+    num_gpus: float,
+    on_done: Callable[[Job, list[str]], None],
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise AblationError(
+            "executor ray: ray is not installed (pip install 'rcvbench[ray]')"
+        ) from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=num_cpus, num_gpus=num_gpus, max_retries=1)(run_job)
+    pending = {remote.remote(job): job for job in jobs}
+    errors = []
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        job = pending.pop(ready[0])
+        try:
+            on_done(job, ray.get(ready[0]))
+        except Exception as e:
+            errors.append((job, e))
+    _raise_first(errors)
+
+
+def _raise_first(errors: list[tuple[Job, Exception]]) -> None:
+    if not errors:
+        return
+    for job, e in errors[1:]:
+        print(f"ablation: group {job.group} failed too: {e!r}", file=sys.stderr)
+    raise errors[0][1]
+
+
+@dataclass
+class RunReport:
+    """What :func:`run_matrix` did: the store, the results table, counts and seconds."""
+
+    store: Store
+    results: Any  # pandas DataFrame
+    cells: list[Cell]
+    skipped: int
+    finished: int
+    seconds: float
+
+
+def run_matrix(
+    m: Matrix,
+    runs: str | os.PathLike[str] = "runs",
+    executor: str = "local",
+    workers: int = 1,
+    threads: int = 1,
+    address: str | None = None,
+    progress: bool = True,
+) -> RunReport:
+    """Run every unfinished cell of ``m`` and gather ``runs/<matrix>/results.parquet``.
+
+    executor: ``local`` (``workers`` processes; 0 runs in this process) or ``ray``
+    (``address`` of a cluster, or None for a local Ray). ``threads``: torch threads per job.
+    Finished cells are skipped; interrupted ones resume. Live progress (cells done, ETA) goes
+    to stderr unless ``progress`` is False.
+    """
+    from tqdm import tqdm
+
+    if executor not in EXECUTORS:
+        raise AblationError(f"--executor {executor!r} is not one of {', '.join(EXECUTORS)}")
+    t0 = time.perf_counter()
+    cells = expand(m)
+    store, dataset_root = prepare_store(m, cells, runs, progress)
+    skipped = sum(store.is_done(c.cell_id) for c in cells)
+    jobs = make_jobs(
+        store,
+        dataset_root,
+        cells,
+        threads=threads,
+        record=m.record,
+        progress=progress and executor == "local" and workers == 0,
+    )
+    bar = tqdm(
+        total=len(cells),
+        initial=skipped,
+        unit="cell",
+        desc=m.name,
+        disable=not progress,
+        dynamic_ncols=True,
+        file=sys.stderr,
+    )
+    finished = 0
+
+    def on_done(job: Job, done: list[str]) -> None:
+        nonlocal finished
+        finished += len(done)
+        bar.update(len(done))
+        gather(store, cells)  # results.parquet is current after every job
+
+    try:
+        if executor == "local":
+            _run_local(jobs, workers, on_done)
+        else:
+            _run_ray(jobs, address, m.num_cpus, m.num_gpus, on_done)
+    except Exception:
+        gather(store, cells)
+        bar.close()
+        raise
+    bar.close()
+    results = gather(store, cells)
+    return RunReport(store, results, cells, skipped, finished, time.perf_counter() - t0)
+
+
+def format_run(report: RunReport) -> str:
+    n = len(report.cells)
+    groups = len({c.group for c in report.cells})
+    return (
+        f"{report.store.root}: {n} cells ({groups} trainings), {report.skipped} already "
+        f"done, {report.finished} run now, {len(report.results)} result rows, "
+        f"{report.seconds:.1f} s -> {report.store.results}"
+    )
+
+
+__all__ = [
+    "Matrix",
+    "Cell",
+    "Job",
+    "Store",
+    "RunReport",
+    "load_matrix",
+    "parse_matrix",
+    "expand",
+    "cell_id",
+    "group_id",
+    "prepare_store",
+    "make_jobs",
+    "run_job",
+    "gather",
+    "run_matrix",
+    "format_run",
+    "VOLATILE_PREFIXES",
+    "EXECUTORS",
+    "BENCHMARKS",
+    "FIGURES",
+    "METRICS",
+]

@@ -1,0 +1,949 @@
+"""Reports: an ablation's results laid out like the paper's tables, beside the paper's numbers.
+
+:func:`render` turns a matrix and its ``results.parquet`` (one row per cell and object, see
+:func:`rcvbench.ablation.gather`) into Markdown and LaTeX text; :func:`write_report` writes
+``reports/<matrix>.md``, ``reports/<matrix>.tex`` and the figures under ``reports/<matrix>/``
+(PNG and PDF): per-object bars, training curves, the runtime breakdown, the votes curve,
+and viewer snapshots of a good and a failed frame when the cells were recorded.
+
+How a table is filled (our decisions where the paper is silent):
+
+- Every paper table has a :class:`Layout`: its row header columns, its value columns (each
+  naming the paper column and our result column), and its rows (each naming the paper row
+  key and the config values that select our cells). A row prints as a ``paper`` line (the
+  published numbers with the paper's own bold/underline) and an ``ours`` line.
+- Our value of a row and column: the matching result rows, averaged over objects per seed
+  (per-object columns: that object), then over seeds: the mean, and with several seeds the
+  95% interval half-width of the mean (Student t), printed ``mean ± half``.
+- Best and second best among our lines are marked as the paper marks them: bold and
+  underline (Markdown ``**x**`` and ``<u>x</u>``); a column with fewer than two distinct
+  values is not marked.
+- Per-object columns: our objects are not LM-O's or YCB-V's. Column i holds our i-th object
+  (sorted obj_ids) beside the paper's i-th object, for layout only; the header says so.
+- A column of the other benchmark (YCB columns on an LM-O run) shows ``-`` for ours.
+- "ADD(S)" means our ``score_add_s``: ADD(S) accuracy at 10% of the diameter with the cell's
+  ICP setting; AUC columns likewise. "train" mIoU/VCS are the best epoch's validation on
+  held-out frames of the training split. Memory is the training process's peak (CUDA max
+  allocated on a GPU, else CPU peak RSS), the paper's is GPU memory.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rcvbench import paper
+from rcvbench.config import atomic_write_bytes, atomic_write_text, to_dict
+from rcvbench.errors import RecordingError
+
+# --- layouts ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Col:
+    """One value column: the paper's column key and our result column."""
+
+    label: str
+    paper: str | None  # column key of the paper table (None: ours only)
+    metric: str | None = None  # our results column; None -> the row's metric
+    benchmark: str | None = None  # ours only on this benchmark (lmo | ycbv); None: always
+    rank: int = 1  # +1 higher is better, -1 lower is better, 0 not ranked
+    scale: float = 1.0  # ours x scale (e.g. MB -> GB)
+    digits: int = 1
+    suffix: str = ""  # printed after our value (units where ours differ from the paper's)
+    paper_suffix: str = ""
+    obj_index: int | None = None  # per-object column: our i-th object
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row: its header cells, the paper row key, and the config values picking ours."""
+
+    labels: tuple[str, ...]
+    paper: Any = None  # row key in the paper table; None: no paper line
+    select: dict[str, Any] | None = None  # None: no ours line
+    metric: str | None = None  # our results column for columns without their own
+
+
+@dataclass(frozen=True)
+class Layout:
+    name: str  # paper.TABLES key (or "NoofVotes")
+    title: str
+    header: tuple[str, ...]
+    columns: tuple[Col, ...]
+    rows: tuple[Row, ...]
+    benchmark: str | None = None  # only in reports of this benchmark
+    per_object: bool = False
+    notes: tuple[str, ...] = ()
+
+
+YES, NO = "✓", "✗"
+ARCH_LABELS = {
+    "parallel_4sa": "Parallel (4SA)",
+    "parallel_6sa": "Parallel (6SA)",
+    "cascade": "Cascade",
+}
+LOSS_LABELS = {"Ls": "L_s", "Lr+Lbce": "L_r + L_bce", "Leps+Lbce": "L_eps + L_bce"}
+
+
+def _icp(flag: bool) -> str:
+    return YES if flag else NO
+
+
+def _e2e_combined() -> Layout:
+    cols = (
+        Col("mIoU train", "miou_train", "train_miou"),
+        Col("mIoU test", "miou_test", "miou"),
+        Col("VCS train", "vcs_train", "train_vcs"),
+        Col("VCS test", "vcs_test", "vcs"),
+    )
+    rows = tuple(
+        Row(
+            (
+                "Parallel" if arch == "parallel" else "Cascade",
+                "L_r, L_bce" if arch == "cascade" else LOSS_LABELS[loss],
+            ),
+            (arch, loss),
+            {"model.architecture": arch, "loss.name": loss},
+        )
+        for arch, loss in paper.E2E_VS_S2S_COMBINED.rows
+    )
+    return Layout(
+        "e2evs2s_combined", paper.E2E_VS_S2S_COMBINED.caption, ("Architecture", "Loss"), cols, rows
+    )
+
+
+def _e2e_lmo() -> Layout:
+    cols = (
+        Col("ADD(S)", "add_s", "score_add_s"),
+        Col(
+            "memory",
+            "memory_gb",
+            "memory_mb",
+            rank=0,
+            scale=1 / 1024,
+            digits=2,
+            suffix=" GB",
+            paper_suffix=" GB",
+        ),
+        Col(
+            "capacity",
+            "params_m",
+            "params",
+            rank=0,
+            scale=1e-6,
+            digits=3,
+            suffix="M",
+            paper_suffix="M",
+        ),
+        Col("fps", "fps", "fps", rank=0),
+    )
+    rows = []
+    for arch, loss, icp in paper.E2E_VS_S2S_LMO.rows:
+        ours = "parallel" if arch.startswith("parallel_4") else arch if arch == "cascade" else None
+        select = {"model.architecture": ours, "loss.name": loss, "eval.icp": icp} if ours else None
+        loss_label = "L_r, L_bce" if arch == "cascade" else LOSS_LABELS[loss]
+        rows.append(Row((ARCH_LABELS[arch], loss_label, _icp(icp)), (arch, loss, icp), select))
+    return Layout(
+        "e2evs2s_occLINEMOD",
+        paper.E2E_VS_S2S_LMO.caption,
+        ("Architecture", "Loss", "ICP"),
+        cols,
+        tuple(rows),
+        notes=(
+            "Ours has one Parallel network (ED_SM, the preset's width) on the "
+            "Parallel (4SA) rows; Parallel (6SA) is the paper's only.",
+        ),
+    )
+
+
+def _descriptors_combined() -> Layout:
+    cols = (
+        Col("LMO ADD(S)", "lmo_add_s", "score_add_s", benchmark="lmo"),
+        Col("YCB ADD-S AUC", "ycb_adds_auc", "score_adds_auc", benchmark="ycbv"),
+        Col("YCB ADD(S) AUC", "ycb_add_s_auc", "score_add_s_auc", benchmark="ycbv"),
+    )
+    rows = tuple(
+        Row((paper.BACKEND_NAMES[b], _icp(icp)), (b, icp), {"model.backend": b, "eval.icp": icp})
+        for b, icp in paper.DESCRIPTORS_COMBINED.rows
+    )
+    return Layout(
+        "descriptors_combined",
+        paper.DESCRIPTORS_COMBINED.caption,
+        ("3D Descriptors", "ICP"),
+        cols,
+        rows,
+    )
+
+
+def _geo_loss() -> Layout:
+    cols = (
+        Col(
+            "convergence time",
+            "convergence_h",
+            "converge_seconds",
+            rank=-1,
+            suffix=" s",
+            paper_suffix="h",
+        ),
+        Col("VCS", "vcs", "vcs", paper_suffix="%"),
+        Col("ADD(S)", "add_s", "score_add_s"),
+    )
+    rows = tuple(
+        Row((LOSS_LABELS[loss], f"{lr:g}"), (loss, lr), {"loss.name": loss, "train.lr": lr})
+        for loss, lr in paper.GEO_LOSS.rows
+    )
+    return Layout(
+        "geoLoss",
+        paper.GEO_LOSS.caption,
+        ("Loss", "initial learning rate"),
+        cols,
+        rows,
+        notes=(
+            "Transposed: the paper prints metrics as rows. Ours: seconds "
+            "until the best epoch, summed over the networks.",
+        ),
+    )
+
+
+def _convergence_params() -> Layout:
+    cols = (
+        Col("Time", "time_h", "train_seconds", rank=-1, suffix=" s", paper_suffix="h"),
+        Col(
+            "# Parameters",
+            "params_m",
+            "params",
+            rank=-1,
+            scale=1e-6,
+            digits=3,
+            suffix="M",
+            paper_suffix="M",
+        ),
+    )
+    rows = tuple(
+        Row((paper.BACKEND_NAMES[b],), b, {"model.backend": b})
+        for b in paper.CONVERGENCE_PARAMS.rows
+    )
+    return Layout(
+        "convergenceTrainableParam",
+        paper.CONVERGENCE_PARAMS.caption,
+        ("3D Descriptor",),
+        cols,
+        rows,
+        notes=(
+            "Ours: training seconds of all networks of an object (the "
+            "preset's epochs); parameters of all its networks.",
+        ),
+    )
+
+
+def _object_cols(names: tuple[str, ...], symmetric: frozenset[str]) -> tuple[Col, ...]:
+    cols = [Col(f"{n}{'*' if n in symmetric else ''}", n, obj_index=i) for i, n in enumerate(names)]
+    return (*cols, Col("Mean", "mean"))
+
+
+def _occ_linemod() -> Layout:
+    modes = {m: mode for mode, ms in paper.OCC_LINEMOD_MODES.items() for m in ms}
+    rows = []
+    for method in paper.OCC_LINEMOD.rows:
+        select = {"eval.icp": method.endswith("+ICP")} if method.startswith("RCVPose3D") else None
+        rows.append(Row((modes[method], method), method, select, "score_add_s"))
+    return Layout(
+        "occLINEMOD",
+        paper.OCC_LINEMOD.caption,
+        ("Mode", "Method"),
+        _object_cols(paper.LMO_OBJECTS, paper.LMO_SYMMETRIC),
+        tuple(rows),
+        benchmark="lmo",
+        per_object=True,
+    )
+
+
+def _occ_linemod_descriptors() -> Layout:
+    rows = tuple(
+        Row(
+            (paper.BACKEND_NAMES[b], _icp(icp)),
+            (b, icp),
+            {"model.backend": b, "eval.icp": icp},
+            "score_add_s",
+        )
+        for b, icp in paper.OCC_LINEMOD_DESCRIPTORS.rows
+    )
+    return Layout(
+        "occlinemod_descriptors",
+        paper.OCC_LINEMOD_DESCRIPTORS.caption,
+        ("Descriptors", "ICP"),
+        _object_cols(paper.LMO_OBJECTS, paper.LMO_SYMMETRIC),
+        rows,
+        benchmark="lmo",
+        per_object=True,
+    )
+
+
+YCB_METRICS = {
+    "adds_auc": ("ADD-S AUC", "score_adds_auc"),
+    "add_s_auc": ("ADD(S) AUC", "score_add_s_auc"),
+}
+
+
+def _ycb() -> Layout:
+    rows = []
+    for refine, metric, method in paper.YCB.rows:
+        label, ours = YCB_METRICS[metric]
+        select = {"eval.icp": refine} if method == "RCVPose3D" else None
+        shown = "RCVPose3D+ICP" if method == "RCVPose3D" and refine else method
+        rows.append(
+            Row(("Yes" if refine else "No", label, shown), (refine, metric, method), select, ours)
+        )
+    return Layout(
+        "YCB",
+        paper.YCB.caption,
+        ("Refine", "Metric", "Method"),
+        _object_cols(paper.YCB_OBJECTS, paper.YCB_SYMMETRIC),
+        tuple(rows),
+        benchmark="ycbv",
+        per_object=True,
+    )
+
+
+def _ycb_descriptors() -> Layout:
+    rows = tuple(
+        Row(
+            ("Yes" if refine else "No", YCB_METRICS[metric][0], paper.BACKEND_NAMES[b]),
+            (refine, metric, b),
+            {"model.backend": b, "eval.icp": refine},
+            YCB_METRICS[metric][1],
+        )
+        for refine, metric, b in paper.YCB_DESCRIPTORS.rows
+    )
+    return Layout(
+        "ycb_descriptors",
+        paper.YCB_DESCRIPTORS.caption,
+        ("Refine", "Metric", "Descriptor"),
+        _object_cols(paper.YCB_OBJECTS, paper.YCB_SYMMETRIC),
+        rows,
+        benchmark="ycbv",
+        per_object=True,
+    )
+
+
+def _results_mean() -> Layout:
+    modes = {m: mode for mode, ms in paper.RESULTS_MEAN_MODES.items() for m in ms}
+    cols = (
+        Col("YCB ADD(S) AUC", "ycb_add_s_auc", "score_add_s_auc", benchmark="ycbv"),
+        Col("YCB ADD-S AUC", "ycb_adds_auc", "score_adds_auc", benchmark="ycbv"),
+        Col("LMO ADD(S)", "lmo_add_s", "score_add_s", benchmark="lmo"),
+    )
+    rows = tuple(
+        Row(
+            (modes[method], method, _icp(refine)),
+            (method, refine),
+            {"eval.icp": refine} if method == "RCVPose3D" else None,
+        )
+        for method, refine in paper.RESULTS_MEAN.rows
+    )
+    return Layout(
+        "results_mean", paper.RESULTS_MEAN.caption, ("Mode", "Method", "Refine?"), cols, rows
+    )
+
+
+def _num_votes() -> Layout:
+    fig = paper.NUM_VOTES
+    cols = (
+        Col("VCS train", None, "train_vcs"),
+        Col("VCS test", None, "vcs"),
+        Col("ADD(S)", None, "score_add_s"),
+    )
+    rows = tuple(
+        Row((f"2^{int(math.log2(m))} = {m}",), None, {"data.n_foreground": m}) for m in fig.m_values
+    )
+    return Layout(
+        "NoofVotes",
+        "Impact of number of votes M on accuracy (VCS and ADD(S))",
+        ("M",),
+        cols,
+        rows,
+        notes=(
+            f"The paper gives this curve only as an image (tested on "
+            f"{fig.object}); its text: best M = {fig.best_m}; {fig.note}.",
+        ),
+    )
+
+
+LAYOUTS = {
+    "results_mean": _results_mean,
+    "e2evs2s_combined": _e2e_combined,
+    "e2evs2s_occLINEMOD": _e2e_lmo,
+    "descriptors_combined": _descriptors_combined,
+    "geoLoss": _geo_loss,
+    "convergenceTrainableParam": _convergence_params,
+    "occLINEMOD": _occ_linemod,
+    "occlinemod_descriptors": _occ_linemod_descriptors,
+    "YCB": _ycb,
+    "ycb_descriptors": _ycb_descriptors,
+    "NoofVotes": _num_votes,
+}
+
+
+def layout(name: str) -> Layout:
+    return LAYOUTS[name]()
+
+
+# --- our numbers ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Our value of one table cell: mean over seeds, 95% half-width (0 for one seed), n."""
+
+    mean: float
+    half: float = 0.0
+    n: int = 1
+
+
+def ci95(values: list[float]) -> Stat:
+    """Mean and the Student-t 95% interval half-width of the mean of ``values``."""
+    import numpy as np
+    from scipy import stats
+
+    a = np.asarray(values, dtype=np.float64)
+    if len(a) < 2:
+        return Stat(float(a.mean()), 0.0, len(a))
+    half = stats.t.ppf(0.975, len(a) - 1) * a.std(ddof=1) / math.sqrt(len(a))
+    return Stat(float(a.mean()), float(half), len(a))
+
+
+def _cell_value(v: Any) -> Any:
+    """How an axis value is stored in results.parquet (lists as JSON text)."""
+    return json.dumps(v) if isinstance(v, list | tuple) else v
+
+
+def select(results: Any, base: dict[str, Any], where: dict[str, Any]) -> Any:
+    """Result rows whose config has every ``where`` value (axis column, else the base)."""
+    df = results
+    for key, value in where.items():
+        if key in df.columns:
+            df = df[df[key] == _cell_value(value)]
+        elif base.get(key) != value:
+            return df.iloc[0:0]
+    return df
+
+
+def our_value(df: Any, metric: str, objects: list[int], obj_index: int | None) -> Stat | None:
+    """Objects -> seeds -> :class:`Stat` (see the module docstring); None when nothing."""
+    if df is None or len(df) == 0 or metric not in df.columns:
+        return None
+    if obj_index is not None:
+        if obj_index >= len(objects):
+            return None
+        df = df[df["obj_id"] == objects[obj_index]]
+    per_seed = []
+    for _, seed_rows in df.groupby("seed", sort=True):
+        per_obj = seed_rows.groupby("obj_id")[metric].mean()
+        per_obj = per_obj[per_obj.notna()]
+        if len(per_obj):
+            per_seed.append(float(per_obj.mean()))
+    return ci95(per_seed) if per_seed else None
+
+
+# --- the table model, shared by both renderers ----------------------------------------------
+
+
+@dataclass
+class Line:
+    labels: list[str]
+    source: str  # "paper" | "ours"
+    cells: list[tuple[str, str]] = field(default_factory=list)  # (text, mark)
+
+
+@dataclass
+class TableText:
+    layout: Layout
+    header: list[str]
+    lines: list[Line]
+
+
+def build_table(lay: Layout, results: Any, base: dict[str, Any], benchmark: str) -> TableText:
+    """Fill ``lay`` with the paper's numbers and ours (marks included)."""
+    table = paper.TABLES.get(lay.name)
+    objects = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
+    header = [*lay.header, "source"]
+    for c in lay.columns:
+        if c.obj_index is not None:
+            ours = f"obj_{objects[c.obj_index]}" if c.obj_index < len(objects) else "-"
+            header.append(f"{c.label} / ours {ours}")
+        else:
+            header.append(c.label)
+    lines: list[Line] = []
+    ours_stats: list[tuple[Line, list[Stat | None]]] = []
+    for row in lay.rows:
+        if row.paper is not None and table is not None:
+            line = Line(list(row.labels), "paper")
+            for c in lay.columns:
+                v = table.rows[row.paper][c.paper]
+                text = v.text + (c.paper_suffix if v.value is not None else "")
+                line.cells.append((text, v.mark))
+            lines.append(line)
+        if row.select is not None:
+            line = Line(list(row.labels), "ours")
+            df = select(results, base, row.select)
+            stats = []
+            for c in lay.columns:
+                metric = c.metric or row.metric
+                ok = c.benchmark in (None, benchmark) and metric is not None
+                stats.append(our_value(df, metric, objects, c.obj_index) if ok else None)
+            ours_stats.append((line, stats))
+            lines.append(line)
+    for j, c in enumerate(lay.columns):
+        marks = _marks([s[j] for _, s in ours_stats], c.rank)
+        for (line, stats), mark in zip(ours_stats, marks):
+            line.cells.append((_format(stats[j], c), mark))
+    return TableText(lay, header, lines)
+
+
+def _format(s: Stat | None, c: Col) -> str:
+    if s is None or not math.isfinite(s.mean):
+        return "-"
+    text = f"{s.mean * c.scale:.{c.digits}f}"
+    if s.n > 1:
+        text += f" ± {s.half * c.scale:.{c.digits}f}"
+    return text + c.suffix
+
+
+def _marks(stats: list[Stat | None], rank: int) -> list[str]:
+    """Marks "best" / "second" for the top two distinct values; "" elsewhere."""
+    values = [round(s.mean, 6) if s is not None and math.isfinite(s.mean) else None for s in stats]
+    distinct = sorted({v for v in values if v is not None}, reverse=rank > 0)
+    if rank == 0 or len(distinct) < 2:
+        return [""] * len(stats)
+    return ["best" if v == distinct[0] else "second" if v == distinct[1] else "" for v in values]
+
+
+def _blank_repeats(lines: list[Line]) -> list[list[str]]:
+    """Row labels with leading repeats blanked, like the paper's multirow cells."""
+    out, prev = [], None
+    for line in lines:
+        labels = list(line.labels)
+        if prev is not None:
+            for i, (a, b) in enumerate(zip(labels, prev)):
+                if a != b:
+                    break
+                labels[i] = ""
+        out.append(labels)
+        prev = line.labels
+    return out
+
+
+# --- Markdown ---------------------------------------------------------------------------------
+
+
+def _md_mark(text: str, mark: str) -> str:
+    return f"**{text}**" if mark == "best" else f"<u>{text}</u>" if mark == "second" else text
+
+
+def table_markdown(t: TableText) -> str:
+    out = [f"### {t.layout.name}: {t.layout.title}", ""]
+    for note in t.layout.notes:
+        out += [f"_{note}_", ""]
+    out.append("| " + " | ".join(t.header) + " |")
+    out.append("|" + "|".join("---" for _ in t.header) + "|")
+    for labels, line in zip(_blank_repeats(t.lines), t.lines):
+        cells = [_md_mark(text, mark) for text, mark in line.cells]
+        out.append("| " + " | ".join([*labels, line.source, *cells]) + " |")
+    return "\n".join(out) + "\n"
+
+
+# --- LaTeX ------------------------------------------------------------------------------------
+
+_TEX_ESCAPES = {
+    "&": r"\&",
+    "%": r"\%",
+    "_": r"\_",
+    "#": r"\#",
+    "$": r"\$",
+    "^": r"\^{}",
+    "✓": r"\checkmark",
+    "✗": r"\xmark",
+    "±": r"$\pm$",
+}
+_TEX_LOSSES = {
+    "L_s": r"$\mathcal{L}_{s}$",
+    "L_r + L_bce": r"$\mathcal{L}_{r}+\mathcal{L}_{bce}$",
+    "L_eps + L_bce": r"$\mathcal{L}_{\epsilon}+\mathcal{L}_{bce}$",
+    "L_r, L_bce": r"$\mathcal{L}_{r}$, $\mathcal{L}_{bce}$",
+}
+
+
+def tex_escape(text: str) -> str:
+    if text in _TEX_LOSSES:
+        return _TEX_LOSSES[text]
+    return "".join(_TEX_ESCAPES.get(ch, ch) for ch in text)
+
+
+def _tex_mark(text: str, mark: str) -> str:
+    text = tex_escape(text)
+    return (
+        rf"\textbf{{{text}}}"
+        if mark == "best"
+        else rf"\underline{{{text}}}"
+        if mark == "second"
+        else text
+    )
+
+
+def table_latex(t: TableText, matrix_name: str) -> str:
+    n_labels = len(t.layout.header) + 1
+    spec = "|".join(["l"] * n_labels + ["c"] * len(t.layout.columns))
+    caption = tex_escape(f"{t.layout.title} (ours, {matrix_name}, beside the paper's numbers)")
+    label = paper.TABLES[t.layout.name].label if t.layout.name in paper.TABLES else "fig:NoofVotes"
+    out = [
+        rf"% {t.layout.name}: regenerated beside the paper's \ref{{{label}}}",
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\resizebox{\linewidth}{!}{",
+        rf"\begin{{tabular}}{{{spec}}}",
+        r"\hline",
+        " & ".join(tex_escape(h) for h in t.header) + r" \\ \hline\hline",
+    ]
+    blanked = _blank_repeats(t.lines)
+    for i, (labels, line) in enumerate(zip(blanked, t.lines)):
+        cells = [_tex_mark(text, mark) for text, mark in line.cells]
+        end = r" \\ \hline" if i + 1 == len(t.lines) or blanked[i + 1][0] else r" \\"
+        out.append(" & ".join([*map(tex_escape, labels), line.source, *cells]) + end)
+    out += [
+        r"\end{tabular}}",
+        rf"\caption{{{caption}}}",
+        rf"\label{{tab:ours-{matrix_name}-{t.layout.name}}}",
+        r"\end{table}",
+    ]
+    return "\n".join(out) + "\n"
+
+
+# --- the whole report ------------------------------------------------------------------------
+
+
+def cells_markdown(m: Any, results: Any) -> str:
+    """Every cell: its axis values and the matrix's metrics (mean over its objects)."""
+    metrics = [k for k in m.metrics if k in results.columns]
+    axes = [k for k in m.axes if k in results.columns]
+    if not len(results) or not metrics:
+        return ""
+    out = [
+        "### all cells (ours; mean over each cell's objects)",
+        "",
+        "| cell | " + " | ".join(axes + metrics) + " |",
+        "|" + "|".join("---" for _ in range(1 + len(axes) + len(metrics))) + "|",
+    ]
+    for cid, rows in results.groupby("cell_id", sort=False):
+        vals = [str(rows.iloc[0][k]) for k in axes]
+        vals += [f"{rows[k].mean():.4g}" for k in metrics]
+        out.append(f"| {cid} | " + " | ".join(vals) + " |")
+    return "\n".join(out) + "\n"
+
+
+def report_layouts(m: Any) -> list[Layout]:
+    """The layouts of the matrix's tables that belong to its benchmark."""
+    lays = [layout(name) for name in m.tables]
+    return [lay for lay in lays if lay.benchmark in (None, m.benchmark)]
+
+
+def header_lines(m: Any, results: Any) -> list[str]:
+    base = m.base_config()
+    objects = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
+    bench = "LM-O" if m.benchmark == "lmo" else "YCB-V"
+    names = paper.LMO_OBJECTS if m.benchmark == "lmo" else paper.YCB_OBJECTS
+    cells = results["cell_id"].nunique() if len(results) else 0
+    seeds = sorted(results["seed"].unique().tolist()) if len(results) else []
+    lines = [
+        f"Matrix `{m.name}` ({Path(m.path).name}): {m.description}".rstrip(": "),
+        f"Preset `{base.preset}`, dataset `{m.dataset_label}`, compared with the paper's "
+        f"{bench} numbers; {cells} cells with results, seeds {seeds}, objects {objects}.",
+    ]
+    if m.dataset == "synthetic":
+        mapped = ", ".join(f"obj_{o} beside {n}" for o, n in zip(objects, names))
+        lines.append(
+            f"Our objects are the synthetic dataset's (ours: obj_1..obj_"
+            f"{base.synth.n_objects}), NOT {bench}'s: per-object columns pair them "
+            f"by position for layout only ({mapped or 'none'})."
+        )
+    lines += [
+        "Each row shows the paper's published numbers (its own bold = best, underline = "
+        "second) and ours; among ours, bold = best and underline = second best.",
+        "With several seeds ours is mean ± the 95% interval half-width (Student t).",
+        f"Regenerate: `rcvbench ablate {m.path}` then `rcvbench report {m.path}`.",
+    ]
+    return lines
+
+
+def render(m: Any, results: Any) -> tuple[str, str]:
+    """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files)."""
+    base = _flat(to_dict(m.base_config()))
+    tables = [build_table(lay, results, base, m.benchmark) for lay in report_layouts(m)]
+    head = header_lines(m, results)
+    md = [f"# {m.name}", "", *[f"{line}  " for line in head], ""]
+    md += [table_markdown(t) for t in tables]
+    md += [cells_markdown(m, results)]
+    tex = [
+        r"% generated by rcvbench report; needs \usepackage{graphicx}",
+        *[f"% {line}" for line in head],
+        r"\providecommand{\xmark}{$\times$}",
+        r"\providecommand{\checkmark}{$\surd$}",
+        "",
+    ]
+    tex += [table_latex(t, m.name) for t in tables]
+    return "\n".join(md), "\n".join(tex)
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+@dataclass
+class ReportFiles:
+    markdown: Path
+    latex: Path
+    figures: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def write_report(
+    m: Any,
+    results: Any,
+    out_dir: str | Path = "reports",
+    store_root: str | Path | None = None,
+    figures: bool = True,
+) -> ReportFiles:
+    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures under ``<out_dir>/<name>/``."""
+    out_dir = Path(out_dir)
+    md, tex = render(m, results)
+    files = ReportFiles(out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex")
+    if figures and len(results):
+        files.figures, files.notes = make_figures(m, results, out_dir / m.name, store_root)
+        md += "\n## Figures\n\n"
+        md += "".join(
+            f"![{p.stem}]({m.name}/{p.name})\n\n" for p in files.figures if p.suffix == ".png"
+        )
+        md += "".join(f"- {note}\n" for note in files.notes)
+    atomic_write_text(files.markdown, md)
+    atomic_write_text(files.latex, tex)
+    return files
+
+
+# --- figures ----------------------------------------------------------------------------------
+
+STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
+
+
+def _variant_label(row: Any, axes: list[str]) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={row[k]}" for k in axes) or "all"
+
+
+def _save(fig: Any, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext, meta in (("png", {"Software": None}), ("pdf", {"CreationDate": None})):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=120, bbox_inches="tight", metadata=meta)
+        atomic_write_bytes(out / f"{name}.{ext}", buf.getvalue())
+        paths.append(out / f"{name}.{ext}")
+    return paths
+
+
+def make_figures(
+    m: Any, results: Any, out: Path, store_root: str | Path | None
+) -> tuple[list[Path], list[str]]:
+    """Every figure the data allows; returns (files, notes on what could not be drawn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    files, notes = [], []
+    want = set(m.figures) or {"per_object", "runtime", "votes", "training_curves", "snapshots"}
+    axes = [k for k in m.axes if k in results.columns]
+    if "per_object" in want:
+        files += fig_per_object(m, results, axes, out)
+    if "runtime" in want:
+        files += fig_runtime(results, axes, out)
+    if "votes" in want and "data.n_foreground" in results.columns:
+        files += fig_votes(results, out)
+    if store_root is not None:
+        if "training_curves" in want:
+            files += fig_training(Path(store_root), out)
+        if "snapshots" in want and m.record:
+            shot_files, shot_notes = snapshots(Path(store_root), results, out)
+            files += shot_files
+            notes += shot_notes
+    return files, notes
+
+
+def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Path]:
+    """Bars of our ADD(S) per object and variant; the paper's RCVPose3D+ICP as markers."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    objects = sorted(results["obj_id"].unique())
+    variants = results.drop_duplicates("cell_id")
+    width = 0.8 / max(len(variants), 1)
+    fig, ax = plt.subplots(figsize=(max(6, len(objects) * 1.2), 3.5))
+    x = np.arange(len(objects))
+    for i, (_, v) in enumerate(variants.iterrows()):
+        rows = results[results["cell_id"] == v["cell_id"]].set_index("obj_id")
+        ax.bar(
+            x + i * width,
+            [rows["score_add_s"].get(o, np.nan) for o in objects],
+            width,
+            label=_variant_label(v, axes),
+        )
+    table, key = (
+        (paper.OCC_LINEMOD, "RCVPose3D+ICP")
+        if m.benchmark == "lmo"
+        else (paper.YCB, (True, "add_s_auc", "RCVPose3D"))
+    )
+    names = table.columns[:-1]
+    ref = [table.value(key, names[i]) if i < len(names) else np.nan for i in range(len(objects))]
+    ax.plot(
+        x + 0.4 - width / 2,
+        ref,
+        "k_",
+        markersize=18,
+        label="paper RCVPose3D+ICP (its object at this position)",
+    )
+    ax.set_xticks(x + 0.4 - width / 2, [f"obj_{o}" for o in objects])
+    ax.set_ylabel("ADD(S) %" if m.benchmark == "lmo" else "ADD(S) AUC %")
+    ax.set_title(f"{m.name}: per object (ours are synthetic objects)")
+    ax.legend(fontsize=6)
+    paths = _save(fig, out, "per_object")
+    plt.close(fig)
+    return paths
+
+
+def fig_runtime(results: Any, axes: list[str], out: Path) -> list[Path]:
+    """Stacked bars of the per-stage inference time (ms per frame) of every cell."""
+    import matplotlib.pyplot as plt
+
+    per_cell = results.groupby("cell_id", sort=False).mean(numeric_only=True)
+    labels = [
+        _variant_label(results[results["cell_id"] == c].iloc[0], axes) for c in per_cell.index
+    ]
+    fig, ax = plt.subplots(figsize=(7, 0.5 + 0.4 * len(labels)))
+    left = [0.0] * len(labels)
+    for stage in STAGES:
+        col = f"t_{stage}_ms"
+        if col in per_cell.columns:
+            vals = per_cell[col].fillna(0).tolist()
+            ax.barh(labels, vals, left=left, label=stage)
+            left = [a + b for a, b in zip(left, vals)]
+    ax.set_xlabel("ms per frame (measured on the run's machine)")
+    ax.legend(fontsize=6, ncol=len(STAGES))
+    ax.set_title("runtime breakdown")
+    paths = _save(fig, out, "runtime")
+    plt.close(fig)
+    return paths
+
+
+def fig_votes(results: Any, out: Path) -> list[Path]:
+    """VCS (train, test) and ADD(S) against the number of votes M (Fig. NoofVotes)."""
+    import matplotlib.pyplot as plt
+
+    g = results.groupby("data.n_foreground").mean(numeric_only=True).sort_index()
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for col, label in (("train_vcs", "VCS train"), ("vcs", "VCS test"), ("score_add_s", "ADD(S)")):
+        ax.plot(g.index, g[col], "o-", label=label)
+    ax.axvline(paper.NUM_VOTES.best_m, color="k", ls=":", label="paper's best M")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("number of votes M")
+    ax.set_ylabel("%")
+    ax.legend(fontsize=7)
+    paths = _save(fig, out, "votes")
+    plt.close(fig)
+    return paths
+
+
+def fig_training(store_root: Path, out: Path) -> list[Path]:
+    """Validation score and training loss per epoch of every trained group and network."""
+    import matplotlib.pyplot as plt
+
+    histories = sorted((store_root / "train").glob("*/history.json"))
+    if not histories:
+        return []
+    fig, (ax_s, ax_l) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for path in histories:
+        for obj, nets in json.loads(path.read_text()).items():
+            for network, rows in nets.items():
+                label = f"{path.parent.name[:6]} {obj[-2:]} {network}"
+                epochs = [r["epoch"] for r in rows]
+                score = [math.nan if r["score"] is None else 100 * r["score"] for r in rows]
+                ax_s.plot(epochs, score, ".-", label=label)
+                ax_l.plot(epochs, [r["train_loss"] for r in rows], ".-", label=label)
+    ax_s.set(xlabel="epoch", ylabel="validation score % (mIoU / VCS)")
+    ax_l.set(xlabel="epoch", ylabel="training loss", yscale="log")
+    ax_s.legend(fontsize=5)
+    paths = _save(fig, out, "training_curves")
+    plt.close(fig)
+    return paths
+
+
+def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], list[str]]:
+    """Viewer snapshots of a good and a failed frame of the first recorded cell."""
+    import pandas as pd
+
+    for cell_id in results["cell_id"].unique():
+        rrd = store_root / "cells" / cell_id / "recording.rrd"
+        frames = store_root / "cells" / cell_id / "results.parquet"
+        if not (rrd.exists() and frames.exists()):
+            continue
+        rows = pd.read_parquet(frames).reset_index(drop=True)
+        good = rows.index[rows["correct_icp"] | rows["correct"]]
+        picks = {
+            "good": int(good[0]) if len(good) else None,
+            "failed": int(rows["add"].replace(math.inf, 1e30).idxmax()),
+        }
+        files, notes = [], []
+        try:
+            from rcvbench import recording
+        except ImportError as e:
+            return [], [f"snapshots: recording module unavailable ({e})"]
+        for kind, frame in picks.items():
+            if frame is None:
+                notes.append(f"snapshot {kind}: no such frame in cell {cell_id}")
+                continue
+            png = out / f"snapshot_{kind}.png"
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+                recording.snapshot(rrd, frame, png)
+                files.append(png)
+            except RecordingError as e:
+                notes.append(f"snapshot {kind} (cell {cell_id}, frame {frame}) not made: {e}")
+        return files, notes
+    return [], ["snapshots: no recorded cell (set record = true in the matrix)"]
+
+
+__all__ = [
+    "Col",
+    "Row",
+    "Layout",
+    "LAYOUTS",
+    "layout",
+    "Stat",
+    "ci95",
+    "select",
+    "our_value",
+    "build_table",
+    "table_markdown",
+    "table_latex",
+    "render",
+    "write_report",
+    "ReportFiles",
+    "make_figures",
+    "report_layouts",
+    "tex_escape",
+]

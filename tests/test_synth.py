@@ -8,6 +8,7 @@ data.bop, at its ground-truth pose, with the camera rays built here from K.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -216,6 +217,71 @@ def test_targets_are_the_test_instances_at_least_10_percent_visible(exact):
         (f.scene_id, f.im_id, i.obj_id) for f, i in ds.instances("test", min_visib_fract=0.1)
     }
     assert {(t["scene_id"], t["im_id"], t["obj_id"]) for t in targets} == expected
+
+
+# --- renderer and writer units ------------------------------------------------------------------
+
+
+def _scene(style, seed=0):
+    objects = [synth.make_object(i) for i in range(1, 9)]
+    rng = np.random.default_rng(seed)
+    placed = synth.layout_scene(objects, CFG, style, rng)
+    targets = [p for p in placed if p.obj_id > 0]
+    R, t = synth.sample_camera(targets, [p for p in placed if p.obj_id == 0], style, rng)
+    return synth.SceneRenderer(placed), R, t
+
+
+@pytest.mark.parametrize("style", [synth.TRAIN, synth.TEST], ids=["train", "test"])
+def test_culled_render_matches_casting_every_pixel(style):
+    renderer, R, t = _scene(style)
+    fast, ref = renderer.render(R, t, cull=True), renderer.render(R, t, cull=False)
+    assert (fast.inst == ref.inst).mean() > 0.9999
+    np.testing.assert_allclose(fast.z, ref.z, atol=1e-5)
+    np.testing.assert_allclose(fast.cos, ref.cos, atol=1e-4)
+    assert (fast.inst == renderer.table).mean() > 0.3  # the table is seen analytically
+
+
+def test_silhouette_matches_casting_the_object_alone_everywhere():
+    renderer, R, t = _scene(synth.TEST, seed=3)
+    r = renderer.render(R, t)
+    v, u = np.mgrid[-synth.HEIGHT : 2 * synth.HEIGHT, -synth.WIDTH : 2 * synth.WIDTH]
+    x, y = synth.pixel_xy(u.astype(np.float64), v.astype(np.float64))
+    for k, alone in list(renderer.alone.items())[:2]:  # two objects: 2.8 M rays each
+        hit = alone.cast_rays(o3d.core.Tensor(synth.pixel_rays(x, y, R, t)))["t_hit"].numpy()
+        sil = np.isfinite(hit)  # the 3x canvas, image at its centre
+        mask, count, bbox = renderer.silhouette(k, R, t, r)
+        inner = sil[synth.HEIGHT : 2 * synth.HEIGHT, synth.WIDTH : 2 * synth.WIDTH]
+        assert abs(count - sil.sum()) <= 2 and (mask ^ inner).sum() <= 2
+        rows, cols = np.nonzero(sil)
+        assert bbox == [
+            cols.min() - synth.WIDTH,
+            rows.min() - synth.HEIGHT,
+            cols.max() - cols.min(),
+            rows.max() - rows.min(),
+        ]
+        assert not ((r.inst == k) & ~mask).any()  # visible part inside the silhouette
+
+
+def test_png_writer_round_trips_through_pillow(rng):
+    for image in (
+        rng.integers(0, 65536, (7, 13)).astype(np.uint16),
+        (rng.random((480, 640)) < 0.1).astype(np.uint8) * 255,
+    ):
+        path_bytes = synth.png_bytes(image)
+        back = np.asarray(Image.open(io.BytesIO(path_bytes)))
+        assert back.dtype == image.dtype
+        np.testing.assert_array_equal(back, image)
+
+
+def test_look_at_gives_a_right_handed_opencv_camera():
+    eye, target = np.array([0.5, -0.3, 0.6]), np.array([0.02, 0.01, 0.05])
+    R, t = synth.look_at(eye, target, roll_deg=10.0)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    p = R @ target + t
+    assert p[0] == pytest.approx(0) and p[1] == pytest.approx(0) and p[2] > 0
+    up = R @ np.array([0.0, 0.0, 1.0])
+    assert up[1] < 0  # world up points to image top (camera y is down)
 
 
 # --- sensor model ------------------------------------------------------------------------------

@@ -43,12 +43,13 @@ earlier rcvbench synthetic dataset (it holds ``synth_info.json``).
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
 import shutil
+import struct
 import time
+import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -57,7 +58,6 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 from matplotlib.path import Path as _Path
-from PIL import Image
 from scipy.spatial import ConvexHull
 
 from rcvbench.config import SynthConfig
@@ -442,7 +442,7 @@ def layout_scene(
         t = np.array([xy[0], xy[1], lift])
         placed.append(Placed(obj_id, (rested + t).astype(np.float32), f, R, t))
     placed.sort(key=lambda p: (p.obj_id <= 0, p.obj_id))  # targets first, by obj_id
-    h = TABLE_HALF
+    h = TABLE_HALF  # the table, also intersected analytically by SceneRenderer.render
     table_v = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], np.float32)
     table_f = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
     placed.append(Placed(-1, table_v, table_f, np.eye(3), np.zeros(3)))
@@ -519,18 +519,23 @@ def pixel_xy(us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ((us - CX) / FX).astype(np.float32), ((vs - CY) / FY).astype(np.float32)
 
 
+def _directions(x: np.ndarray, y: np.ndarray, R_w2c: np.ndarray) -> list[np.ndarray]:
+    """World directions (3 arrays like x) of camera rays (x, y, 1); element-wise float32."""
+    Rc = R_w2c.T.astype(np.float32)  # camera to world
+    return [Rc[i, 0] * x + Rc[i, 1] * y + Rc[i, 2] for i in range(3)]
+
+
 def pixel_rays(x: np.ndarray, y: np.ndarray, R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
     """World rays (..., 6) float32 through camera points (x, y, 1) of :func:`pixel_xy`.
 
     The direction has camera-frame z = 1, so a hit's ray parameter is its depth z.
     Element-wise float32 arithmetic: a pixel's ray is bitwise the same in any batch.
     """
-    Rc = R_w2c.T.astype(np.float32)  # camera to world
     eye = (-R_w2c.T @ t_w2c).astype(np.float32)
     rays = np.empty((*x.shape, 6), np.float32)
-    for i in range(3):
+    for i, d in enumerate(_directions(x, y, R_w2c)):
         rays[..., i] = eye[i]
-        rays[..., 3 + i] = Rc[i, 0] * x + Rc[i, 1] * y + Rc[i, 2]
+        rays[..., 3 + i] = d
     return rays
 
 
@@ -563,6 +568,7 @@ class SceneRenderer:
         self.placed = placed
         self.scene = o3d.t.geometry.RaycastingScene()
         self.alone: dict[int, o3d.t.geometry.RaycastingScene] = {}
+        self.hulls: list[np.ndarray] = []  # convex hull vertices of each object, world
         gids = []
         for k, p in enumerate(placed):
             v = o3d.core.Tensor(p.vertices_world)
@@ -571,6 +577,10 @@ class SceneRenderer:
             if p.obj_id > 0:
                 self.alone[k] = o3d.t.geometry.RaycastingScene()
                 self.alone[k].add_triangles(v, f)
+            if p.obj_id >= 0:
+                hull = p.vertices_world[ConvexHull(p.vertices_world).vertices]
+                self.hulls.append(hull.astype(np.float64))
+        self.table = next(k for k, p in enumerate(placed) if p.obj_id == -1)
         # geometry id -> item index; the last slot (-1) catches misses.
         self.lookup = np.full(max(gids) + 2, -1, np.int16)
         self.lookup[gids] = np.arange(len(placed))
@@ -580,20 +590,57 @@ class SceneRenderer:
         self.x, self.y = pixel_xy(us, vs)
         self.ray_norm = np.sqrt(self.x**2 + self.y**2 + 1.0)
 
-    def render(self, R_w2c: np.ndarray, t_w2c: np.ndarray, incidence: bool = True) -> Render:
-        """The whole scene from one viewpoint (``incidence``: also compute ``cos``)."""
-        rays = pixel_rays(self.x, self.y, R_w2c, t_w2c)
-        hit = _cast(self.scene, rays.reshape(-1, 6))
-        z = hit["t_hit"].reshape(HEIGHT, WIDTH)
-        miss = ~np.isfinite(z)
-        ids = hit["geometry_ids"].reshape(HEIGHT, WIDTH).astype(np.int64)
+    def object_pixels(self, R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
+        """(H, W) bool: the union of the objects' projected bounding boxes (1 px margin)."""
+        box = np.zeros((HEIGHT, WIDTH), bool)
+        for hull in self.hulls:
+            cam = hull @ R_w2c.T + t_w2c
+            if cam[:, 2].min() < 0.02:  # reaches behind the camera: cast everything
+                box[:] = True
+                return box
+            u = FX * cam[:, 0] / cam[:, 2] + CX
+            v = FY * cam[:, 1] / cam[:, 2] + CY
+            u0, u1 = max(int(u.min()) - 1, 0), min(int(math.ceil(u.max())) + 1, WIDTH - 1)
+            v0, v1 = max(int(v.min()) - 1, 0), min(int(math.ceil(v.max())) + 1, HEIGHT - 1)
+            if u0 <= u1 and v0 <= v1:
+                box[v0 : v1 + 1, u0 : u1 + 1] = True
+        return box
+
+    def render(
+        self, R_w2c: np.ndarray, t_w2c: np.ndarray, incidence: bool = True, cull: bool = True
+    ) -> Render:
+        """The whole scene from one viewpoint (``incidence``: also compute ``cos``).
+
+        With ``cull``, a pixel outside every object's projected bounding box can only see
+        the table, so its ray is intersected with the plane z = 0 analytically and only the
+        rest are cast; ``cull=False`` casts every pixel (the reference the tests compare to).
+        """
+        d = _directions(self.x, self.y, R_w2c)
+        eye = (-R_w2c.T @ t_w2c).astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = -eye[2] / d[2]
+        on_table = (s > 0) & (np.abs(eye[0] + s * d[0]) <= TABLE_HALF)
+        on_table &= np.abs(eye[1] + s * d[1]) <= TABLE_HALF
+        z = np.where(on_table, s, np.float32(0.0)).astype(np.float32)
+        inst = np.where(on_table, self.table, -1).astype(np.int16)
+        cos = np.where(on_table, np.abs(d[2]) / self.ray_norm, 0.0) if incidence else None
+        cast = self.object_pixels(R_w2c, t_w2c) if cull else np.ones((HEIGHT, WIDTH), bool)
+        rows, cols = np.nonzero(cast)
+        rays = np.empty((len(rows), 6), np.float32)
+        rays[:, :3] = eye
+        for i in range(3):
+            rays[:, 3 + i] = d[i][rows, cols]
+        hit = _cast(self.scene, rays)
+        t_hit = hit["t_hit"]
+        miss = ~np.isfinite(t_hit)
+        ids = hit["geometry_ids"].astype(np.int64)
         ids[miss] = len(self.lookup) - 1
-        z[miss] = 0.0
-        cos = None
+        z[rows, cols] = np.where(miss, 0.0, t_hit)
+        inst[rows, cols] = self.lookup[ids]
         if incidence:
-            n = hit["primitive_normals"].reshape(HEIGHT, WIDTH, 3)
-            cos = np.abs(np.einsum("hwc,hwc->hw", n, rays[..., 3:])) / self.ray_norm
-        return Render(z.astype(np.float32), self.lookup[ids], cos)
+            n = hit["primitive_normals"]
+            cos[rows, cols] = np.abs((n * rays[:, 3:]).sum(1)) / self.ray_norm[rows, cols]
+        return Render(z, inst, cos)
 
     def silhouette(self, k: int, R_w2c: np.ndarray, t_w2c: np.ndarray, r: Render):
         """Item k alone: (mask (H, W) bool inside the image, px_count_all, bbox_obj).
@@ -696,10 +743,34 @@ def sensor_depth(r: Render, noise: bool, rng: np.random.Generator) -> np.ndarray
 # --- writing ----------------------------------------------------------------------------------
 
 
-def _png(arr: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    Image.fromarray(arr).save(buf, format="PNG", compress_level=1)
-    return buf.getvalue()
+def png_bytes(image: np.ndarray) -> bytes:
+    """A greyscale PNG of ``image`` (H, W) uint8 or uint16: "Sub" filter, zlib level 1.
+
+    Written here rather than by Pillow because it is about twice as fast, which matters at
+    11 PNGs a frame; the bytes depend only on the pixels (no timestamps), and any PNG
+    reader (Pillow, imageio, OpenCV) reads them back exactly.
+    """
+    h, w = image.shape
+    bits = 16 if image.dtype == np.uint16 else 8
+    raw = image.astype(">u2" if bits == 16 else np.uint8).view(np.uint8).reshape(h, -1)
+    bpp = bits // 8
+    rows = np.empty((h, raw.shape[1] + 1), np.uint8)
+    rows[:, 0] = 1  # filter type Sub: each byte minus the byte one pixel to its left
+    rows[:, 1 : 1 + bpp] = raw[:, :bpp]
+    np.subtract(raw[:, bpp:], raw[:, :-bpp], out=rows[:, 1 + bpp :])
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+        )
+
+    header = struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)  # greyscale, no interlace
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(rows.tobytes(), 1))
+        + chunk(b"IEND", b"")
+    )
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -913,7 +984,7 @@ def _write_scene(
         r = renderer.render(R_w2c, t_w2c, incidence=cfg.noise)
         depth = sensor_depth(r, cfg.noise, frame_rng)
         pending.append(
-            pool.submit(lambda p=d / f"depth/{im_id:06d}.png", a=depth: _write(p, _png(a)))
+            pool.submit(lambda p=d / f"depth/{im_id:06d}.png", a=depth: _write(p, png_bytes(a)))
         )
         scene_camera[im_id] = {
             "cam_K": _floats(K_LINEMOD, 8),
@@ -947,7 +1018,7 @@ def _write_scene(
             name = f"{im_id:06d}_{gt_id:06d}.png"
             for sub, m in (("mask", mask), ("mask_visib", visib)):
                 a = m.astype(np.uint8) * 255
-                pending.append(pool.submit(lambda p=d / sub / name, a=a: _write(p, _png(a))))
+                pending.append(pool.submit(lambda p=d / sub / name, a=a: _write(p, png_bytes(a))))
         scene_gt[im_id], scene_gt_info[im_id] = gts, infos
         pending = _drain(pending, limit=64)
         bar.update(1)

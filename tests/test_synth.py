@@ -344,6 +344,10 @@ def test_interrupted_synth_leaves_no_complete_dataset(tmp_path, monkeypatch):
     assert not (tmp_path / "ds.tmp").exists() and (out / "synth_info.json").exists()
     synth.generate(out, small, seed=1, progress=False)  # replaces an earlier synth dataset
     assert json.loads((out / "synth_info.json").read_text())["seed"] == 1
+    assert synth.is_current(out, small, seed=1)
+    assert not synth.is_current(out, small, seed=0)
+    assert not synth.is_current(out, replace(small, noise=True), seed=1)
+    assert not synth.is_current(tmp_path / "nowhere", small, seed=1)
 
 
 def test_refuses_to_overwrite_a_folder_it_did_not_write(tmp_path):

@@ -17,16 +17,23 @@ What is in it:
   The objects do not depend on the seed; the scenes do.
 - Scenes: ``objects_per_scene`` target objects (obj 1 always among them, as every LM-O
   object is in every LM-O image) and ``distractors_per_scene`` random primitives resting
-  on a table plane. Each frame is a new viewpoint of the same static scene, looking down
-  at the objects from 0.4-1.5 m. ``train`` spreads the objects out and looks from above
-  (light occlusion); ``test`` packs them together and looks from low elevations, so
-  objects hide each other as in LM-O (visible fractions down to ~0.3 and below).
+  on a 3 m table plane, footprints not overlapping. Each frame is a new viewpoint of the
+  same static scene, looking down at the objects, every target's centre in the image and
+  0.4-1.5 m away. ``train`` spreads the objects out and looks from 40-80 deg elevation
+  (light occlusion); ``test`` packs them together, looks from 10-35 deg and puts the
+  camera behind a target's tall neighbour, so objects hide each other as in LM-O
+  (visible fractions down to ~0.3 and below).
 - Rendering: the LINEMOD camera (640x480, fx 572.4114, fy 573.57043, cx 325.2611,
   cy 242.04899). Depth is the z of the first hit of a ray per pixel through its centre
-  (open3d ``RaycastingScene``); the hit's geometry id gives ``mask_visib``. ``mask`` and
-  ``px_count_all`` come from casting the object alone, over its projected bounding box on
-  a canvas three times the image (as bop_toolkit's calc_gt_info, so truncation by the
-  image border lowers ``visib_fract = px_count_visib / px_count_all``).
+  (open3d ``RaycastingScene``); the hit's geometry id gives ``mask_visib``. Rays outside
+  every object's projected bounding box can only meet the table and are intersected with
+  its plane analytically (the tests compare with casting every pixel). ``mask`` and
+  ``px_count_all`` come from the object alone, over its projected bounding box on a
+  canvas three times the image (as bop_toolkit's calc_gt_info, so truncation by the
+  image border lowers ``visib_fract = px_count_visib / px_count_all``); only the pixels
+  the full render cannot decide are cast against a scene holding that object alone.
+  ``mask_visib`` is exact (first-hit id), where bop_toolkit estimates it by comparing
+  depths with a 15 mm tolerance; ``px_count_valid`` counts ``mask`` pixels with depth.
 - Sensor model (``cfg.noise``): Kinect-like axial noise sigma(z) = 1.2 mm + 1.9 mm/m^2 *
   (z - 0.4 m)^2 (Nguyen et al. 2012), 1 mm quantisation, and dropouts (depth 0) at depth
   discontinuities (each pixel within one pixel of a jump > 15 mm is dropped with
@@ -35,10 +42,12 @@ What is in it:
   exact depth keeps 0.1 mm resolution and noisy depth sits on the 1 mm grid.
 
 Deterministic in the seed: every random choice draws from a numpy Generator seeded by
-(seed, split, scene[, image]); JSON keys are sorted; no timestamps. The dataset is written
-to ``<out>.tmp`` and renamed to ``<out>`` when complete, so an interrupted run never
-leaves a dataset that looks complete; an existing ``<out>`` is replaced only if it is an
-earlier rcvbench synthetic dataset (it holds ``synth_info.json``).
+(seed, split, scene[, image]); JSON keys are sorted; PNGs are written by
+:func:`png_bytes` (pixels only, no timestamps). The dataset is written to ``<out>.tmp``
+and renamed to ``<out>`` when complete, so an interrupted run never leaves a dataset that
+looks complete; an existing ``<out>`` is replaced only if it is an earlier rcvbench
+synthetic dataset (it holds ``synth_info.json``). :func:`is_current` tells whether
+``<out>`` already holds the dataset a (config, seed) would write.
 """
 
 from __future__ import annotations
@@ -839,6 +848,19 @@ def _finish(tmp: Path, out: Path) -> None:
         os.replace(tmp, out)
 
 
+def is_current(out: str | Path, cfg: SynthConfig, seed: int) -> bool:
+    """Whether ``out`` is a complete synthetic dataset written with this config and seed."""
+    try:
+        info = json.loads((Path(out) / _MARKER).read_text())
+    except (OSError, ValueError):
+        return False
+    return (
+        info.get("format_version") == FORMAT_VERSION
+        and info.get("seed") == seed
+        and info.get("synth") == asdict(cfg)
+    )
+
+
 def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True) -> SynthReport:
     """Write the synthetic BOP dataset to ``out`` and report what was written and how fast."""
     from tqdm import tqdm
@@ -1066,6 +1088,7 @@ def format_report(report: SynthReport) -> str:
 
 __all__ = [
     "generate",
+    "is_current",
     "format_report",
     "SynthReport",
     "make_object",

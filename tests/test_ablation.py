@@ -1,0 +1,289 @@
+"""rcvbench.ablation: expansion, stable ids, malformed matrices, kill-and-resume, Ray = local."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from rcvbench import ablation
+from rcvbench.config import preset
+from rcvbench.errors import AblationError
+
+# Everything that shapes the tiny runs: ci sizes, one epoch, one object; a threshold of 0
+# keeps every point a voter so an untrained ED_S still hands voters to ED_M.
+TINY_BASE = """
+[base]
+data.objects = [1]
+train.epochs = 1
+train.samples_per_epoch = 2
+eval.seg_threshold = 0.0
+eval.icp = false
+"""
+
+
+def write_matrix(path: Path, body: str, name: str = "m", dataset: str = "synthetic") -> Path:
+    path.write_text(f'name = "{name}"\npreset = "ci"\ndataset = "{dataset}"\n{body}')
+    return path
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory) -> Path:
+    """A tiny synthetic BOP dataset with object 1 in every frame, shared by the module."""
+    from rcvbench.data import synth
+
+    root = tmp_path_factory.mktemp("ablation") / "tinyset"
+    cfg = replace(
+        preset("ci").synth,
+        n_objects=2,
+        train_scenes=1,
+        train_frames_per_scene=3,
+        test_scenes=1,
+        test_frames_per_scene=2,
+        objects_per_scene=2,
+        distractors_per_scene=0,
+    )
+    synth.generate(root, cfg, seed=0, progress=False)
+    return root
+
+
+# --- expansion ---------------------------------------------------------------------------------
+
+
+def test_expansion_with_excludes_is_exact(tmp_path):
+    path = write_matrix(
+        tmp_path / "m.toml",
+        """
+[axes]
+"model.architecture" = ["parallel", "cascade"]
+"loss.name" = ["Ls", "Lr+Lbce", "Leps+Lbce"]
+"eval.icp" = [false, true]
+[[exclude]]
+"model.architecture" = "cascade"
+"loss.name" = "Ls"
+[[exclude]]
+"loss.name" = "Leps+Lbce"
+"eval.icp" = true
+""",
+    )
+    cells = ablation.expand(ablation.load_matrix(path))
+    got = [tuple(c.values.values()) for c in cells]
+    assert got == [
+        ("parallel", "Ls", False),
+        ("parallel", "Ls", True),
+        ("parallel", "Lr+Lbce", False),
+        ("parallel", "Lr+Lbce", True),
+        ("parallel", "Leps+Lbce", False),
+        ("cascade", "Lr+Lbce", False),
+        ("cascade", "Lr+Lbce", True),
+        ("cascade", "Leps+Lbce", False),
+    ]
+    assert cells[0].config.model.architecture == "parallel" and cells[1].config.eval.icp
+    # ICP is an evaluation setting: the pairs share a training group, nothing else does
+    assert len({c.group for c in cells}) == 5
+    assert cells[0].group == cells[1].group != cells[2].group
+    assert len({c.cell_id for c in cells}) == 8
+
+
+def test_nested_and_dotted_axes_are_the_same_matrix(tmp_path):
+    dotted = write_matrix(tmp_path / "a.toml", '[axes]\n"model.backend" = ["dgcnn", "lppf"]\n')
+    nested = write_matrix(tmp_path / "b.toml", '[axes.model]\nbackend = ["dgcnn", "lppf"]\n')
+    a = ablation.expand(ablation.load_matrix(dotted))
+    b = ablation.expand(ablation.load_matrix(nested))
+    assert [c.cell_id for c in a] == [c.cell_id for c in b]
+
+
+# --- stable ids -----------------------------------------------------------------------------------
+
+
+def test_cell_ids_are_stable_across_runs_order_and_machines(tmp_path):
+    body = """
+[base]
+train.epochs = 3
+data.objects = [1, 2]
+[axes]
+"model.architecture" = ["parallel", "cascade"]
+"eval.icp" = [false, true]
+"""
+    reordered = """
+[base]
+data.objects = [1, 2]
+train.epochs = 3
+[axes]
+"model.architecture" = ["parallel", "cascade"]
+"eval.icp" = [false, true]
+"""
+    a = write_matrix(tmp_path / "a.toml", body)
+    ids = [c.cell_id for c in ablation.expand(ablation.load_matrix(a))]
+    assert ids == [c.cell_id for c in ablation.expand(ablation.load_matrix(a))]
+    b = write_matrix(tmp_path / "b.toml", reordered)
+    assert ids == [c.cell_id for c in ablation.expand(ablation.load_matrix(b))]
+    # another machine: another checkout path, another working directory, another hash seed
+    code = (
+        "import sys; from rcvbench import ablation; "
+        "print(' '.join(c.cell_id for c in ablation.expand(ablation.load_matrix(sys.argv[1]))))"
+    )
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "a.toml").write_text(a.read_text())
+    out = subprocess.run(
+        [sys.executable, "-c", code, "a.toml"],
+        cwd=other,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONHASHSEED": "123"},
+        check=True,
+    )
+    assert out.stdout.split() == ids
+    # a BOP root enters the id by its folder name, never by its absolute path
+    x = ablation.expand(ablation.load_matrix(a, dataset=str(tmp_path / "one" / "lmo")))
+    y = ablation.expand(ablation.load_matrix(a, dataset="/data/bop/lmo"))
+    assert [c.cell_id for c in x] == [c.cell_id for c in y] != ids
+
+
+# --- malformed matrices ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("body", "match"),
+    [
+        (
+            '[axes]\n"model.colour" = ["red"]\n',
+            r"m\.toml: axes: unknown config key 'model\.colour'",
+        ),
+        (
+            '[axes]\n"model.backend" = ["pointnet2", "pointnet3"]\n',
+            r"axes\.model\.backend = "
+            r"'pointnet3'.*not one of",
+        ),
+        ('[axes]\n"eval.icp" = []\n', r"axes\.eval\.icp must be a non-empty list"),
+        ('[axes]\n"eval.icp" = [true]\n[[exclude]]\n"eval.icp" = true\n', r"matrix is empty"),
+        ("[axes]\n", r"axes: no axis"),
+        ('colour = 1\n[axes]\n"eval.icp" = [true]\n', r"unknown key 'colour'"),
+        (
+            '[axes]\n"eval.icp" = [true]\n[[exclude]]\n"loss.name" = "Ls"\n',
+            r"exclude\[0\]: 'loss\.name' is not an axis",
+        ),
+        ('[axes]\n"synth.noise" = [true, false]\n', r"'synth\.noise' cannot vary per cell"),
+        ('tables = ["tab9"]\n[axes]\n"eval.icp" = [true]\n', r"unknown paper table 'tab9'"),
+        (
+            '[base]\nmodel.backend = "nope"\n[axes]\n"eval.icp" = [true]\n',
+            r"\[base\]: model\.backend = 'nope'",
+        ),
+        ('[axes]\n"eval.icp" = [true, true]\n', r"resolve to the same config"),
+    ],
+)
+def test_malformed_matrix_names_the_file_and_key(tmp_path, body, match):
+    path = write_matrix(tmp_path / "m.toml", body)
+    with pytest.raises(AblationError, match=match):
+        ablation.expand(ablation.load_matrix(path))
+
+
+def test_missing_and_invalid_files(tmp_path):
+    with pytest.raises(AblationError, match="no such matrix file"):
+        ablation.load_matrix(tmp_path / "absent.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("axes = [")
+    with pytest.raises(AblationError, match="bad.toml: not valid TOML"):
+        ablation.load_matrix(bad)
+
+
+# --- running: kill and resume, then Ray ---------------------------------------------------------
+
+TWO_TRAININGS = TINY_BASE + '[axes]\n"model.architecture" = ["parallel", "cascade"]\n'
+
+
+def _stable(df: pd.DataFrame) -> pd.DataFrame:
+    keep = [c for c in df.columns if not c.startswith(ablation.VOLATILE_PREFIXES)]
+    return df[keep].sort_values(["cell_id", "obj_id"]).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def killed_then_resumed(tmp_path_factory, dataset_root):
+    """Run a 2-training matrix in a subprocess (process pool), SIGKILL it once the first cell
+    is done (the second is then training), then finish it in this process."""
+    tmp = tmp_path_factory.mktemp("resume")
+    path = write_matrix(tmp / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))
+    m = ablation.load_matrix(path)
+    cells = ablation.expand(m)
+    store = ablation.Store(tmp / "runs" / m.name)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rcvbench.cli",
+            "ablate",
+            str(path),
+            "--runs",
+            str(tmp / "runs"),
+            "--workers",
+            "1",
+            "--quiet",
+        ],
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    deadline = time.monotonic() + 240
+    while not any(store.is_done(c.cell_id) for c in cells):
+        assert proc.poll() is None, proc.stdout.read().decode()
+        assert time.monotonic() < deadline, "the first cell never finished"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker, mid-run
+    proc.wait()
+    # the driver gathers after each job returns: killed before that, there is no file yet
+    after_kill = pd.read_parquet(store.results) if store.results.exists() else None
+    done_after_kill = [c.cell_id for c in cells if store.is_done(c.cell_id)]
+    report = ablation.run_matrix(m, runs=tmp / "runs", workers=0, progress=False)
+    return cells, after_kill, done_after_kill, report
+
+
+def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
+    cells, after_kill, done_after_kill, report = killed_then_resumed
+    assert len(done_after_kill) == 1  # killed while the second cell was still running
+    if after_kill is not None:  # never a row of an unfinished cell
+        assert set(after_kill["cell_id"]) <= set(done_after_kill)
+    assert report.skipped == 1 and report.finished == 1
+    df = report.results
+    assert sorted(df["cell_id"]) == sorted(c.cell_id for c in cells)  # no loss, no duplicate
+    assert df.groupby(["cell_id", "obj_id"]).size().eq(1).all()
+    assert set(df["model.architecture"]) == {"parallel", "cascade"}
+    assert (df["params"] > 0).all() and (df["n"] == 2).all()
+    # results.parquet on disk is the returned table, and a third run changes nothing
+    pd.testing.assert_frame_equal(pd.read_parquet(report.store.results), df)
+    again = ablation.run_matrix(
+        ablation.load_matrix(report.store.root / "matrix.toml"),
+        runs=report.store.root.parent,
+        workers=0,
+        progress=False,
+    )
+    assert again.finished == 0 and len(again.results) == len(df)
+    manifest = json.loads((report.store.root / "cells.json").read_text())
+    assert [c["cell_id"] for c in manifest] == [c.cell_id for c in cells]
+
+
+def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):
+    ray = pytest.importorskip("ray")
+    cells, _, _, local = killed_then_resumed
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ablation.run_matrix(
+            ablation.load_matrix(path), runs=tmp_path / "runs", executor="ray", progress=False
+        )
+    finally:
+        ray.shutdown()
+    assert remote.finished == len(cells)
+    pd.testing.assert_frame_equal(_stable(remote.results), _stable(local.results))
+
+
+def test_unknown_executor_is_refused(tmp_path):
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
+    with pytest.raises(AblationError, match="--executor 'slurm'"):
+        ablation.run_matrix(ablation.load_matrix(path), runs=tmp_path, executor="slurm")

@@ -79,6 +79,7 @@ class _Grid:
     """The accumulator geometry and every voter's shell, in voxel units (float64)."""
 
     q: torch.Tensor  # (M, 3) voter positions, voxel units relative to origin
+    qt: torch.Tensor  # (3, M) the same, transposed (rows per axis)
     lo2: torch.Tensor  # (M, K) squared inner shell radius
     hi2: torch.Tensor  # (M, K) squared outer shell radius
     open: bool  # True: lo2 < d2 < hi2 (reference); False: lo2 <= d2 <= hi2
@@ -155,8 +156,10 @@ def _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget) -> _
         outer = torch.round(rv)  # RCVPose: int(np.around(r)), half to even
         inner = outer - H
     out_dtype = voters.dtype if voters.dtype.is_floating_point else torch.float32
+    qv = (q - origin) / rho
     return _Grid(
-        q=(q - origin) / rho,
+        q=qv,
+        qt=qv.T.contiguous(),
         lo2=inner.clamp(min=0) ** 2,
         hi2=outer**2,
         open=shell == "reference",
@@ -246,12 +249,31 @@ def _from_accumulators(grid: _Grid, accs: list[torch.Tensor], refine_radius: int
 
 
 def _accumulate_bruteforce(grid: _Grid, k: int) -> torch.Tensor:
-    """Every voxel against every voter: (X, Y, Z) int32."""
+    """Every voxel against every voter: (X, Y, Z) int32.
+
+    d2 = ((i - qx)^2 + (j - qy)^2) + (k - qz)^2 with the per-axis squares computed once
+    (the same float64 values as computing them per voxel), in blocks of voters x x-slabs.
+    """
     nx, ny, nz = grid.shape
     dev = grid.q.device
-    i, j, kk = (torch.arange(n, device=dev) for n in grid.shape)
-    idx = torch.stack(torch.meshgrid(i, j, kk, indexing="ij"), -1).reshape(-1, 3)
-    return _counts_at(grid, k, idx).to(torch.int32).reshape(nx, ny, nz)
+    sq = []
+    for a, n in enumerate(grid.shape):
+        d = torch.arange(n, device=dev, dtype=torch.float64)[None, :] - grid.q[:, a, None]
+        sq.append(d * d)  # (M, n_a)
+    x2, y2, z2 = sq
+    lo2, hi2 = grid.lo2[:, k], grid.hi2[:, k]
+    acc = torch.zeros(grid.shape, dtype=torch.int64, device=dev)
+    m = grid.q.shape[0]
+    voters_per_block = max(1, min(m, (4 * _CHUNK) // (ny * nz)))
+    slab = max(1, (4 * _CHUNK) // (voters_per_block * ny * nz))
+    for m0 in range(0, m, voters_per_block):
+        g = slice(m0, m0 + voters_per_block)
+        shell = (lo2[g, None, None, None], hi2[g, None, None, None])
+        for i0 in range(0, nx, slab):
+            d2 = x2[g, i0 : i0 + slab, None, None] + y2[g, None, :, None]
+            d2 = d2 + z2[g, None, None, :]
+            acc[i0 : i0 + slab] += _in_shell(d2, *shell, grid.open).sum(0)
+    return acc.to(torch.int32)
 
 
 def vote_bruteforce(
@@ -357,29 +379,29 @@ def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch
 # --- exact branch-and-bound peak search ---------------------------------------------------------
 
 
-def _axis_tables(grid: _Grid, boxes: torch.Tensor, size: int, axis: int):
-    """Per-axis squared distance terms for the distinct box coordinates along one axis.
+def _slab_tables(grid: _Grid, boxes: torch.Tensor, size: int):
+    """Squared distance terms per axis for the distinct box coordinates (all axes at once).
 
-    Box coordinate c covers voxels [c * size, min(c * size + size - 1, n - 1)]. Returns
-    (near (U, M), far (U, M), row (N,)): the squared distance from each voter to the
-    nearest / farthest voxel centre of that slab, and each box's row in the tables. Both
-    are squares of actual fl(i - q) differences (or 0), so bounds built from them hold in
-    floating point, and for size 1 they equal the oracle's terms bit for bit.
+    Box coordinate c on axis a covers voxels [c * size, min(c * size + size - 1, n_a - 1)].
+    Returns near (U, M) and far (U, M), the squared distance along that axis from each
+    voter to the nearest / farthest voxel centre of the slab, and rows (3, N), each box's
+    table row per axis. Both are squares of actual fl(i - q) differences (or 0), so bounds
+    built from them hold in floating point, and for size 1 they equal the oracle's terms
+    bit for bit.
     """
-    c = boxes[:, axis]
-    n = grid.shape[axis]
-    present = torch.zeros((n + size - 1) // size, dtype=torch.bool, device=c.device)
-    present[c] = True
-    coords = present.nonzero().squeeze(1)
-    lut = torch.empty(present.shape[0], dtype=torch.int64, device=c.device)
-    lut[coords] = torch.arange(coords.shape[0], device=c.device)
-    lo = (coords * size).double()[:, None]
-    hi = (lo + (size - 1)).clamp(max=n - 1)
-    q = grid.q[None, :, axis]
+    dev = boxes.device
+    n = torch.tensor(grid.shape, device=dev)
+    stride = int(n.max()) // size + 2  # keys (axis, coordinate) -> axis * stride + c
+    keys = (boxes + torch.arange(3, device=dev) * stride).T.reshape(-1)
+    uniq, rows = torch.unique(keys, return_inverse=True)
+    axis = torch.div(uniq, stride, rounding_mode="floor")
+    lo = ((uniq - axis * stride) * size).double()[:, None]
+    hi = torch.minimum(lo + (size - 1), (n[axis] - 1).double()[:, None])
+    q = grid.qt.index_select(0, axis)  # (U, M)
     d_lo, d_hi = lo - q, q - hi
-    near = torch.maximum(d_lo, d_hi).clamp(min=0)
+    near = torch.maximum(d_lo, d_hi).clamp_(min=0)
     far = torch.minimum(d_lo, d_hi)  # -(largest distance along the axis)
-    return near * near, far * far, lut[c]
+    return near.mul_(near), far.mul_(far), rows.view(3, -1)
 
 
 def _upper_bounds(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad=None):
@@ -390,28 +412,25 @@ def _upper_bounds(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad=None)
     arithmetic. For size > 1 the sums run in float32 against ``pad``: the shell widened
     by 0.01 voxel each side (far more than float32 rounding), so the bound stays valid.
     """
-    tables = [_axis_tables(grid, boxes, size, a) for a in range(3)]
+    near_t, far_t, rows = _slab_tables(grid, boxes, size)
     if size == 1:
         lo2, hi2 = grid.lo2[None, :, k], grid.hi2[None, :, k]
     else:
         lo2, hi2 = pad
-        tables = [(t[0].float(), t[1].float(), t[2]) for t in tables]
+        near_t, far_t = near_t.float(), far_t.float()
     step = max(1, _CHUNK // grid.q.shape[0])
     out = []
     for s in range(0, boxes.shape[0], step):
-        rows = [t[2][s : s + step] for t in tables]
-        if size == 1:
-            d2 = tables[0][0].index_select(0, rows[0])  # in place: (x + y) + z, as the oracle
-            d2 += tables[1][0].index_select(0, rows[1])
-            d2 += tables[2][0].index_select(0, rows[2])
-            hit = _in_shell(d2, lo2, hi2, grid.open)
+        x, y, z = rows[:, s : s + step]
+        near = near_t.index_select(0, x)  # in place: (x + y) + z, the oracle's order
+        near += near_t.index_select(0, y)
+        near += near_t.index_select(0, z)
+        if size == 1:  # near == far == d2
+            hit = _in_shell(near, lo2, hi2, grid.open)
         else:
-            near = tables[0][0].index_select(0, rows[0])
-            near += tables[1][0].index_select(0, rows[1])
-            near += tables[2][0].index_select(0, rows[2])
-            far = tables[0][1].index_select(0, rows[0])
-            far += tables[1][1].index_select(0, rows[1])
-            far += tables[2][1].index_select(0, rows[2])
+            far = far_t.index_select(0, x)
+            far += far_t.index_select(0, y)
+            far += far_t.index_select(0, z)
             hit = (near <= hi2) & (far >= lo2)
         out.append(torch.count_nonzero(hit, dim=1))
     return torch.cat(out)
@@ -440,17 +459,38 @@ def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, shape: torch.Tens
         kids = _children(boxes, size, shape)
         size //= 2
         inside = (kids * size < shape).all(2)
+        kids = torch.minimum(kids, (shape - 1) // size)  # outside kids: a stand-in, masked
         ub = _upper_bounds(grid, k, kids.reshape(-1, 3), size, pad).view(inside.shape)
         boxes = kids[rows, torch.where(inside, ub, -1).argmax(1)]
     return int(_upper_bounds(grid, k, boxes, 1).max())
 
 
-def _search_peak(grid: _Grid, k: int, dives: int = 4) -> tuple[torch.Tensor, int]:
+def _probe(grid: _Grid, k: int, radius: int = 2) -> int:
+    """The largest exact count near the least-squares intersection of all spheres.
+
+    Subtracting the mean of |x - q_m|^2 = r_m^2 over m leaves a linear system in x; its
+    (pseudo-inverse) solution lands next to the peak when the radii are decent, and a
+    (2 radius + 1)^3 block of exact counts there is a strong first lower bound."""
+    q = grid.q
+    r2 = ((grid.lo2[:, k].sqrt() + grid.hi2[:, k].sqrt()) / 2) ** 2
+    q2 = (q * q).sum(1)
+    a = q - q.mean(0)
+    b = 0.5 * ((q2 - q2.mean()) - (r2 - r2.mean()))
+    x = torch.linalg.pinv(a.T @ a) @ (a.T @ b)
+    shape = torch.tensor(grid.shape, device=q.device)
+    centre = torch.nan_to_num(x).round().long()
+    idx, _ = _neighbourhood(centre, radius, grid.shape)
+    idx = torch.minimum(idx.clamp(min=0), shape - 1)
+    return int(_upper_bounds(grid, k, idx, 1).max())
+
+
+def _search_peak(grid: _Grid, k: int, dives: int = 4, dive_above: int = 256):
     """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
 
-    Breadth-first over an octree of boxes: a few greedy dives first give a count that
-    some voxel really has; every box whose upper bound is below it is dropped, the rest
-    are split, down to single voxels (whose bound is the exact count)."""
+    Breadth-first over an octree of boxes. ``best`` is always a count some voxel really
+    has (first from :func:`_probe`; if more than ``dive_above`` boxes survive a level,
+    once more from greedy dives); every box whose upper bound is below it is dropped, the
+    rest are split, down to single voxels, whose bound is the exact count."""
     dev = grid.q.device
     shape = torch.tensor(grid.shape, device=dev)
     size = 1
@@ -460,11 +500,16 @@ def _search_peak(grid: _Grid, k: int, dives: int = 4) -> tuple[torch.Tensor, int
     axes = [torch.arange(n, device=dev) for n in nb]
     boxes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     pad = _padded_shell(grid, k)
+    best = _probe(grid, k)
     ub = _upper_bounds(grid, k, boxes, size, pad)
-    top = torch.topk(ub, min(dives, ub.shape[0])).indices
-    best = _dive(grid, k, boxes[top], size, shape, pad)
+    dived = False
     while size > 1:
-        kids = _children(boxes[ub >= best], size, shape).reshape(-1, 3)
+        keep = ub >= best
+        if not dived and int(keep.sum()) > dive_above:
+            top = torch.topk(ub, min(dives, ub.shape[0])).indices
+            best = max(best, _dive(grid, k, boxes[top], size, shape, pad))
+            dived, keep = True, ub >= best
+        kids = _children(boxes[keep], size, shape).reshape(-1, 3)
         size //= 2
         boxes = kids[(kids * size < shape).all(1)]
         ub = _upper_bounds(grid, k, boxes, size, pad)

@@ -23,7 +23,7 @@ from rcvbench.cli import main
 from rcvbench.config import SynthConfig, preset
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
-from rcvbench.errors import DatasetError
+from rcvbench.errors import ConfigError, DatasetError
 
 CFG = SynthConfig(
     n_objects=8,
@@ -357,6 +357,12 @@ def test_refuses_to_overwrite_a_folder_it_did_not_write(tmp_path):
     with pytest.raises(DatasetError, match="refusing to overwrite"):
         synth.generate(out, CFG, seed=0, progress=False)
     assert (out / "precious.txt").read_text() == "keep"
+
+
+def test_impossible_config_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="objects_per_scene"):
+        synth.generate(tmp_path / "x", replace(CFG, n_objects=3), seed=0, progress=False)
+    assert not (tmp_path / "x").exists()
 
 
 # --- CLI ---------------------------------------------------------------------------------------

@@ -70,7 +70,7 @@ from matplotlib.path import Path as _Path
 from scipy.spatial import ConvexHull
 
 from rcvbench.config import SynthConfig
-from rcvbench.errors import DatasetError
+from rcvbench.errors import ConfigError, DatasetError
 
 # --- camera and storage --------------------------------------------------------------------
 
@@ -395,6 +395,7 @@ def _rest_pose(verts_m: np.ndarray, style: SplitStyle, rng) -> tuple[np.ndarray,
 
 CELL = 0.004  # table occupancy grid, metres
 TABLE_HALF = 1.5  # the table is a 3 m square at z = 0
+MAX_SPREAD = 0.6  # objects stay within this radius of the table centre
 
 
 def footprint_cells(xy: np.ndarray, margin: float) -> np.ndarray:
@@ -445,8 +446,8 @@ def layout_scene(
             at = cells + np.round((xy + TABLE_HALF) / CELL).astype(np.int64)
             if not occupied[at[:, 0], at[:, 1]].any():
                 break
-            if attempt % 20 == 19:
-                spread *= 1.1  # crowded: widen the area a little
+            if attempt % 20 == 19:  # crowded: widen the area a little (stay on the table)
+                spread = min(spread * 1.1, MAX_SPREAD)
         occupied[at[:, 0], at[:, 1]] = True
         t = np.array([xy[0], xy[1], lift])
         placed.append(Placed(obj_id, (rested + t).astype(np.float32), f, R, t))
@@ -514,7 +515,10 @@ def sample_camera(
         in_range = (d >= OBJ_DISTANCE[0]) & (d <= OBJ_DISTANCE[1])
         if (in_range & (u >= 0) & (u < WIDTH) & (v >= 0) & (v < HEIGHT)).all():
             return R, t
-    raise RuntimeError("no camera viewpoint keeps all targets in view; layout too wide")
+    raise ConfigError(
+        "synth: no camera viewpoint keeps every target in view 0.4-1.5 m away; lower "
+        "synth.objects_per_scene or synth.distractors_per_scene"
+    )
 
 
 # --- rendering -------------------------------------------------------------------------------
@@ -867,7 +871,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
 
     out = Path(out)
     if cfg.objects_per_scene > cfg.n_objects or cfg.n_objects < 1:
-        raise DatasetError(
+        raise ConfigError(
             f"synth: objects_per_scene = {cfg.objects_per_scene} must lie in "
             f"[1, n_objects = {cfg.n_objects}]"
         )
@@ -987,12 +991,14 @@ def _write_scene(
 ) -> list[tuple[int, int, float]]:
     """One scene: lay it out, render every frame, write images and the three JSONs.
 
+    PNGs are encoded and written by ``pool`` while the next frame renders.
     Returns (im_id, obj_id, visib_fract) of every target instance.
     """
     rng = np.random.default_rng(list(key))
     placed = layout_scene(objects, cfg, style, rng)
     renderer = SceneRenderer(placed)
-    items = [k for k, p in enumerate(placed) if p.obj_id > 0]
+    targets = [k for k, p in enumerate(placed) if p.obj_id > 0]
+    distractors = [p for p in placed if p.obj_id == 0]
     for sub in ("depth", "mask", "mask_visib"):
         (d / sub).mkdir(parents=True, exist_ok=True)
     scene_camera, scene_gt, scene_gt_info = {}, {}, {}
@@ -1000,48 +1006,25 @@ def _write_scene(
     pending: list[Future] = []
     for im_id in range(n_frames):
         frame_rng = np.random.default_rng([*key, im_id])
-        R_w2c, t_w2c = sample_camera(
-            [placed[k] for k in items], [p for p in placed if p.obj_id == 0], style, frame_rng
-        )
+        R_w2c, t_w2c = sample_camera([placed[k] for k in targets], distractors, style, frame_rng)
         r = renderer.render(R_w2c, t_w2c, incidence=cfg.noise)
         depth = sensor_depth(r, cfg.noise, frame_rng)
-        pending.append(
-            pool.submit(lambda p=d / f"depth/{im_id:06d}.png", a=depth: _write(p, png_bytes(a)))
-        )
+        pending.append(pool.submit(_write_png, d / f"depth/{im_id:06d}.png", depth))
         scene_camera[im_id] = {
             "cam_K": _floats(K_LINEMOD, 8),
             "depth_scale": DEPTH_SCALE,
             "cam_R_w2c": _floats(R_w2c, 10),
             "cam_t_w2c": _floats(t_w2c * 1000, 6),
         }
-        gts, infos = [], []
-        for gt_id, k in enumerate(items):
-            p = placed[k]
-            R = R_w2c @ p.R
-            t = R_w2c @ p.t + t_w2c
-            gts.append(
-                {"cam_R_m2c": _floats(R, 10), "cam_t_m2c": _floats(t * 1000, 6), "obj_id": p.obj_id}
-            )
-            mask, px_all, bbox_obj = renderer.silhouette(k, R_w2c, t_w2c, r)
-            visib = r.inst == k
-            n_visib = int(np.count_nonzero(visib))
-            vf = n_visib / px_all if px_all else 0.0
-            infos.append(
-                {
-                    "bbox_obj": bbox_obj,
-                    "bbox_visib": mask_bbox(visib),
-                    "px_count_all": px_all,
-                    "px_count_valid": int((depth[mask] > 0).sum()),
-                    "px_count_visib": n_visib,
-                    "visib_fract": round(vf, 6),
-                }
-            )
-            found.append((im_id, p.obj_id, vf))
+        scene_gt[im_id], scene_gt_info[im_id] = [], []
+        for gt_id, k in enumerate(targets):
+            gt, info, mask, visib = _annotate(renderer, k, R_w2c, t_w2c, r, depth)
+            scene_gt[im_id].append(gt)
+            scene_gt_info[im_id].append(info)
+            found.append((im_id, gt["obj_id"], info["visib_fract"]))
             name = f"{im_id:06d}_{gt_id:06d}.png"
-            for sub, m in (("mask", mask), ("mask_visib", visib)):
-                a = m.astype(np.uint8) * 255
-                pending.append(pool.submit(lambda p=d / sub / name, a=a: _write(p, png_bytes(a))))
-        scene_gt[im_id], scene_gt_info[im_id] = gts, infos
+            pending.append(pool.submit(_write_png, d / "mask" / name, mask))
+            pending.append(pool.submit(_write_png, d / "mask_visib" / name, visib))
         pending = _drain(pending, limit=64)
         bar.update(1)
     _drain(pending, limit=0)
@@ -1049,6 +1032,32 @@ def _write_scene(
     (d / "scene_gt.json").write_text(json_text(scene_gt))
     (d / "scene_gt_info.json").write_text(json_text(scene_gt_info))
     return found
+
+
+def _annotate(renderer: SceneRenderer, k: int, R_w2c, t_w2c, r: Render, depth: np.ndarray):
+    """scene_gt and scene_gt_info entries of placed item k, and its mask and mask_visib.
+
+    Masks are (H, W) uint8 0/255 as BOP stores them.
+    """
+    p = renderer.placed[k]
+    R, t = R_w2c @ p.R, R_w2c @ p.t + t_w2c  # model to camera
+    gt = {"cam_R_m2c": _floats(R, 10), "cam_t_m2c": _floats(t * 1000, 6), "obj_id": p.obj_id}
+    mask, px_all, bbox_obj = renderer.silhouette(k, R_w2c, t_w2c, r)
+    visib = r.inst == k
+    n_visib = int(np.count_nonzero(visib))
+    info = {
+        "bbox_obj": bbox_obj,
+        "bbox_visib": mask_bbox(visib),
+        "px_count_all": px_all,
+        "px_count_valid": int(np.count_nonzero(depth[mask])),
+        "px_count_visib": n_visib,
+        "visib_fract": round(n_visib / px_all, 6) if px_all else 0.0,
+    }
+    return gt, info, mask.astype(np.uint8) * 255, visib.astype(np.uint8) * 255
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    _write(path, png_bytes(image))
 
 
 def _drain(pending: list[Future], limit: int) -> list[Future]:

@@ -484,11 +484,15 @@ def _probe(grid: _Grid, k: int, radius: int = 2) -> int:
     return int(_upper_bounds(grid, k, idx, 1).max())
 
 
-def _search_peak(grid: _Grid, k: int, dives: int = 4, dive_above: int = 256):
+_DIVES = 4  # greedy dives run when a level keeps more than _DIVE_ABOVE boxes
+_DIVE_ABOVE = 256
+
+
+def _search_peak(grid: _Grid, k: int):
     """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
 
     Breadth-first over an octree of boxes. ``best`` is always a count some voxel really
-    has (first from :func:`_probe`; if more than ``dive_above`` boxes survive a level,
+    has (first from :func:`_probe`; if more than ``_DIVE_ABOVE`` boxes survive a level,
     once more from greedy dives); every box whose upper bound is below it is dropped, the
     rest are split, down to single voxels, whose bound is the exact count."""
     dev = grid.q.device
@@ -505,8 +509,8 @@ def _search_peak(grid: _Grid, k: int, dives: int = 4, dive_above: int = 256):
     dived = False
     while size > 1:
         keep = ub >= best
-        if not dived and int(keep.sum()) > dive_above:
-            top = torch.topk(ub, min(dives, ub.shape[0])).indices
+        if not dived and int(keep.sum()) > _DIVE_ABOVE:
+            top = torch.topk(ub, min(_DIVES, ub.shape[0])).indices
             best = max(best, _dive(grid, k, boxes[top], size, shape, pad))
             dived, keep = True, ub >= best
         kids = _children(boxes[keep], size, shape).reshape(-1, 3)

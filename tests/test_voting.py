@@ -60,6 +60,24 @@ def test_peak_search_matches_oracle(shell, seed):
         assert int(acc.max()) == int(count)
 
 
+@pytest.mark.parametrize("bound", ["no-probe", "dive"])
+def test_peak_search_exact_from_any_first_bound(monkeypatch, bound):
+    # The search must stay exact whatever its first lower bound: none at all, or the
+    # greedy dives forced at the first level.
+    if bound == "no-probe":
+        monkeypatch.setattr(voting, "_probe", lambda grid, k: 0)
+    else:
+        monkeypatch.setattr(voting, "_DIVE_ABOVE", 0)
+    for seed in (20, 21):
+        voters, radii = _random_case(seed, m_max=50, k=2)
+        fast = voting.vote(voters, radii, 0.004, shell="default" if seed % 2 else "reference")
+        oracle = voting.vote_bruteforce(
+            voters, radii, 0.004, shell="default" if seed % 2 else "reference"
+        )
+        assert torch.equal(fast.counts, oracle.counts)
+        assert torch.equal(fast.peaks, oracle.peaks)
+
+
 def test_ties_go_to_the_lowest_flat_index():
     # One voter at a voxel centre: every shell voxel has count 1, a maximal tie.
     voters = torch.zeros(1, 3, dtype=torch.float64)

@@ -40,6 +40,7 @@ def test_backend_filter_gives_one_row(capsys):
         (["--size", "huge"], "--size"),
         (["--n-points", "0"], "--n-points"),
         (["--repeats", "0"], "--repeats"),
+        (["--threads", "0"], "--threads"),
         (["--backend", "pointnet3"], "--backend"),
         (["--size", "standard"], "standard"),
     ],

@@ -187,6 +187,7 @@ def test_frame_keys_filter_by_object_visibility_and_targets(tiny_root):
     ds = BopDataset(tiny_root)
     assert ds.frame_keys("test") == [(0, 0), (0, 1)]
     assert ds.frame_keys("test", obj_ids=[2]) == [(0, 0)]  # invisible in image 1
+    assert ds.frame_keys("test", obj_ids=2) == [(0, 0)]
     assert ds.frame_keys("test", obj_ids=[1], min_visib_fract=1.0) == [(0, 0), (0, 1)]
     assert ds.frame_keys("test", targets_only=True) == [(0, 1)]
     assert ds.frame_keys("test", obj_ids=[2], targets_only=True) == []

@@ -386,7 +386,7 @@ class BopDataset:
     def _check_ids(self, obj_ids) -> set[int] | None:
         if obj_ids is None:
             return None
-        ids = {int(i) for i in obj_ids}
+        ids = {int(obj_ids)} if isinstance(obj_ids, (int, np.integer)) else set(map(int, obj_ids))
         unknown = sorted(ids - set(self._info))
         if unknown:
             raise DatasetError(

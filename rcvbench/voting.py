@@ -326,11 +326,14 @@ def _shell_columns_diff(grid: _Grid, k: int, voters: torch.Tensor, diff: torch.T
     j1 = (torch.floor(qy + w).long() + 1).clamp(0, ny - 1)
     n_cols = torch.where(w2 >= 0, j1 - j0 + 1, 0).clamp(min=0)
     col_row, col_j = _ragged_arange(j0, n_cols)
-    cv = row_voter[col_row]
-    dy = col_j.double() - q[cv, 1]
-    s = sx[col_row] + dy * dy
-    a2, b2 = lo2[cv] - s, hi2[cv] - s  # the shell in this column: a2 <=(<) dz^2 <=(<) b2
-    qz = q[cv, 2]
+    # one gather of everything a column needs from its row: sx, qy, qz, lo2, hi2, x*ny
+    per_row = torch.stack(
+        [sx, qy, q[row_voter, 2], lo2[row_voter], hi2[row_voter], (row_i * ny).double()], 1
+    )
+    sx_c, qy_c, qz, lo2_c, hi2_c, row_base = per_row[col_row].unbind(1)
+    dy = col_j.double() - qy_c
+    s = sx_c + dy * dy
+    a2, b2 = lo2_c - s, hi2_c - s  # the shell in this column: a2 <=(<) dz^2 <=(<) b2
     b = b2.clamp(min=0).sqrt()
     hole = a2 >= 0 if grid.open else a2 > 0
     a = torch.where(hole, a2.clamp(min=0).sqrt(), -1.0)  # -1: no inner hole in this column
@@ -345,21 +348,25 @@ def _shell_columns_diff(grid: _Grid, k: int, voters: torch.Tensor, diff: torch.T
     kc = torch.ceil(qz)  # lower half: k < qz, upper half: k >= qz (no voxel counted twice)
     lower = (lower[0], torch.minimum(lower[1], kc - 1))
     upper = (torch.maximum(upper[0], kc), upper[1])
-    base = (row_i[col_row] * ny + col_j) * (nz + 1)
+    base = (row_base.long() + col_j) * (nz + 1)
+    dump = diff.shape[0] - 1  # empty intervals write into a spare last slot
+    index, value = [], []
     for k_lo, k_hi in (lower, upper):
-        k_lo = k_lo.long().clamp(min=0)
-        k_hi = k_hi.long().clamp(max=nz - 1)
+        k_lo = k_lo.long().clamp_(min=0)
+        k_hi = k_hi.long().clamp_(max=nz - 1)
         ok = column_ok & (k_lo <= k_hi)
-        n = diff.shape[0]
-        diff += torch.bincount((base + k_lo)[ok], minlength=n)
-        diff -= torch.bincount((base + k_hi + 1)[ok], minlength=n)
+        index += [torch.where(ok, base + k_lo, dump), torch.where(ok, base + k_hi + 1, dump)]
+        value += [1, -1]
+    ones = torch.ones(base.shape[0], dtype=diff.dtype, device=diff.device)
+    for idx, v in zip(index, value):
+        diff.index_add_(0, idx, ones, alpha=v)
 
 
 def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch.Tensor:
     """The accumulator of keypoint k from each voter's shell columns: (X, Y, Z) int32."""
     nx, ny, nz = grid.shape
     dev = grid.q.device
-    diff = torch.zeros(nx * ny * (nz + 1), dtype=torch.int64, device=dev)
+    diff = torch.zeros(nx * ny * (nz + 1) + 1, dtype=torch.int64, device=dev)  # + dump slot
     reach = grid.hi2[:, k].sqrt()
     est = (2 * reach + 3) ** 2  # columns per voter, upper estimate: chunk to bound memory
     m = grid.q.shape[0]
@@ -372,7 +379,7 @@ def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch
             stop += 1
         _shell_columns_diff(grid, k, torch.arange(start, stop, device=dev), diff)
         start = stop
-    acc = diff.view(nx, ny, nz + 1).cumsum(2)[..., :nz]
+    acc = diff[:-1].view(nx, ny, nz + 1).cumsum(2)[..., :nz]
     return acc.to(torch.int32).contiguous()
 
 

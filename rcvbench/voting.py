@@ -23,11 +23,13 @@ Three implementations, one answer:
 
 - :func:`vote_bruteforce`, the oracle: the test at every voxel of the grid.
 - :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
-  search. Boxes of 2^s voxels get an upper bound on any voxel count inside them (voters
-  whose shell range meets the box's distance range [dmin, dmax]); boxes whose bound is
-  below a count already achieved are dropped, the rest split in 8, down to single voxels,
-  where the bound *is* the exact count. The answer (peak, count, refined keypoint) is
-  identical to the argmax of the full accumulator.
+  search over an octree of boxes. A box's upper bound on any voxel count inside it is the
+  number of voters whose shell meets the box's distance range [dmin, dmax]; boxes whose
+  bound is below a count some voxel really has (first from the voxels around the
+  least-squares intersection of all spheres, then from greedy dives if many boxes
+  survive) are dropped, the rest split in 8, down to single voxels, where the bound *is*
+  the exact count. The answer (peak, count, refined keypoint) is identical to the argmax
+  of the full accumulator; its cost grows as the peak weakens (noisy radii).
 - :func:`vote` with ``return_accumulators=True``: the full accumulator, visiting only each
   voter's shell: for every (x, y) column the sphere crosses, the shell's z-interval(s)
   are solved analytically and written as +1/-1 into a difference array; a cumulative sum

@@ -67,6 +67,7 @@ class Row:
     paper: Any = None  # row key in the paper table; None: no paper line
     select: dict[str, Any] | None = None  # None: no ours line
     metric: str | None = None  # our results column for columns without their own
+    group: Any = None  # best/second are ranked among rows of the same group
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,12 @@ ARCH_LABELS = {
     "cascade": "Cascade",
 }
 LOSS_LABELS = {"Ls": "L_s", "Lr+Lbce": "L_r + L_bce", "Leps+Lbce": "L_eps + L_bce"}
+
+
+# Our cells for "RCVPose3D" rows: the paper's method (cascade, PointNet++); for the backend,
+# loss and votes ablations: the cascade (the architecture those experiments vary inside).
+RCVPOSE3D = {"model.architecture": "cascade", "model.backend": "pointnet2"}
+CASCADE = {"model.architecture": "cascade"}
 
 
 def _icp(flag: bool) -> str:
@@ -168,7 +175,11 @@ def _descriptors_combined() -> Layout:
         Col("YCB ADD(S) AUC", "ycb_add_s_auc", "score_add_s_auc", benchmark="ycbv"),
     )
     rows = tuple(
-        Row((paper.BACKEND_NAMES[b], _icp(icp)), (b, icp), {"model.backend": b, "eval.icp": icp})
+        Row(
+            (paper.BACKEND_NAMES[b], _icp(icp)),
+            (b, icp),
+            {**CASCADE, "model.backend": b, "eval.icp": icp},
+        )
         for b, icp in paper.DESCRIPTORS_COMBINED.rows
     )
     return Layout(
@@ -194,7 +205,11 @@ def _geo_loss() -> Layout:
         Col("ADD(S)", "add_s", "score_add_s"),
     )
     rows = tuple(
-        Row((LOSS_LABELS[loss], f"{lr:g}"), (loss, lr), {"loss.name": loss, "train.lr": lr})
+        Row(
+            (LOSS_LABELS[loss], f"{lr:g}"),
+            (loss, lr),
+            {**CASCADE, "loss.name": loss, "train.lr": lr},
+        )
         for loss, lr in paper.GEO_LOSS.rows
     )
     return Layout(
@@ -225,7 +240,7 @@ def _convergence_params() -> Layout:
         ),
     )
     rows = tuple(
-        Row((paper.BACKEND_NAMES[b],), b, {"model.backend": b})
+        Row((paper.BACKEND_NAMES[b],), b, {**CASCADE, "model.backend": b})
         for b in paper.CONVERGENCE_PARAMS.rows
     )
     return Layout(
@@ -250,7 +265,11 @@ def _occ_linemod() -> Layout:
     modes = {m: mode for mode, ms in paper.OCC_LINEMOD_MODES.items() for m in ms}
     rows = []
     for method in paper.OCC_LINEMOD.rows:
-        select = {"eval.icp": method.endswith("+ICP")} if method.startswith("RCVPose3D") else None
+        select = (
+            {**RCVPOSE3D, "eval.icp": method.endswith("+ICP")}
+            if method.startswith("RCVPose3D")
+            else None
+        )
         rows.append(Row((modes[method], method), method, select, "score_add_s"))
     return Layout(
         "occLINEMOD",
@@ -268,7 +287,7 @@ def _occ_linemod_descriptors() -> Layout:
         Row(
             (paper.BACKEND_NAMES[b], _icp(icp)),
             (b, icp),
-            {"model.backend": b, "eval.icp": icp},
+            {**CASCADE, "model.backend": b, "eval.icp": icp},
             "score_add_s",
         )
         for b, icp in paper.OCC_LINEMOD_DESCRIPTORS.rows
@@ -294,10 +313,16 @@ def _ycb() -> Layout:
     rows = []
     for refine, metric, method in paper.YCB.rows:
         label, ours = YCB_METRICS[metric]
-        select = {"eval.icp": refine} if method == "RCVPose3D" else None
+        select = {**RCVPOSE3D, "eval.icp": refine} if method == "RCVPose3D" else None
         shown = "RCVPose3D+ICP" if method == "RCVPose3D" and refine else method
         rows.append(
-            Row(("Yes" if refine else "No", label, shown), (refine, metric, method), select, ours)
+            Row(
+                ("Yes" if refine else "No", label, shown),
+                (refine, metric, method),
+                select,
+                ours,
+                group=(refine, metric),
+            )
         )
     return Layout(
         "YCB",
@@ -315,8 +340,9 @@ def _ycb_descriptors() -> Layout:
         Row(
             ("Yes" if refine else "No", YCB_METRICS[metric][0], paper.BACKEND_NAMES[b]),
             (refine, metric, b),
-            {"model.backend": b, "eval.icp": refine},
+            {**CASCADE, "model.backend": b, "eval.icp": refine},
             YCB_METRICS[metric][1],
+            group=(refine, metric),  # the paper ranks within each block
         )
         for refine, metric, b in paper.YCB_DESCRIPTORS.rows
     )
@@ -342,7 +368,7 @@ def _results_mean() -> Layout:
         Row(
             (modes[method], method, _icp(refine)),
             (method, refine),
-            {"eval.icp": refine} if method == "RCVPose3D" else None,
+            {**RCVPOSE3D, "eval.icp": refine} if method == "RCVPose3D" else None,
         )
         for method, refine in paper.RESULTS_MEAN.rows
     )
@@ -359,7 +385,8 @@ def _num_votes() -> Layout:
         Col("ADD(S)", None, "score_add_s"),
     )
     rows = tuple(
-        Row((f"2^{int(math.log2(m))} = {m}",), None, {"data.n_foreground": m}) for m in fig.m_values
+        Row((f"2^{int(math.log2(m))} = {m}",), None, {**CASCADE, "data.n_foreground": m})
+        for m in fig.m_values
     )
     return Layout(
         "NoofVotes",
@@ -433,14 +460,12 @@ def select(results: Any, base: dict[str, Any], where: dict[str, Any]) -> Any:
     return df
 
 
-def our_value(df: Any, metric: str, objects: list[int], obj_index: int | None) -> Stat | None:
-    """Objects -> seeds -> :class:`Stat` (see the module docstring); None when nothing."""
+def our_value(df: Any, metric: str, obj_id: int | None = None) -> Stat | None:
+    """Objects (or only ``obj_id``) -> seeds -> :class:`Stat`; None when nothing matches."""
     if df is None or len(df) == 0 or metric not in df.columns:
         return None
-    if obj_index is not None:
-        if obj_index >= len(objects):
-            return None
-        df = df[df["obj_id"] == objects[obj_index]]
+    if obj_id is not None:
+        df = df[df["obj_id"] == obj_id]
     per_seed = []
     for _, seed_rows in df.groupby("seed", sort=True):
         per_obj = seed_rows.groupby("obj_id")[metric].mean()
@@ -448,6 +473,20 @@ def our_value(df: Any, metric: str, objects: list[int], obj_index: int | None) -
         if len(per_obj):
             per_seed.append(float(per_obj.mean()))
     return ci95(per_seed) if per_seed else None
+
+
+def column_objects(m: Any, results: Any) -> list[int | None]:
+    """Our obj_id under each of the benchmark's per-object paper columns.
+
+    A real BOP root: the paper's own objects by BOP id (LM-O 1, 5, 6, ...; YCB-V 1..21).
+    The synthetic dataset: our i-th object (sorted ids) under the paper's i-th, for layout.
+    """
+    names = paper.LMO_OBJECTS if m.benchmark == "lmo" else paper.YCB_OBJECTS
+    ids = paper.LMO_OBJ_IDS if m.benchmark == "lmo" else paper.YCB_OBJ_IDS
+    if m.dataset != "synthetic":
+        return [ids[n] for n in names]
+    ours = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
+    return [ours[i] if i < len(ours) else None for i in range(len(names))]
 
 
 # --- the table model, shared by both renderers ----------------------------------------------
@@ -467,19 +506,28 @@ class TableText:
     lines: list[Line]
 
 
-def build_table(lay: Layout, results: Any, base: dict[str, Any], benchmark: str) -> TableText:
-    """Fill ``lay`` with the paper's numbers and ours (marks included)."""
+def build_table(
+    lay: Layout,
+    results: Any,
+    base: dict[str, Any],
+    benchmark: str,
+    objects: list[int | None],
+    synthetic: bool = True,
+) -> TableText:
+    """Fill ``lay`` with the paper's numbers and ours (marks included).
+
+    objects: our obj_id under each per-object column (:func:`column_objects`).
+    """
     table = paper.TABLES.get(lay.name)
-    objects = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
     header = [*lay.header, "source"]
     for c in lay.columns:
-        if c.obj_index is not None:
-            ours = f"obj_{objects[c.obj_index]}" if c.obj_index < len(objects) else "-"
-            header.append(f"{c.label} / ours {ours}")
+        if c.obj_index is not None and synthetic:
+            ours = objects[c.obj_index]
+            header.append(f"{c.label} / ours {'-' if ours is None else f'obj_{ours}'}")
         else:
             header.append(c.label)
     lines: list[Line] = []
-    ours_stats: list[tuple[Line, list[Stat | None]]] = []
+    ours_stats: list[tuple[Line, list[Stat | None], Any]] = []
     for row in lay.rows:
         if row.paper is not None and table is not None:
             line = Line(list(row.labels), "paper")
@@ -495,13 +543,18 @@ def build_table(lay: Layout, results: Any, base: dict[str, Any], benchmark: str)
             for c in lay.columns:
                 metric = c.metric or row.metric
                 ok = c.benchmark in (None, benchmark) and metric is not None
-                stats.append(our_value(df, metric, objects, c.obj_index) if ok else None)
-            ours_stats.append((line, stats))
+                obj = None if c.obj_index is None else objects[c.obj_index]
+                if c.obj_index is not None and obj is None:
+                    ok = False
+                stats.append(our_value(df, metric, obj) if ok else None)
+            ours_stats.append((line, stats, row.group))
             lines.append(line)
     for j, c in enumerate(lay.columns):
-        marks = _marks([s[j] for _, s in ours_stats], c.rank)
-        for (line, stats), mark in zip(ours_stats, marks):
-            line.cells.append((_format(stats[j], c), mark))
+        for group in dict.fromkeys(g for *_, g in ours_stats):
+            members = [(line, stats) for line, stats, g in ours_stats if g == group]
+            marks = _marks([stats[j] for _, stats in members], c.rank)
+            for (line, stats), mark in zip(members, marks):
+                line.cells.append((_format(stats[j], c), mark))
     return TableText(lay, header, lines)
 
 
@@ -670,6 +723,8 @@ def header_lines(m: Any, results: Any) -> list[str]:
             f"{base.synth.n_objects}), NOT {bench}'s: per-object columns pair them "
             f"by position for layout only ({mapped or 'none'})."
         )
+    else:
+        lines.append(f"Per-object columns hold the paper's objects by their BOP ids in {bench}.")
     lines += [
         "Each row shows the paper's published numbers (its own bold = best, underline = "
         "second) and ours; among ours, bold = best and underline = second best.",
@@ -682,7 +737,12 @@ def header_lines(m: Any, results: Any) -> list[str]:
 def render(m: Any, results: Any) -> tuple[str, str]:
     """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files)."""
     base = _flat(to_dict(m.base_config()))
-    tables = [build_table(lay, results, base, m.benchmark) for lay in report_layouts(m)]
+    objects = column_objects(m, results)
+    synthetic = m.dataset == "synthetic"
+    tables = [
+        build_table(lay, results, base, m.benchmark, objects, synthetic)
+        for lay in report_layouts(m)
+    ]
     head = header_lines(m, results)
     md = [f"# {m.name}", "", *[f"{line}  " for line in head], ""]
     md += [table_markdown(t) for t in tables]
@@ -808,8 +868,8 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
         if m.benchmark == "lmo"
         else (paper.YCB, (True, "add_s_auc", "RCVPose3D"))
     )
-    names = table.columns[:-1]
-    ref = [table.value(key, names[i]) if i < len(names) else np.nan for i in range(len(objects))]
+    under = dict(zip(column_objects(m, results), table.columns[:-1]))  # our obj -> column
+    ref = [table.value(key, under[o]) if o in under else np.nan for o in objects]
     ax.plot(
         x + 0.4 - width / 2,
         ref,
@@ -937,6 +997,7 @@ __all__ = [
     "ci95",
     "select",
     "our_value",
+    "column_objects",
     "build_table",
     "table_markdown",
     "table_latex",

@@ -1,0 +1,299 @@
+"""rcvbench.report on hand-written fixture results: golden Markdown/LaTeX, marks, CI, figures.
+
+Regenerate the golden files (then read them!) with RCVBENCH_UPDATE_GOLDEN=1.
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from rcvbench import ablation, report
+
+GOLDEN = Path(__file__).parent / "golden"
+UPDATE = os.environ.get("RCVBENCH_UPDATE_GOLDEN") == "1"
+
+
+def matrix(spec: dict) -> ablation.Matrix:
+    return ablation.parse_matrix(spec, f"ablations/{spec['name']}.toml")
+
+
+def rows_for(cells: list[dict], objects: list[int], value) -> pd.DataFrame:
+    """One row per (cell, object): the cell's axis values + value(cell, obj) metrics."""
+    out = []
+    for i, cell in enumerate(cells):
+        for obj in objects:
+            out.append(
+                {
+                    "cell_id": f"cell{i:02d}",
+                    "group": f"g{i:02d}",
+                    **cell,
+                    "seed": cell.get("seed", 0),
+                    "obj_id": obj,
+                    **value(cell, obj),
+                }
+            )
+    return pd.DataFrame(out)
+
+
+def timing(base: float) -> dict:
+    stages = dict(
+        t_segment_ms=base,
+        t_sample_ms=1.0,
+        t_regress_ms=base / 2,
+        t_vote_ms=3.0,
+        t_fit_ms=0.5,
+        t_icp_ms=4.0,
+    )
+    return {**stages, "fps": 1000.0 / sum(stages.values())}
+
+
+# --- the fixtures: results written by hand ------------------------------------------------------
+
+
+def lmo_fixture():
+    """cascade_vs_parallel-like, two seeds, objects 1 and 3 of the synthetic dataset."""
+    m = matrix(
+        {
+            "name": "fixture_lmo",
+            "description": "architecture x loss x ICP, two seeds",
+            "preset": "ci",
+            "benchmark": "lmo",
+            "tables": [
+                "e2evs2s_combined",
+                "e2evs2s_occLINEMOD",
+                "occLINEMOD",
+                "results_mean",
+                "descriptors_combined",
+            ],
+            "metrics": ["score_add_s", "miou"],
+            "axes": {
+                "model.architecture": ["parallel", "cascade"],
+                "loss.name": ["Ls", "Lr+Lbce"],
+                "eval.icp": [False, True],
+                "seed": [0, 1],
+            },
+            "exclude": [{"model.architecture": "cascade", "loss.name": "Ls"}],
+        }
+    )
+    # ADD(S) % by (architecture, loss); ICP adds 1.5, seed 1 adds 2, object 3 is 10 lower
+    add_s = {("parallel", "Ls"): 40.0, ("parallel", "Lr+Lbce"): 55.0, ("cascade", "Lr+Lbce"): 70.0}
+    miou = {("parallel", "Ls"): 60.0, ("parallel", "Lr+Lbce"): 72.0, ("cascade", "Lr+Lbce"): 90.0}
+    cells = [
+        {"model.architecture": a, "loss.name": lo, "eval.icp": icp, "seed": seed}
+        for a, lo in add_s
+        for icp in (False, True)
+        for seed in (0, 1)
+    ]
+
+    def value(cell, obj):
+        key = (cell["model.architecture"], cell["loss.name"])
+        score = add_s[key] + 1.5 * cell["eval.icp"] + 2.0 * cell["seed"] - 10.0 * (obj == 3)
+        return {
+            "score_add_s": score,
+            "miou": miou[key] - 5.0 * (obj == 3) + cell["seed"],
+            "train_miou": miou[key] + 8.0,
+            "vcs": miou[key] - 20.0,
+            "train_vcs": miou[key] - 10.0,
+            "memory_mb": 512.0 if key[0] == "parallel" else 700.0,
+            "params": 44244 if key[0] == "parallel" else 88356,
+            **timing(100.0 if key[0] == "parallel" else 130.0),
+        }
+
+    return m, rows_for(cells, [1, 3], value)
+
+
+def ycb_fixture():
+    """backends x ICP on a YCB-V root: objects by BOP id (1, 13 = bowl, 21 = foam brick)."""
+    m = matrix(
+        {
+            "name": "fixture_ycbv",
+            "description": "two backends x ICP on YCB-V",
+            "preset": "ci",
+            "benchmark": "ycbv",
+            "dataset": "/data/bop/ycbv",
+            "tables": [
+                "results_mean",
+                "descriptors_combined",
+                "YCB",
+                "ycb_descriptors",
+                "convergenceTrainableParam",
+                "occLINEMOD",
+            ],
+            "axes": {"model.backend": ["pointnet2", "lppf"], "eval.icp": [False, True]},
+        }
+    )
+    cells = [
+        {"model.backend": b, "eval.icp": icp}
+        for b in ("pointnet2", "lppf")
+        for icp in (False, True)
+    ]
+
+    def value(cell, obj):
+        lift = (5.0 if cell["model.backend"] == "pointnet2" else 0.0) + 0.5 * cell["eval.icp"]
+        return {
+            "score_adds_auc": 85.0 + lift + obj / 10,
+            "score_add_s_auc": 80.0 + lift + obj / 10,
+            "score_add_s": 60.0 + lift,
+            "train_seconds": 30.0 + 20 * (lift < 5),
+            "params": 44145 if cell["model.backend"] == "pointnet2" else 120000,
+            **timing(90.0),
+        }
+
+    return m, rows_for(cells, [1, 13, 21], value)
+
+
+def geo_fixture():
+    m = matrix(
+        {
+            "name": "fixture_geo",
+            "preset": "ci",
+            "tables": ["geoLoss"],
+            "axes": {"loss.name": ["Leps+Lbce", "Lr+Lbce"], "train.lr": [1e-3, 1e-4]},
+        }
+    )
+    cells = [
+        {"loss.name": lo, "train.lr": lr} for lo in ("Leps+Lbce", "Lr+Lbce") for lr in (1e-3, 1e-4)
+    ]
+
+    def value(cell, obj):
+        rpl = cell["loss.name"] == "Lr+Lbce"
+        return {
+            "converge_seconds": 300.0 - 100 * rpl - 50 * (cell["train.lr"] > 5e-4),
+            "vcs": 50.0 + 30 * rpl,
+            "score_add_s": 40.0 + 25 * rpl,
+            **timing(100.0),
+        }
+
+    return m, rows_for(cells, [1], value)
+
+
+def votes_fixture():
+    m = matrix(
+        {
+            "name": "fixture_votes",
+            "preset": "ci",
+            "tables": ["NoofVotes"],
+            "axes": {"data.n_foreground": [128, 256, 512, 1024], "seed": [0, 1, 2]},
+        }
+    )
+    cells = [{"data.n_foreground": n, "seed": s} for n in (128, 256, 512, 1024) for s in (0, 1, 2)]
+
+    def value(cell, obj):
+        k = math.log2(cell["data.n_foreground"])
+        return {
+            "train_vcs": 60 + 4 * k,
+            "vcs": 50 + 3 * k + cell["seed"],
+            "score_add_s": 30 + 2 * k - cell["seed"],
+            **timing(100.0),
+        }
+
+    return m, rows_for(cells, [1], value)
+
+
+FIXTURES = {
+    "fixture_lmo": lmo_fixture,
+    "fixture_ycbv": ycb_fixture,
+    "fixture_geo": geo_fixture,
+    "fixture_votes": votes_fixture,
+}
+
+
+# --- golden files ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(FIXTURES))
+def test_report_equals_golden_markdown_and_latex(name):
+    m, results = FIXTURES[name]()
+    md, tex = report.render(m, results)
+    for text, ext in ((md, "md"), (tex, "tex")):
+        path = GOLDEN / f"report_{name}.{ext}"
+        if UPDATE:
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(text)
+        assert text == path.read_text(), f"{path} differs (RCVBENCH_UPDATE_GOLDEN=1 rewrites)"
+
+
+# --- what the golden files show, checked directly -----------------------------------------------
+
+
+def test_best_and_second_best_are_marked_like_the_paper():
+    m, results = lmo_fixture()
+    md, tex = report.render(m, results)
+    # cascade + ICP: (70 + 1.5 + 60 + 1.5 + 2 * 1) / 2 objects, averaged over seeds 0 and 1
+    assert "| ours | **67.5 ± 12.7** |" in md
+    assert "| ours | <u>66.0 ± 12.7</u> |" in md  # cascade without ICP: second best
+    assert r"\textbf{67.5 $\pm$ 12.7}" in tex and r"\underline{66.0 $\pm$ 12.7}" in tex
+    # the paper's own marks stay on its lines
+    assert "| paper | **74.5** | 25.1 GB | 3.76M | 15 |" in md
+    assert r"\underline{73.7}" in tex
+
+
+def test_synthetic_objects_are_mapped_and_said_so():
+    m, results = lmo_fixture()
+    md, _ = report.render(m, results)
+    assert "NOT LM-O's" in md and "obj_1 beside ape, obj_3 beside can" in md
+    assert "| ape / ours obj_1 | can / ours obj_3 | cat / ours - |" in md
+
+
+def test_real_dataset_objects_go_by_bop_id():
+    m, results = ycb_fixture()
+    assert report.column_objects(m, results)[:2] == [1, 2]
+    md, _ = report.render(m, results)
+    assert "occLINEMOD" not in md  # an LM-O table has no place in a YCB-V report
+    lines = md.splitlines()
+    paper_line = lines.index(
+        next(x for x in lines if x.startswith("| No | ADD-S AUC | PointNet++"))
+    )
+    cells = [c.strip() for c in lines[paper_line + 1].strip("|").split("|")]
+    assert cells[3] == "ours"
+    # 002 (id 1) = 85 + 5 + 0.1; 003 (id 2) absent; 024 bowl (id 13) = 91.3; mean of 3 objects
+    assert cells[4:6] == ["**90.1**", "-"] and cells[16] == "**91.3**" and cells[-1] == "**91.2**"
+
+
+def test_ci95_is_the_student_t_half_width():
+    s = report.ci95([1.0, 2.0, 3.0])
+    assert s.mean == 2.0 and s.n == 3
+    assert s.half == pytest.approx(4.302653 / math.sqrt(3), rel=1e-6)
+    assert report.ci95([5.0]) == report.Stat(5.0, 0.0, 1)
+
+
+def test_marks_rules():
+    stat = report.Stat
+    assert report._marks([stat(1), stat(3), stat(2), None], 1) == ["", "best", "second", ""]
+    assert report._marks([stat(1), stat(3), stat(2)], -1) == ["best", "", "second"]
+    assert report._marks([stat(3), stat(3), stat(2)], 1) == ["best", "best", "second"]
+    assert report._marks([stat(3), None], 1) == ["", ""]  # one value: nothing to compare
+    assert report._marks([stat(1), stat(2)], 0) == ["", ""]
+
+
+def test_write_report_makes_files_and_figures(tmp_path):
+    m, results = votes_fixture()
+    store = tmp_path / "store"
+    history = {
+        "obj_000001": {
+            "ed_s": [
+                {"epoch": 0, "score": 0.5, "train_loss": 1.0},
+                {"epoch": 1, "score": None, "train_loss": 0.5},
+            ]
+        }
+    }
+    (store / "train" / "g00").mkdir(parents=True)
+    (store / "train" / "g00" / "history.json").write_text(json.dumps(history))
+    m = ablation.Matrix(**{**m.__dict__, "record": True})
+    files = report.write_report(m, results, tmp_path / "reports", store_root=store)
+    assert files.markdown.read_text().startswith("# fixture_votes")
+    assert files.latex.read_text() == report.render(m, results)[1]
+    names = sorted(p.name for p in files.figures)
+    assert names == sorted(
+        f"{f}.{e}"
+        for f in ("per_object", "runtime", "votes", "training_curves")
+        for e in ("png", "pdf")
+    )
+    for p in files.figures:
+        assert p.stat().st_size > 1000
+    assert files.notes == ["snapshots: no recorded cell (set record = true in the matrix)"]
+    assert "![votes](fixture_votes/votes.png)" in files.markdown.read_text()

@@ -440,14 +440,20 @@ def layout_scene(
         R, lift = _rest_pose(v.astype(np.float64), style, rng)
         rested = v.astype(np.float64) @ R.T
         cells = footprint_cells(rested[:, :2], style.gap / 2)
-        spread = style.spread
-        for attempt in range(1000):
-            xy = np.array(_in_disc(rng, spread))
-            at = cells + np.round((xy + TABLE_HALF) / CELL).astype(np.int64)
-            if not occupied[at[:, 0], at[:, 1]].any():
+        spread, at = style.spread, None
+        for _ in range(60):  # 32 candidate positions a round; widen the disc when all collide
+            xy = _in_disc(rng, spread, 32)
+            cand = cells[None] + np.round((xy[:, None] + TABLE_HALF) / CELL).astype(np.int64)
+            free = ~occupied[cand[..., 0], cand[..., 1]].any(1)
+            if free.any():
+                xy, at = xy[free.argmax()], cand[free.argmax()]
                 break
-            if attempt % 20 == 19:  # crowded: widen the area a little (stay on the table)
-                spread = min(spread * 1.1, MAX_SPREAD)
+            spread = min(spread * 1.15, MAX_SPREAD)
+        if at is None:
+            raise ConfigError(
+                f"synth: {len(items)} objects do not fit on the table within "
+                f"{MAX_SPREAD} m; lower synth.objects_per_scene or synth.distractors_per_scene"
+            )
         occupied[at[:, 0], at[:, 1]] = True
         t = np.array([xy[0], xy[1], lift])
         placed.append(Placed(obj_id, (rested + t).astype(np.float32), f, R, t))
@@ -459,9 +465,10 @@ def layout_scene(
     return placed
 
 
-def _in_disc(rng: np.random.Generator, radius: float) -> tuple[float, float]:
-    r, a = radius * math.sqrt(rng.random()), rng.uniform(0, 2 * math.pi)
-    return (r * math.cos(a), r * math.sin(a))
+def _in_disc(rng: np.random.Generator, radius: float, n: int) -> np.ndarray:
+    """(n, 2) points uniform in the disc of ``radius`` around the origin."""
+    r, a = radius * np.sqrt(rng.random(n)), rng.uniform(0, 2 * math.pi, n)
+    return np.stack([r * np.cos(a), r * np.sin(a)], 1)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, roll_deg: float) -> tuple[np.ndarray, np.ndarray]:

@@ -52,6 +52,7 @@ synthetic dataset (it holds ``synth_info.json``). :func:`is_current` tells wheth
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -293,8 +294,10 @@ def diameter_of(vertices: np.ndarray) -> float:
     return float(np.sqrt(d2.max()))
 
 
+@functools.lru_cache(maxsize=64)
 def make_object(obj_id: int) -> SynthObject:
-    """Object ``obj_id`` (1-based): a recipe for 1-8, a random compound beyond."""
+    """Object ``obj_id`` (1-based): a recipe for 1-8, a random compound beyond (cached:
+    objects do not depend on the seed)."""
     if obj_id <= len(RECIPES):
         name, target, parts, sym = RECIPES[obj_id - 1]
     else:

@@ -15,6 +15,7 @@ from backend_checks import (
 
 from rcvbench.backends import PAPER_PARAMS, build_backend, count_parameters, lppf
 from rcvbench.errors import ConfigError
+from rcvbench.ops import fpfh, gather, knn
 
 NAMES = ["lppf", "lfpfh"]
 
@@ -70,6 +71,24 @@ def test_ppf_descriptor_is_scale_free_and_finite():
         block(points, lppf.point_normals(points), None)
     assert torch.isfinite(captured[0]).all()
     torch.testing.assert_close(captured[0], captured[1], rtol=1e-4, atol=1e-4)
+
+
+def test_fpfh_descriptor_is_each_neighbours_histogram_over_100():
+    torch.manual_seed(0)
+    xyz, _ = random_cloud(1, 160)
+    normals = lppf.point_normals(xyz)
+    spec = lppf.SIZES["ci"].blocks[0]
+    block = lppf.DescriptorBlock(0, spec, "fpfh").eval()
+    captured = []
+    block.descriptor_features = lambda d: captured.append(d) or d.new_zeros(*d.shape[:2], 16)
+    block(xyz, normals, None)
+    # The block's neighbourhoods, recomputed: FPS from the farthest point, k nearest.
+    centres = gather(xyz, lppf._farthest_from_centroid_fps(xyz, 160 // spec.ratio))
+    dist2, idx = knn(centres, xyz, spec.k)
+    radius = float(dist2[..., -1].sqrt().median())
+    expected = gather(fpfh(xyz, normals, radius, spec.k) / 100.0, idx)
+    torch.testing.assert_close(captured[0], expected)
+    assert captured[0].shape == (1, 40, spec.k, 33)
 
 
 def test_normals_face_the_camera():

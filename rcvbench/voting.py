@@ -370,14 +370,14 @@ def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch
     dev = grid.q.device
     diff = torch.zeros(nx * ny * (nz + 1) + 1, dtype=torch.int64, device=dev)  # + dump slot
     reach = grid.hi2[:, k].sqrt()
-    est = (2 * reach + 3) ** 2  # columns per voter, upper estimate: chunk to bound memory
+    est = ((2 * reach + 3) ** 2).tolist()  # columns per voter (upper estimate): chunking
     m = grid.q.shape[0]
     start = 0
     while start < m:
         stop = start + 1
-        budget = float(est[start])
-        while stop < m and budget + float(est[stop]) <= max_columns:
-            budget += float(est[stop])
+        budget = est[start]
+        while stop < m and budget + est[stop] <= max_columns:
+            budget += est[stop]
             stop += 1
         _shell_columns_diff(grid, k, torch.arange(start, stop, device=dev), diff)
         start = stop

@@ -107,6 +107,16 @@ def test_shell_rules_on_a_worked_voxel():
         assert torch.equal(voting.vote(voters, radii, rho, shell=shell).counts, res.counts)
 
 
+def test_no_votes_gives_nan_keypoint_and_zero_count():
+    # reference rule: radii of 1 mm round to 0 voxels at rho = 5 mm, and 0 < 0 - d never holds
+    voters = torch.tensor([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
+    radii = torch.full((2, 1), 0.001)
+    for fn in (voting.vote, voting.vote_bruteforce):
+        res = fn(voters, radii, 0.005, shell="reference")
+        assert int(res.counts[0]) == 0
+        assert torch.isnan(res.keypoints).all()
+
+
 @pytest.mark.parametrize("shell", voting.SHELLS)
 def test_keypoint_recovered_within_rho_from_noisy_voters(shell):
     rho = 0.005

@@ -35,8 +35,10 @@ named by its label, never by an absolute path), so ids are the same on every mac
 
 Reuse: cells whose configs differ only in what does not change the weights (``eval``,
 ``voting``, ``record``: :func:`rcvbench.train.training_hash`) share one training job; the
-network is trained once into ``train/<group>/`` and each cell is evaluated from it.
-(Reusing ED_S across regression variants needs per-network hashes in ``train``; not done.)
+network is trained once into ``train/<group>/`` and each cell is evaluated from it. Across
+groups, a cascade whose ED_S is the same network (:func:`rcvbench.train.network_hash`: e.g.
+L_eps vs L_r, or another M) adopts the finished ED_S of another group instead of training
+it again (:func:`rcvbench.train.adopt_network`); such jobs run in a second phase.
 
 The run store, ``runs/<matrix>/``::
 
@@ -351,10 +353,20 @@ def cell_id(cfg: Config, dataset_label: str) -> str:
 
 
 def group_id(cfg: Config, dataset_label: str) -> str:
-    """12-hex id of the training job a cell needs: training_hash + dataset label."""
+    """12-hex id of the training job a cell needs: training_hash, objects, dataset label.
+
+    (training_hash leaves data.objects out, since checkpoints are per object; a job trains
+    exactly its cell's objects, so they are part of the job.)
+    """
     from rcvbench.train import training_hash
 
-    return _digest({"training": training_hash(cfg), "dataset": dataset_label})
+    return _digest(
+        {
+            "training": training_hash(cfg),
+            "objects": list(cfg.data.objects),
+            "dataset": dataset_label,
+        }
+    )
 
 
 def expand(m: Matrix) -> list[Cell]:
@@ -460,6 +472,7 @@ class Job:
     threads: int = 1
     record: bool = False
     progress: bool = False
+    donors: tuple[tuple[str, dict[str, Any]], ...] = ()  # (group, config): ED_S to adopt
 
 
 def run_job(job: Job) -> list[str]:
@@ -477,7 +490,8 @@ def run_job(job: Job) -> list[str]:
     dataset = BopDataset(job.dataset_root)
     configs = [(cid, values, _runtime_config(d, job.threads)) for cid, values, d in job.cells]
     train_dir = store.train_dir(job.group)
-    trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress)
+    adopted = _adopt_segmentation(store, job, configs[0][2])
+    trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress, adopted)
     finished = []
     for cid, values, cfg in configs:
         if store.is_done(cid):
@@ -511,6 +525,26 @@ def run_job(job: Job) -> list[str]:
     return finished
 
 
+def _adopt_segmentation(store: Store, job: Job, cfg: Config) -> dict[str, str]:
+    """Copy a finished, equal ED_S from a donor group (train.adopt_network), per object.
+
+    Returns {obj_id: donor group} of what was adopted (nothing once trained.json exists).
+    """
+    from rcvbench import train
+
+    train_dir = store.train_dir(job.group)
+    if (train_dir / "trained.json").exists() or cfg.model.architecture != "cascade":
+        return {}
+    adopted = {}
+    for obj_id in cfg.data.objects:
+        for group, d in job.donors:
+            donor = from_dict(d, "cells.json")
+            if train.adopt_network(store.train_dir(group), donor, train_dir, cfg, obj_id, "ed_s"):
+                adopted[str(obj_id)] = group
+                break
+    return adopted
+
+
 def _runtime_config(d: dict[str, Any], threads: int) -> Config:
     cfg = from_dict(d, "cells.json")
     return replace(cfg, train=replace(cfg.train, threads=threads))
@@ -522,8 +556,13 @@ def _recorder(cfg: Config, cell_dir: Path, cid: str) -> Any:
     return recording.open_recorder(cell_dir / "recording.rrd", cid, config=cfg.record)
 
 
-def _ensure_trained(cfg: Config, train_dir: Path, dataset: Any, progress: bool) -> dict[str, Any]:
-    """Train into ``train_dir`` unless ``trained.json`` says it is done; returns its facts."""
+def _ensure_trained(
+    cfg: Config, train_dir: Path, dataset: Any, progress: bool, adopted: dict[str, str]
+) -> dict[str, Any]:
+    """Train into ``train_dir`` unless ``trained.json`` says it is done; returns its facts.
+
+    adopted: {obj_id: group} whose ED_S was copied in (memory and time then leave it out).
+    """
     import torch
 
     from rcvbench import train
@@ -550,6 +589,7 @@ def _ensure_trained(cfg: Config, train_dir: Path, dataset: Any, progress: bool) 
         "memory_mb": memory,
         "memory_kind": memory_kind,
         "train_wall_seconds": seconds,
+        "adopted_ed_s": adopted,
         "history": _history_facts(train_dir),
     }
     atomic_write_text(marker, json.dumps(facts, indent=1))
@@ -672,24 +712,49 @@ def make_jobs(
     threads: int = 1,
     record: bool = False,
     progress: bool = False,
-) -> list[Job]:
-    """One job per training group that still has an unfinished cell (in cell order)."""
-    groups: dict[str, list[Cell]] = {}
+) -> list[list[Job]]:
+    """Jobs in phases: one job per training group that still has an unfinished cell.
+
+    Groups whose ED_S is the same network (train.network_hash) share it: the first such
+    pending group runs in phase 0 and trains it, the others run in phase 1 and adopt it
+    (every other group with that ED_S is a donor, so a store trained earlier also gives).
+    """
+    from rcvbench.train import network_hash
+
+    first: dict[str, Cell] = {}  # group -> its first cell
+    for c in cells:
+        first.setdefault(c.group, c)
+    seg_key = {
+        g: network_hash(c.config, "ed_s") if c.config.model.architecture == "cascade" else None
+        for g, c in first.items()
+    }
+    pending: dict[str, list[Cell]] = {}
     for c in cells:
         if not store.is_done(c.cell_id):
-            groups.setdefault(c.group, []).append(c)
-    return [
-        Job(
+            pending.setdefault(c.group, []).append(c)
+    phases: list[list[Job]] = [[], []]
+    claimed: set[str] = set()
+    for g, cs in pending.items():
+        key = seg_key[g]
+        donors = tuple(
+            (d, to_dict(first[d].config)) for d in first if d != g and key and seg_key[d] == key
+        )
+        phase = 1 if key and key in claimed else 0
+        if key:
+            claimed.add(key)
+        cell_specs = tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs)
+        job = Job(
             str(store.root),
             dataset_root,
             g,
-            tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs),
+            cell_specs,
             threads=threads,
             record=record,
             progress=progress,
+            donors=donors,
         )
-        for g, cs in groups.items()
-    ]
+        phases[phase].append(job)
+    return [p for p in phases if p]
 
 
 def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]], None]) -> None:
@@ -811,10 +876,11 @@ def run_matrix(
         gather(store, cells)  # results.parquet is current after every job
 
     try:
-        if executor == "local":
-            _run_local(jobs, workers, on_done)
-        else:
-            _run_ray(jobs, address, m.num_cpus, m.num_gpus, on_done)
+        for phase in jobs:  # phase 1 adopts the ED_S that phase 0 trains
+            if executor == "local":
+                _run_local(phase, workers, on_done)
+            else:
+                _run_ray(phase, address, m.num_cpus, m.num_gpus, on_done)
     except Exception:
         gather(store, cells)
         bar.close()

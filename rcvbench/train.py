@@ -634,6 +634,73 @@ def load_trained(
     return model.to(device).eval()
 
 
+# --- one network's weights, shared between runs (rcvbench.ablation) --------------------------
+
+
+def network_hash(cfg: Config, network: str) -> str:
+    """12-hex digest of what shapes ``network``'s weights alone (:func:`fit` read closely).
+
+    ED_S (cascade only) sees the N scene points and labels: not M (the voters are drawn
+    after the scene points, from the same generator), not the regression loss or
+    train.batch_reg (keypoint settings stay in, to be safe); its best epoch is ranked by mIoU at
+    eval.seg_threshold, which is therefore in. Other networks: the whole training_hash plus
+    the ranking settings (eval.seg_threshold, voting.rho): shared only by equal trainings.
+    """
+    d = to_dict(cfg)
+    ranking = {"seg_threshold": cfg.eval.seg_threshold}
+    if network != "ed_s" or cfg.model.architecture != "cascade":
+        ranking["rho"] = cfg.voting.rho
+        return _digest({"network": network, "training": training_hash(cfg), **ranking})
+    skip_data = ("test_split", "objects", "n_foreground")
+    blob = {
+        "network": network,
+        "seed": d["seed"],
+        "synth": d["synth"],
+        "data": {k: v for k, v in d["data"].items() if k not in skip_data},
+        "model": d["model"],
+        "seg_loss": losses.loss_variant(cfg.loss.name).seg.__name__,
+        "train": {
+            k: v for k, v in d["train"].items() if k not in ("device", "threads", "batch_reg")
+        },
+        **ranking,
+    }
+    return _digest(blob)
+
+
+def _digest(obj: Any) -> str:
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def adopt_network(
+    src_dir: str | os.PathLike[str],
+    src_cfg: Config,
+    dst_dir: str | os.PathLike[str],
+    dst_cfg: Config,
+    obj_id: int,
+    network: str,
+) -> bool:
+    """Copy ``network``'s finished checkpoints of ``obj_id`` from ``src_dir`` to ``dst_dir``.
+
+    Only when :func:`network_hash` agrees and the source trained all ``train.epochs``; the
+    copies carry ``dst_cfg``'s training hash, so :func:`train` into ``dst_dir`` resumes past
+    the network's last epoch (no training) and its history. Returns whether it copied.
+    """
+    if network_hash(src_cfg, network) != network_hash(dst_cfg, network):
+        return False
+    src_last = checkpoint_path(Path(src_dir), obj_id, network, "last")
+    if not src_last.exists() or checkpoint_path(Path(dst_dir), obj_id, network, "last").exists():
+        return False
+    last = load_checkpoint(src_last, src_cfg)
+    if last["epoch"] + 1 < src_cfg.train.epochs:
+        return False
+    for which in ("best", "last"):
+        state = load_checkpoint(checkpoint_path(Path(src_dir), obj_id, network, which), src_cfg)
+        state["config_hash"] = training_hash(dst_cfg)
+        save_checkpoint(state, checkpoint_path(Path(dst_dir), obj_id, network, which))
+    return True
+
+
 def _write_history(run_dir: Path, history: dict[int, dict[str, list]]) -> None:
     def plain(v):  # strict JSON: NaN (e.g. no validation voter) becomes null
         return None if isinstance(v, float) and not math.isfinite(v) else v
@@ -672,4 +739,6 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "load_trained",
+    "network_hash",
+    "adopt_network",
 ]

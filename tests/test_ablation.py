@@ -283,6 +283,49 @@ def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path)
     pd.testing.assert_frame_equal(_stable(remote.results), _stable(local.results))
 
 
+def test_regression_variants_adopt_the_segmentation_network(
+    killed_then_resumed, dataset_root, tmp_path
+):
+    import torch
+
+    from rcvbench.train import checkpoint_path
+
+    _, _, _, reference = killed_then_resumed
+    body = TINY_BASE + '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    run = ablation.run_matrix(
+        ablation.load_matrix(path), runs=tmp_path / "runs", workers=0, progress=False
+    )
+    first, second = run.cells  # cascade with L_eps trains ED_S; with L_r it adopts that ED_S
+    facts = json.loads((run.store.train_dir(second.group) / "trained.json").read_text())
+    assert facts["adopted_ed_s"] == {"1": first.group}
+    a, b = (
+        torch.load(
+            checkpoint_path(run.store.train_dir(c.group), 1, "ed_s", "best"), weights_only=True
+        )
+        for c in (first, second)
+    )
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    # the adopting cell scores exactly what the same cell trained from scratch scored
+    ours = run.results[run.results["cell_id"] == second.cell_id]
+    theirs = reference.results[reference.results["cell_id"] == second.cell_id]
+    assert len(ours) == len(theirs) == 1
+    drop = ["group", "loss.name", "model.architecture"]  # axis columns differ by matrix
+    pd.testing.assert_frame_equal(
+        _stable(ours).drop(columns=drop, errors="ignore"),
+        _stable(theirs).drop(columns=drop, errors="ignore"),
+        check_dtype=False,  # the reference table mixes in a parallel cell (NaN params_ed_s)
+    )
+
+
+def test_groups_split_by_objects(tmp_path):
+    path = write_matrix(
+        tmp_path / "m.toml", '[axes]\n"data.objects" = [[1], [2]]\n"eval.icp" = [false, true]\n'
+    )
+    cells = ablation.expand(ablation.load_matrix(path))
+    assert len({c.group for c in cells}) == 2  # one training per object, shared by ICP off/on
+
+
 def test_unknown_executor_is_refused(tmp_path):
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
     with pytest.raises(AblationError, match="--executor 'slurm'"):

@@ -716,6 +716,11 @@ def header_lines(m: Any, results: Any) -> list[str]:
         f"Preset `{base.preset}`, dataset `{m.dataset_label}`, compared with the paper's "
         f"{bench} numbers; {cells} cells with results, seeds {seeds}, objects {objects}.",
     ]
+    if base.preset != "paper":
+        lines.append(
+            f"**These are `{base.preset}`-preset numbers** (CPU-sized networks and epochs): they "
+            "exercise the pipeline, they do not reproduce the paper's experiment."
+        )
     if m.dataset == "synthetic":
         mapped = ", ".join(f"obj_{o} beside {n}" for o, n in zip(objects, names))
         lines.append(

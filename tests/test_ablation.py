@@ -330,3 +330,17 @@ def test_unknown_executor_is_refused(tmp_path):
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
     with pytest.raises(AblationError, match="--executor 'slurm'"):
         ablation.run_matrix(ablation.load_matrix(path), runs=tmp_path, executor="slurm")
+
+
+def test_cli_lists_cells_and_reports_a_bad_matrix_in_one_line(tmp_path, capsys):
+    from rcvbench import cli
+
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
+    assert cli.main(["ablate", str(path), "--list"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and "'model.architecture': 'parallel'" in out[0]
+    bad = write_matrix(tmp_path / "bad.toml", '[axes]\n"model.backend" = ["pointnet3"]\n')
+    assert cli.main(["ablate", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rcvbench ablate: error:") and "model.backend" in err
+    assert len(err.splitlines()) == 1

@@ -297,3 +297,22 @@ def test_write_report_makes_files_and_figures(tmp_path):
         assert p.stat().st_size > 1000
     assert files.notes == ["snapshots: no recorded cell (set record = true in the matrix)"]
     assert "![votes](fixture_votes/votes.png)" in files.markdown.read_text()
+
+
+def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
+    from rcvbench import cli
+
+    m, results = geo_fixture()
+    path = tmp_path / "fixture_geo.toml"
+    path.write_text(
+        'name = "fixture_geo"\npreset = "ci"\ntables = ["geoLoss"]\n'
+        '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n"train.lr" = [1e-3, 1e-4]\n'
+    )
+    args = [str(path), "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "reports")]
+    assert cli.main(["report", *args]) == 2
+    assert "no results; run `rcvbench ablate" in capsys.readouterr().err
+    (tmp_path / "runs" / "fixture_geo").mkdir(parents=True)
+    results.to_parquet(tmp_path / "runs" / "fixture_geo" / "results.parquet")
+    assert cli.main(["report", *args, "--no-figures"]) == 0
+    md = (tmp_path / "reports" / "fixture_geo.md").read_text()
+    assert "### geoLoss" in md and "| ours | **150.0 s** | **80.0** | **65.0** |" in md

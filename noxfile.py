@@ -46,3 +46,25 @@ def demo(session: nox.Session) -> None:
     _install(session)
     args = session.posargs or ["--preset", "smoke", "--out", "demo"]
     session.run("rcvbench", "demo", *args)
+
+
+@nox.session(python=PYTHON)
+def ablation(session: nox.Session) -> None:
+    """An ablation matrix: `nox -s ablation -- ablations/X.toml [--executor ray]`."""
+    _install(session, "dev,ray")
+    session.run("rcvbench", "ablate", *(session.posargs or ["ablations/demo.toml"]))
+
+
+@nox.session(python=PYTHON)
+def report(session: nox.Session) -> None:
+    """Reports of every matrix already run (or those named): reports/<matrix>.md/.tex."""
+    import pathlib
+
+    _install(session)
+    matrices = session.posargs or [
+        str(p) for p in sorted(pathlib.Path("ablations").glob("*.toml"))
+        if (pathlib.Path("runs") / p.stem / "results.parquet").exists()
+    ]
+    if not matrices:
+        session.error("no matrix has results under runs/; run `nox -s ablation -- X.toml`")
+    session.run("rcvbench", "report", *matrices)

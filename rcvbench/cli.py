@@ -315,7 +315,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", backend="pointnet2"))
     start = time.perf_counter()
     root = args.out / "dataset"
-    if not (root / "models_info.json").exists():
+    if not synth.is_current(root, cfg.synth, cfg.seed):
         print(f"[1/3] synthetic BOP dataset -> {root}")
         print(synth.format_report(synth.generate(root, cfg.synth, seed=cfg.seed,
                                                  progress=not args.quiet)))
@@ -328,6 +328,69 @@ def _run_demo(args: argparse.Namespace) -> int:
     print(evaluate.format_summary(summary))
     print(f"done in {time.perf_counter() - start:.0f} s; results, checkpoints and "
           f"recording.rrd in {args.out / 'run'}")
+    return 0
+
+
+# --- ablate / report (rcvbench.ablation, rcvbench.report) ----------------------------------
+
+def _args_ablate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("matrix", type=Path, help="matrix file, e.g. ablations/backends.toml")
+    p.add_argument("--executor", default="local", help="local (process pool) | ray")
+    p.add_argument("--address", help="Ray cluster address (default: start or join a local Ray)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local executor: processes (0 runs the jobs in this process)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per job")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="run store root")
+    p.add_argument("--dataset", help="BOP root instead of the matrix's dataset")
+    p.add_argument("--benchmark", help="lmo | ycbv: the paper columns ours sit beside")
+    p.add_argument("--list", action="store_true", help="list the cells and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+@command("ablate", "run an ablation matrix (resumes; local pool or Ray)", _args_ablate)
+def _run_ablate(args: argparse.Namespace) -> int:
+    from rcvbench import ablation
+
+    m = ablation.load_matrix(args.matrix, dataset=args.dataset, benchmark=args.benchmark)
+    if args.list:
+        for cell in ablation.expand(m):
+            print(f"{cell.cell_id}  group {cell.group}  {cell.values}")
+        return 0
+    report = ablation.run_matrix(m, runs=args.runs, executor=args.executor,
+                                 workers=args.workers, threads=args.threads,
+                                 address=args.address, progress=not args.quiet)
+    print(ablation.format_run(report))
+    return 0
+
+
+def _args_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("matrix", type=Path, nargs="+", help="matrix file(s) already run by ablate")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="run store root")
+    p.add_argument("--out", type=Path, default=Path("reports"), help="report folder")
+    p.add_argument("--dataset", help="as given to ablate")
+    p.add_argument("--benchmark", help="as given to ablate")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+
+
+@command("report", "paper tables (Markdown, LaTeX) and figures from an ablation's results",
+         _args_report)
+def _run_report(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from rcvbench import ablation, report
+    from rcvbench.errors import AblationError
+
+    for path in args.matrix:
+        m = ablation.load_matrix(path, dataset=args.dataset, benchmark=args.benchmark)
+        store = args.runs / m.name
+        if not (store / "results.parquet").exists():
+            raise AblationError(f"{store / 'results.parquet'}: no results; run "
+                                f"`rcvbench ablate {path}` first")
+        files = report.write_report(m, pd.read_parquet(store / "results.parquet"), args.out,
+                                    store_root=store, figures=not args.no_figures)
+        print(f"{files.markdown}, {files.latex}, {len(files.figures)} figure files")
+        for note in files.notes:
+            print(f"note: {note}", file=sys.stderr)
     return 0
 
 

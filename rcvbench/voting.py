@@ -82,6 +82,7 @@ class _Grid:
 
     q: torch.Tensor  # (M, 3) voter positions, voxel units relative to origin
     qt: torch.Tensor  # (3, M) the same, transposed (rows per axis)
+    qt32: torch.Tensor  # (3, M) float32 copy, for the coarse (padded) bounds
     lo2: torch.Tensor  # (M, K) squared inner shell radius
     hi2: torch.Tensor  # (M, K) squared outer shell radius
     open: bool  # True: lo2 < d2 < hi2 (reference); False: lo2 <= d2 <= hi2
@@ -162,6 +163,7 @@ def _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget) -> _
     return _Grid(
         q=qv,
         qt=qv.T.contiguous(),
+        qt32=qv.T.float().contiguous(),
         lo2=inner.clamp(min=0) ** 2,
         hi2=outer**2,
         open=shell == "reference",
@@ -404,9 +406,11 @@ def _slab_tables(grid: _Grid, boxes: torch.Tensor, size: int):
     keys = (boxes + torch.arange(3, device=dev) * stride).T.reshape(-1)
     uniq, rows = torch.unique(keys, return_inverse=True)
     axis = torch.div(uniq, stride, rounding_mode="floor")
-    lo = ((uniq - axis * stride) * size).double()[:, None]
-    hi = torch.minimum(lo + (size - 1), (n[axis] - 1).double()[:, None])
-    q = grid.qt.index_select(0, axis)  # (U, M)
+    # size 1: float64, the oracle's arithmetic; coarser: float32 (see _upper_bounds)
+    dtype = torch.float64 if size == 1 else torch.float32
+    lo = ((uniq - axis * stride) * size).to(dtype)[:, None]
+    hi = torch.minimum(lo + (size - 1), (n[axis] - 1).to(dtype)[:, None])
+    q = (grid.qt if size == 1 else grid.qt32).index_select(0, axis)  # (U, M)
     d_lo, d_hi = lo - q, q - hi
     near = torch.maximum(d_lo, d_hi).clamp_(min=0)
     far = torch.minimum(d_lo, d_hi)  # -(largest distance along the axis)
@@ -418,15 +422,12 @@ def _upper_bounds(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad=None)
 
     A voter counts when its shell [lo2, hi2] meets the box's squared distance range
     [near, far]. For size 1 this is the exact count, in float64 with the oracle's
-    arithmetic. For size > 1 the sums run in float32 against ``pad``: the shell widened
-    by 0.01 voxel each side (far more than float32 rounding), so the bound stays valid.
+    arithmetic. For size > 1 everything runs in float32 against ``pad``: the shell widened
+    by 0.01 voxel each side, far more than float32 rounding of positions (~1e-5 voxel)
+    and squares (~1e-7 relative) can move a distance, so the bound stays valid.
     """
     near_t, far_t, rows = _slab_tables(grid, boxes, size)
-    if size == 1:
-        lo2, hi2 = grid.lo2[None, :, k], grid.hi2[None, :, k]
-    else:
-        lo2, hi2 = pad
-        near_t, far_t = near_t.float(), far_t.float()
+    lo2, hi2 = (grid.lo2[None, :, k], grid.hi2[None, :, k]) if size == 1 else pad
     step = max(1, _CHUNK // grid.q.shape[0])
     out = []
     for s in range(0, boxes.shape[0], step):
@@ -474,7 +475,7 @@ def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, shape: torch.Tens
     return int(_upper_bounds(grid, k, boxes, 1).max())
 
 
-def _probe(grid: _Grid, k: int, radius: int = 2) -> int:
+def _probe(grid: _Grid, k: int, radius: int = 1) -> int:
     """The largest exact count near the least-squares intersection of all spheres.
 
     Subtracting the mean of |x - q_m|^2 = r_m^2 over m leaves a linear system in x; its

@@ -446,14 +446,11 @@ def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
         if not root.is_dir():
             raise AblationError(f"{m.path}: dataset = {m.dataset!r} is not a directory")
         return root
+    from rcvbench.data import synth
+
     cfg = m.base_config()
     root = store.root / "dataset"
-    want = {"seed": cfg.seed, "synth": to_dict(cfg.synth)}
-    info = root / "synth_info.json"  # written last by synth.generate
-    have = json.loads(info.read_text()) if info.exists() else {}
-    if {k: have.get(k) for k in want} != want:
-        from rcvbench.data import synth
-
+    if not synth.is_current(root, cfg.synth, cfg.seed):
         synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)
     return root
 

@@ -118,6 +118,7 @@ def vcs(r, r_hat, rho: float, mask=None) -> float:
     rho: voxel edge, metres; a radius is correct when |r - r_hat| <= rho.
     mask: (M,) bool valid voters (or (M, K)); None: all. Counting over all M x K pairs
     means every keypoint's radii weigh the same, as in the paper's eps_{m,i}.
+    No valid pair (M = 0 or an all-False mask) -> NaN.
     """
     a, b = _np(r, "r"), _np(r_hat, "r_hat")
     if a.shape != b.shape or a.ndim not in (1, 2):
@@ -131,7 +132,7 @@ def vcs(r, r_hat, rho: float, mask=None) -> float:
             raise InputError(f"mask: expected bool ({a.shape[0]},) or {a.shape}, got {m.shape}")
         keep = np.broadcast_to(m[:, None] if m.ndim == 1 else m, a.shape)
     if not keep.any():
-        raise InputError("vcs: no valid voters (empty r or an all-False mask)")
+        return float("nan")  # no valid voter (e.g. an empty foreground): undefined, not 0
     if np.isnan(a[keep]).any() or np.isnan(b[keep]).any():
         raise InputError("vcs: radii contain NaN")
     return float((np.abs(a - b)[keep] <= rho).mean())

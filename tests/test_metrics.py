@@ -123,8 +123,8 @@ def test_vcs_hand_example():
     assert metrics.vcs(torch.tensor(r[:, 0]), torch.tensor(r_hat[:, 0]), rho) == pytest.approx(
         2 / 3
     )
-    with pytest.raises(InputError, match="no valid voters"):
-        metrics.vcs(r, r_hat, rho, mask=np.zeros(3, dtype=bool))
+    assert np.isnan(metrics.vcs(r, r_hat, rho, mask=np.zeros(3, dtype=bool)))
+    assert np.isnan(metrics.vcs(np.zeros((0, 3)), np.zeros((0, 3)), rho))
     with pytest.raises(InputError, match="shape"):
         metrics.vcs(r, r_hat[:2], rho)
 

@@ -10,6 +10,9 @@ Cases (batch 1, ``in_channels = 0``, ``out_channels = 4``, a normalised depth-li
   takes tens of seconds per backend on a 2-core CPU (forward 10-20 s, forward+backward
   20-40 s on the shared development machine), which is GPU work, not a CPU benchmark.
 
+The whole file (36 cases, 3 timed rounds at N = 4096, 1 at 2^15, plus one profiled warm-up
+pass each) took about 10 minutes on the shared, loaded 2-core development machine.
+
 ``forward`` is eval mode under ``torch.no_grad``; ``forward_backward`` is train mode, the
 mean squared output backpropagated to every parameter. ``benchmark.extra_info`` holds the
 parameter count (ours and the paper's) and ``peak_tensor_mib``: the peak of live torch tensor

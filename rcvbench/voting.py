@@ -456,7 +456,7 @@ def _padded_shell(grid: _Grid, k: int) -> tuple[torch.Tensor, torch.Tensor]:
 _OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 
 
-def _children(boxes: torch.Tensor, size: int, shape: torch.Tensor) -> torch.Tensor:
+def _children(boxes: torch.Tensor) -> torch.Tensor:
     """The 8 half-size boxes of each box, (N, 3) -> (N, 8, 3), some maybe outside the grid."""
     return boxes[:, None, :] * 2 + _OCTANTS.to(boxes.device)
 
@@ -466,7 +466,7 @@ def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, shape: torch.Tens
     exact count found (a lower bound on the peak count, in practice the peak itself)."""
     rows = torch.arange(boxes.shape[0], device=boxes.device)
     while size > 1:
-        kids = _children(boxes, size, shape)
+        kids = _children(boxes)
         size //= 2
         inside = (kids * size < shape).all(2)
         kids = torch.minimum(kids, (shape - 1) // size)  # outside kids: a stand-in, masked
@@ -523,7 +523,7 @@ def _search_peak(grid: _Grid, k: int):
             top = torch.topk(ub, min(_DIVES, ub.shape[0])).indices
             best = max(best, _dive(grid, k, boxes[top], size, shape, pad))
             dived, keep = True, ub >= best
-        kids = _children(boxes[keep], size, shape).reshape(-1, 3)
+        kids = _children(boxes[keep]).reshape(-1, 3)
         size //= 2
         boxes = kids[(kids * size < shape).all(1)]
         ub = _upper_bounds(grid, k, boxes, size, pad)

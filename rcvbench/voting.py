@@ -34,8 +34,11 @@ Three implementations, one answer:
   voter's shell: for every (x, y) column the sphere crosses, the shell's z-interval(s)
   are solved analytically and written as +1/-1 into a difference array; a cumulative sum
   along z gives the counts (cost ~ (2r/rho)^2 columns per voter, not the shell volume).
+  The interval ends come from square roots, so they match the oracle's direct test
+  except for a voxel centre within float64 rounding (~1e-12 voxel^2) of a shell edge.
 
-All three run unchanged on CPU and CUDA tensors (outputs live on the voters' device).
+All three use torch ops only and run unchanged on CPU and CUDA tensors (outputs live on
+the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exists).
 """
 
 from __future__ import annotations

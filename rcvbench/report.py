@@ -2,9 +2,10 @@
 
 :func:`render` turns a matrix and its ``results.parquet`` (one row per cell and object, see
 :func:`rcvbench.ablation.gather`) into Markdown and LaTeX text; :func:`write_report` writes
-``reports/<matrix>.md``, ``reports/<matrix>.tex`` and the figures under ``reports/<matrix>/``
-(PNG and PDF): per-object bars, training curves, the runtime breakdown, the votes curve,
-and viewer snapshots of a good and a failed frame when the cells were recorded.
+``reports/<matrix>.md``, ``reports/<matrix>.tex`` and the figures in
+``reports/<matrix>_figures/`` (PNG and PDF): per-object bars, training curves, the runtime
+breakdown, the votes curve, and viewer snapshots of a good and a failed frame when the cells
+were recorded.
 
 How a table is filled (our decisions where the paper is silent):
 
@@ -788,15 +789,16 @@ def write_report(
     store_root: str | Path | None = None,
     figures: bool = True,
 ) -> ReportFiles:
-    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures under ``<out_dir>/<name>/``."""
+    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures in ``<out_dir>/<name>_figures/``."""
     out_dir = Path(out_dir)
     md, tex = render(m, results)
     files = ReportFiles(out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex")
     if figures and len(results):
-        files.figures, files.notes = make_figures(m, results, out_dir / m.name, store_root)
+        fig_dir = out_dir / f"{m.name}_figures"
+        files.figures, files.notes = make_figures(m, results, fig_dir, store_root)
         md += "\n## Figures\n\n"
         md += "".join(
-            f"![{p.stem}]({m.name}/{p.name})\n\n" for p in files.figures if p.suffix == ".png"
+            f"![{p.stem}]({fig_dir.name}/{p.name})\n\n" for p in files.figures if p.suffix == ".png"
         )
         md += "".join(f"- {note}\n" for note in files.notes)
     atomic_write_text(files.markdown, md)

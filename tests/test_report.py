@@ -296,7 +296,7 @@ def test_write_report_makes_files_and_figures(tmp_path):
     for p in files.figures:
         assert p.stat().st_size > 1000
     assert files.notes == ["snapshots: no recorded cell (set record = true in the matrix)"]
-    assert "![votes](fixture_votes/votes.png)" in files.markdown.read_text()
+    assert "![votes](fixture_votes_figures/votes.png)" in files.markdown.read_text()
 
 
 def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):

@@ -42,8 +42,9 @@ PAPER_PARAMS: dict[str, float] = {
 def build_backend(name: str, in_channels: int, out_channels: int, size: str = "paper") -> nn.Module:
     """The backend ``name`` mapping (B, N, 3) [+ (B, N, in_channels)] to (B, N, out_channels)."""
     if name not in REGISTRY:
-        raise ConfigError(f"model.backend: unknown backend {name!r} "
-                          f"(expected one of {', '.join(REGISTRY)})")
+        raise ConfigError(
+            f"model.backend: unknown backend {name!r} (expected one of {', '.join(REGISTRY)})"
+        )
     module = importlib.import_module(f"rcvbench.backends.{REGISTRY[name]}")
     if name in ("lppf", "lfpfh"):
         return module.build(in_channels, out_channels, size, descriptor=name[1:])

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from rcvbench.errors import ConfigError, InputError
+from rcvbench.backends._inputs import check_inputs
+from rcvbench.errors import ConfigError
 from rcvbench.ops import gather, knn
 
 NAME = "dgcnn"
@@ -62,34 +63,6 @@ SMOKE = DGCNNConfig(edge=((32, 32), (32, 32), (32,)), embedding=512, head=(256, 
 CI = DGCNNConfig(edge=((16, 16), (16, 16), (16,)), embedding=64, head=(32, 32))
 CONFIGS = {"ci": CI, "smoke": SMOKE, "paper": PAPER, "standard": STANDARD}
 KNN_BLOCK_ELEMS = 2**24  # distances held at once by knn_features (64 MB in float32)
-
-
-def _check_inputs(xyz: object, features: object, in_channels: int) -> torch.Tensor | None:
-    """``xyz: (B, N, 3)`` finite, ``features: (B, N, in_channels)`` or None; InputError else."""
-    if not isinstance(xyz, torch.Tensor) or xyz.ndim != 3 or xyz.shape[-1] != 3:
-        got = tuple(xyz.shape) if isinstance(xyz, torch.Tensor) else type(xyz).__name__
-        raise InputError(f"{NAME}: xyz must have shape (B, N, 3), got {got}")
-    if not xyz.is_floating_point():
-        raise InputError(f"{NAME}: xyz must be a floating tensor, got {xyz.dtype}")
-    b, n, _ = xyz.shape
-    if n == 0:
-        raise InputError(f"{NAME}: xyz has no points, expected shape (B, N >= 1, 3)")
-    if not bool(torch.isfinite(xyz).all()):
-        raise InputError(f"{NAME}: xyz contains NaN or infinite coordinates")
-    if in_channels == 0:
-        if features is not None:
-            raise InputError(f"{NAME}: features given, but in_channels = 0 (expected None)")
-        return None
-    expected = f"({b}, {n}, {in_channels})"
-    if not isinstance(features, torch.Tensor):
-        raise InputError(f"{NAME}: features must have shape {expected}, got None")
-    if tuple(features.shape) != (b, n, in_channels):
-        raise InputError(
-            f"{NAME}: features must have shape {expected}, got {tuple(features.shape)}"
-        )
-    if not bool(torch.isfinite(features).all()):
-        raise InputError(f"{NAME}: features contain NaN or infinite values")
-    return features
 
 
 @torch.no_grad()
@@ -193,7 +166,7 @@ class DGCNN(nn.Module):
         self.head = nn.Sequential(*head)
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
-        features = _check_inputs(xyz, features, self.in_channels)
+        features = check_inputs(NAME, xyz, features, self.in_channels)
         k = min(self.neighbours, xyz.shape[1])
         x = xyz if features is None else torch.cat([xyz, features], dim=-1)
         local = []

@@ -45,7 +45,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from rcvbench.errors import ConfigError, InputError
+from rcvbench.backends._inputs import check_inputs
+from rcvbench.errors import ConfigError
 from rcvbench.ops import estimate_normals, fpfh, fps, gather, interpolate, knn, ppf
 
 DESCRIPTOR_DIMS = {"ppf": 4, "fpfh": 33}
@@ -228,31 +229,6 @@ class FeaturePropagation(nn.Module):
         return self.mlp(x)
 
 
-def _check_inputs(name: str, xyz: object, features: object, in_channels: int) -> None:
-    if not isinstance(xyz, torch.Tensor) or xyz.ndim != 3 or xyz.shape[-1] != 3:
-        shape = tuple(xyz.shape) if isinstance(xyz, torch.Tensor) else type(xyz).__name__
-        raise InputError(f"{name}: xyz must have shape (B, N, 3), got {shape}")
-    if not xyz.is_floating_point():
-        raise InputError(f"{name}: xyz must be a floating tensor, got {xyz.dtype}")
-    if xyz.shape[1] < 1:
-        raise InputError(f"{name}: xyz has no points, expected shape (B, N >= 1, 3)")
-    if not bool(torch.isfinite(xyz).all()):
-        raise InputError(f"{name}: xyz contains NaN or infinite coordinates")
-    expected = (xyz.shape[0], xyz.shape[1], in_channels)
-    if in_channels == 0:
-        if features is not None and features.shape[-1] != 0:
-            raise InputError(
-                f"{name}: features given, but the backend was built with "
-                f"in_channels = 0 (expected None)"
-            )
-        return
-    if not isinstance(features, torch.Tensor) or tuple(features.shape) != expected:
-        got = tuple(features.shape) if isinstance(features, torch.Tensor) else features
-        raise InputError(f"{name}: features must have shape {expected}, got {got}")
-    if not bool(torch.isfinite(features).all()):
-        raise InputError(f"{name}: features contain NaN or infinite values")
-
-
 class LearnedDescriptorNet(nn.Module):
     """L-PPF (``descriptor="ppf"``) or L-FPFH (``"fpfh"``).
 
@@ -277,7 +253,7 @@ class LearnedDescriptorNet(nn.Module):
         self.head = nn.Linear(coarse, out_channels)
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
-        _check_inputs(self.name, xyz, features, self.in_channels)
+        check_inputs(self.name, xyz, features, self.in_channels)
         normals = point_normals(xyz)
         point_features = normals if features is None else torch.cat([normals, features], -1)
         levels = [(xyz, point_features)]

@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError, InputError
 from rcvbench.ops import face_adjacency, fps, knn, triangulate_delaunay
 
@@ -363,36 +364,6 @@ def face_input_features(
 # --- the network ------------------------------------------------------------------------------
 
 
-def _check_inputs(xyz: object, features: object, in_channels: int) -> None:
-    if not isinstance(xyz, torch.Tensor) or xyz.ndim != 3 or xyz.shape[-1] != 3:
-        shape = tuple(xyz.shape) if isinstance(xyz, torch.Tensor) else type(xyz).__name__
-        raise InputError(f"subdivnet: xyz must have shape (B, N, 3), got {shape}")
-    if not xyz.is_floating_point():
-        raise InputError(f"subdivnet: xyz must be a floating tensor, got {xyz.dtype}")
-    if xyz.shape[1] < 1:
-        raise InputError(
-            "subdivnet: xyz must hold at least 1 point, got shape "
-            f"{tuple(xyz.shape)} (expected (B, N, 3) with N >= 1)"
-        )
-    if not bool(torch.isfinite(xyz).all()):
-        raise InputError("subdivnet: xyz contains NaN or infinite coordinates")
-    expected = (xyz.shape[0], xyz.shape[1], in_channels)
-    if in_channels == 0:
-        if features is not None and features.shape[-1] != 0:
-            raise InputError(
-                f"subdivnet: features given, but the backend was built with "
-                f"in_channels = 0 (got shape {tuple(features.shape)})"
-            )
-        return
-    if features is None:
-        raise InputError(f"subdivnet: features missing, expected shape {expected}")
-    if not isinstance(features, torch.Tensor) or tuple(features.shape) != expected:
-        shape = tuple(features.shape) if isinstance(features, torch.Tensor) else features
-        raise InputError(f"subdivnet: features must have shape {expected}, got {shape}")
-    if not bool(torch.isfinite(features).all()):
-        raise InputError("subdivnet: features contain NaN or infinite values")
-
-
 class SubdivNet(nn.Module):
     """Mesh U-Net on the (x, y) Delaunay mesh of the points.
 
@@ -427,7 +398,7 @@ class SubdivNet(nn.Module):
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
-        _check_inputs(xyz, features, self.in_channels)
+        features = check_inputs("subdivnet", xyz, features, self.in_channels)
         b, n, _ = xyz.shape
         mesh = build_hierarchy(xyz, len(self.cfg.widths), self.cfg)
         points = xyz.reshape(b * n, 3)

@@ -287,6 +287,20 @@ def _build(parts: list) -> o3d.geometry.TriangleMesh:
     return mesh
 
 
+def _densify(
+    mesh: o3d.geometry.TriangleMesh, max_edge_mm: float = 12.0, max_vertices: int = 6000
+) -> o3d.geometry.TriangleMesh:
+    """Midpoint-subdivide until the mean edge is below ``max_edge_mm`` (or the mesh would
+    pass ``max_vertices``). The surface is unchanged; its vertices become a dense sample,
+    which ADD/ADD-S and ICP use as the model points, as BOP's scanned models are dense."""
+    while True:
+        v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+        edges = np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1)
+        if edges.mean() < max_edge_mm or 4 * len(v) > max_vertices:
+            return mesh
+        mesh = mesh.subdivide_midpoint(1)
+
+
 def diameter_of(vertices: np.ndarray) -> float:
     """Largest distance between two vertices (BOP's ``diameter``). vertices: (P, 3)."""
     hull = vertices[ConvexHull(vertices).vertices].astype(np.float64)
@@ -309,6 +323,7 @@ def make_object(obj_id: int) -> SynthObject:
     centre = (v.min(0) + v.max(0)) / 2  # BOP models are centred on their bounding box
     scale = target / diameter_of(v)
     mesh.vertices = o3d.utility.Vector3dVector((v - centre) * scale)
+    mesh = _densify(mesh)
     mesh.compute_vertex_normals()
     vertices = np.asarray(mesh.vertices).astype(np.float32)
     discrete, continuous = [], []

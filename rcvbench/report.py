@@ -165,6 +165,9 @@ def _e2e_lmo() -> Layout:
         notes=(
             "Ours has one Parallel network (ED_SM, the preset's width) on the "
             "Parallel (4SA) rows; Parallel (6SA) is the paper's only.",
+            "Memory: ours is the training process's peak (CUDA max allocated on a GPU, else "
+            "CPU peak RSS), the paper's is GPU memory; fps: ours on the machine that ran the "
+            "cell (ICP included where on).",
         ),
     )
 

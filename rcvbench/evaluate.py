@@ -185,6 +185,7 @@ def evaluate_sample(
                     mode=cfg.eval.icp_mode,
                     max_corr_rel=cfg.eval.icp_max_corr_rel,
                     iterations=cfg.eval.icp_iterations,
+                    src_normals=obj.normals,
                 )
                 R_icp, t_icp = _np(icp.R), _np(icp.t)
                 row["icp_fitness"], row["icp_rmse"] = float(icp.fitness), float(icp.rmse)

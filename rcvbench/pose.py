@@ -114,17 +114,25 @@ def icp(
     mode: str = "point_to_plane",
     max_corr_rel: float = 0.1,
     iterations: int = 30,
-    normal_radius_rel: float = 0.05,
+    src_normals=None,
 ) -> IcpResult:
-    """Refine a pose with ICP (open3d ``registration_icp``).
+    """Refine a model-to-camera pose with ICP (open3d ``registration_icp``).
 
     src_points: (P, 3) model points, model frame, metres.
-    dst_points: (Q, 3) scene points, camera frame, metres.
+    dst_points: (Q, 3) scene points, camera frame, metres (the predicted foreground).
     R0: (3, 3), t0: (3,) initial model-to-camera pose.
     diameter: object diameter, metres; max correspondence distance = max_corr_rel * it.
-    mode: "point_to_point" or "point_to_plane" (scene normals estimated within
-        normal_radius_rel * diameter, at most 30 neighbours).
+    mode: "point_to_point" or "point_to_plane".
     iterations: maximum ICP iterations.
+    src_normals: (P, 3) model normals for point-to-plane; estimated from the model points
+        (12 nearest neighbours) when None.
+
+    The scene is registered onto the model, not the other way round: every scene point
+    has a true counterpart on the model, while most model points (the far side, the
+    occluded part) have none in a partial view. The planes are the model's, which are
+    exact, rather than normals estimated on a sparse scene sample. fitness is the share of
+    scene points with a model point within the max distance; rmse their RMS distance. A
+    run that finds no correspondence at all returns the initial pose unchanged.
     """
     import open3d as o3d  # heavy import, only where ICP is used
 
@@ -145,26 +153,29 @@ def icp(
             f"icp: max_corr_rel = {max_corr_rel!r} must be > 0 and iterations = "
             f"{iterations!r} an int >= 1"
         )
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
+    model = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
+    scene = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
     if mode == "point_to_plane":
-        target.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius_rel * diameter, max_nn=30)
-        )
+        if src_normals is not None:
+            model.normals = o3d.utility.Vector3dVector(_to_numpy(src_normals, "src_normals"))
+        else:
+            model.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(12, len(src))))
         method = o3d.pipelines.registration.TransformationEstimationPointToPlane()
     else:
         method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
-    init = np.eye(4)
-    init[:3, :3], init[:3, 3] = rot0, trans0
+    T0 = np.eye(4)
+    T0[:3, :3], T0[:3, 3] = rot0, trans0
     result = o3d.pipelines.registration.registration_icp(
-        source,
-        target,
+        scene,
+        model,
         max_corr_rel * diameter,
-        init,
+        np.linalg.inv(T0),  # camera -> model
         method,
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations),
     )
-    T = np.asarray(result.transformation)
+    if result.fitness == 0.0:
+        return IcpResult(R=rot0.copy(), t=trans0.copy(), fitness=0.0, rmse=0.0)
+    T = np.linalg.inv(np.asarray(result.transformation))
     return IcpResult(
         R=T[:3, :3].copy(),
         t=T[:3, 3].copy(),

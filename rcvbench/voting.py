@@ -459,22 +459,53 @@ def _padded_shell(grid: _Grid, k: int) -> tuple[torch.Tensor, torch.Tensor]:
 _OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 
 
-def _children(boxes: torch.Tensor) -> torch.Tensor:
-    """The 8 half-size boxes of each box, (N, 3) -> (N, 8, 3), some maybe outside the grid."""
-    return boxes[:, None, :] * 2 + _OCTANTS.to(boxes.device)
+def _octant_sum(t: torch.Tensor, x, y, z) -> torch.Tensor:
+    """(x + y) + z over the 2 x 2 x 2 child slabs: rows x, y, z (2P,) of t (U, M) -> (P, 8, M)."""
+    p, m = x.shape[0] // 2, t.shape[1]
+    xy = t.index_select(0, x).view(p, 2, 1, 1, m) + t.index_select(0, y).view(p, 1, 2, 1, m)
+    return (xy + t.index_select(0, z).view(p, 1, 1, 2, m)).view(p, 8, m)
 
 
-def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, shape: torch.Tensor, pad) -> int:
+def _child_bounds(grid: _Grid, k: int, parents: torch.Tensor, size: int, pad):
+    """Upper bounds of the 8 half-size children of each box (exact counts when the children
+    are voxels). parents: (P, 3) box indices at ``size`` -> (children (P, 8, 3),
+    bounds (P, 8), with -1 for children outside the grid).
+
+    Children share slab coordinates (2 per axis per parent), so their squared distances
+    are broadcast sums of per-axis rows instead of one gather per child and axis."""
+    dev = parents.device
+    child = size // 2
+    last = torch.tensor([(n - 1) // child for n in grid.shape], device=dev)
+    coords = parents[:, None, :] * 2 + _OCTANTS[[0, 7]].to(dev)  # (P, 2, 3): offsets 0 and 1
+    inside = coords <= last
+    inside = (
+        inside[:, :, None, None, 0] & inside[:, None, :, None, 1] & inside[:, None, None, :, 2]
+    ).reshape(-1, 8)
+    # outside children get a stand-in coordinate (masked below)
+    near_t, far_t, rows = _slab_tables(grid, torch.minimum(coords, last).reshape(-1, 3), child)
+    lo2, hi2 = (grid.lo2[None, None, :, k], grid.hi2[None, None, :, k]) if child == 1 else pad
+    step = 2 * max(1, _CHUNK // (8 * grid.q.shape[0]))  # rows come in (parent, 2) pairs
+    out = []
+    for s in range(0, rows.shape[1], step):
+        x, y, z = rows[:, s : s + step]
+        near = _octant_sum(near_t, x, y, z)
+        if child == 1:  # near == far == d2, in the oracle's order (x + y) + z
+            hit = _in_shell(near, lo2, hi2, grid.open)
+        else:
+            hit = (near <= hi2) & (_octant_sum(far_t, x, y, z) >= lo2)
+        out.append(torch.count_nonzero(hit, dim=2))
+    ub = torch.where(inside, torch.cat(out), -1)
+    return parents[:, None, :] * 2 + _OCTANTS.to(dev), ub
+
+
+def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad) -> int:
     """Greedy descent from each box into its best child down to one voxel: the largest
     exact count found (a lower bound on the peak count, in practice the peak itself)."""
     rows = torch.arange(boxes.shape[0], device=boxes.device)
     while size > 1:
-        kids = _children(boxes)
+        kids, ub = _child_bounds(grid, k, boxes, size, pad)
+        boxes = kids[rows, ub.argmax(1)]
         size //= 2
-        inside = (kids * size < shape).all(2)
-        kids = torch.minimum(kids, (shape - 1) // size)  # outside kids: a stand-in, masked
-        ub = _upper_bounds(grid, k, kids.reshape(-1, 3), size, pad).view(inside.shape)
-        boxes = kids[rows, torch.where(inside, ub, -1).argmax(1)]
     return int(_upper_bounds(grid, k, boxes, 1).max())
 
 
@@ -509,7 +540,6 @@ def _search_peak(grid: _Grid, k: int):
     once more from greedy dives); every box whose upper bound is below it is dropped, the
     rest are split, down to single voxels, whose bound is the exact count."""
     dev = grid.q.device
-    shape = torch.tensor(grid.shape, device=dev)
     size = 1
     while size * 4 < max(grid.shape):
         size *= 2
@@ -524,12 +554,13 @@ def _search_peak(grid: _Grid, k: int):
         keep = ub >= best
         if not dived and int(keep.sum()) > _DIVE_ABOVE:
             top = torch.topk(ub, min(_DIVES, ub.shape[0])).indices
-            best = max(best, _dive(grid, k, boxes[top], size, shape, pad))
+            best = max(best, _dive(grid, k, boxes[top], size, pad))
             dived, keep = True, ub >= best
-        kids = _children(boxes[keep]).reshape(-1, 3)
+        kids, ub = _child_bounds(grid, k, boxes[keep], size, pad)
+        kids, ub = kids.reshape(-1, 3), ub.reshape(-1)
+        inside = ub >= 0
+        boxes, ub = kids[inside], ub[inside]
         size //= 2
-        boxes = kids[(kids * size < shape).all(1)]
-        ub = _upper_bounds(grid, k, boxes, size, pad)
     count = int(ub.max())
     winners = boxes[ub == count]
     flat = (winners[:, 0] * grid.shape[1] + winners[:, 1]) * grid.shape[2] + winners[:, 2]

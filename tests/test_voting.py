@@ -78,6 +78,18 @@ def test_peak_search_exact_from_any_first_bound(monkeypatch, bound):
         assert torch.equal(fast.peaks, oracle.peaks)
 
 
+def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
+    # Tiny blocks force every chunked loop (bounds, children, oracle) through many chunks.
+    voters, radii = _random_case(30, m_max=40, k=2)
+    whole = voting.vote(voters, radii, 0.004, return_accumulators=True)
+    monkeypatch.setattr(voting, "_CHUNK", 64)
+    chunked = voting.vote(voters, radii, 0.004)
+    oracle = voting.vote_bruteforce(voters, radii, 0.004, return_accumulators=True)
+    assert torch.equal(chunked.peaks, whole.peaks) and torch.equal(chunked.counts, whole.counts)
+    for a, b in zip(oracle.accumulators, whole.accumulators):
+        assert torch.equal(a, b)
+
+
 def test_ties_go_to_the_lowest_flat_index():
     # One voter at a voxel centre: every shell voxel has count 1, a maximal tie.
     voters = torch.zeros(1, 3, dtype=torch.float64)

@@ -48,6 +48,7 @@ The run store, ``runs/<matrix>/``::
     train/<group>/         one training run per group (train.train's layout) + trained.json
     cells/<cell_id>/       evaluate()'s files + cell.json, and ``done`` written last
     results.parquet        every done cell: one row per (cell, object)
+    .lock                  host and pid of the driver running the store (one at a time)
 
 A cell counts as finished only when its ``done`` marker exists (written atomically after its
 results), so an interrupted run resumes where it stopped: finished cells are skipped,
@@ -63,6 +64,7 @@ a shared filesystem.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import itertools
@@ -70,6 +72,7 @@ import json
 import math
 import os
 import resource
+import socket
 import sys
 import time
 import tomllib
@@ -421,6 +424,57 @@ class Store:
     @property
     def results(self) -> Path:
         return self.root / "results.parquet"
+
+
+@contextlib.contextmanager
+def store_lock(root: Path):
+    """One driver per run store: ``root/.lock`` holds its host and pid while it runs.
+
+    A lock whose process is gone (same host), or an unreadable one older than 10 s, is
+    stale and taken over; a live one raises AblationError.
+    """
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / ".lock"
+    me = {"host": socket.gethostname(), "pid": os.getpid()}
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            if _stale_lock(path, me["host"]):
+                path.unlink(missing_ok=True)
+                continue
+            raise AblationError(
+                f"{root}: another `rcvbench ablate` is running this store ({path.read_text()!r}); "
+                f"wait for it, or delete {path} if that process is gone"
+            ) from None
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    else:
+        raise AblationError(f"{path}: could not take the run store's lock")
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def _stale_lock(path: Path, host: str) -> bool:
+    try:
+        other = json.loads(path.read_text())
+    except (OSError, ValueError):
+        try:
+            return time.time() - path.stat().st_mtime > 10.0
+        except OSError:
+            return True
+    if other.get("host") != host:
+        return False
+    try:
+        os.kill(int(other["pid"]), 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, KeyError, ValueError, TypeError):
+        return False
+    return False
 
 
 def prepare_store(
@@ -839,12 +893,18 @@ def run_matrix(
     Finished cells are skipped; interrupted ones resume. Live progress (cells done, ETA) goes
     to stderr unless ``progress`` is False.
     """
-    from tqdm import tqdm
 
     if executor not in EXECUTORS:
         raise AblationError(f"--executor {executor!r} is not one of {', '.join(EXECUTORS)}")
     t0 = time.perf_counter()
     cells = expand(m)
+    with store_lock(Path(runs) / m.name):
+        return _run_locked(m, cells, runs, executor, workers, threads, address, progress, t0)
+
+
+def _run_locked(m, cells, runs, executor, workers, threads, address, progress, t0) -> RunReport:
+    from tqdm import tqdm
+
     store, dataset_root = prepare_store(m, cells, runs, progress)
     skipped = sum(store.is_done(c.cell_id) for c in cells)
     jobs = make_jobs(
@@ -908,6 +968,7 @@ __all__ = [
     "expand",
     "cell_id",
     "group_id",
+    "store_lock",
     "prepare_store",
     "make_jobs",
     "run_job",

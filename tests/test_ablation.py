@@ -344,3 +344,26 @@ def test_cli_lists_cells_and_reports_a_bad_matrix_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("rcvbench ablate: error:") and "model.backend" in err
     assert len(err.splitlines()) == 1
+
+
+def test_a_live_lock_refuses_a_second_driver_and_a_stale_one_is_taken_over(tmp_path):
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
+    m = ablation.load_matrix(path)
+    store = tmp_path / "runs" / m.name
+    store.mkdir(parents=True)
+    import socket
+
+    lock = store / ".lock"
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))
+    with pytest.raises(AblationError, match="another `rcvbench ablate` is running this store"):
+        ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, progress=False)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": int(dead.stdout)}))
+    with ablation.store_lock(store):  # the dead driver's lock is taken over
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    assert not lock.exists()

@@ -457,6 +457,7 @@ def _padded_shell(grid: _Grid, k: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 _OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+_PAIR = torch.tensor([[0, 0, 0], [1, 1, 1]])
 
 
 def _octant_sum(t: torch.Tensor, x, y, z) -> torch.Tensor:
@@ -476,13 +477,14 @@ def _child_bounds(grid: _Grid, k: int, parents: torch.Tensor, size: int, pad):
     dev = parents.device
     child = size // 2
     last = torch.tensor([(n - 1) // child for n in grid.shape], device=dev)
-    coords = parents[:, None, :] * 2 + _OCTANTS[[0, 7]].to(dev)  # (P, 2, 3): offsets 0 and 1
-    inside = coords <= last
-    inside = (
-        inside[:, :, None, None, 0] & inside[:, None, :, None, 1] & inside[:, None, None, :, 2]
-    ).reshape(-1, 8)
-    # outside children get a stand-in coordinate (masked below)
-    near_t, far_t, rows = _slab_tables(grid, torch.minimum(coords, last).reshape(-1, 3), child)
+    coords = parents[:, None, :] * 2 + _PAIR.to(dev)  # (P, 2, 3): child offsets 0 and 1
+    inside = None
+    if bool((coords > last).any()):  # at the grid's far faces: mask, use a stand-in
+        ok = coords <= last
+        inside = ok[:, :, None, None, 0] & ok[:, None, :, None, 1] & ok[:, None, None, :, 2]
+        inside = inside.reshape(-1, 8)
+        coords = torch.minimum(coords, last)
+    near_t, far_t, rows = _slab_tables(grid, coords.reshape(-1, 3), child)
     lo2, hi2 = (grid.lo2[None, None, :, k], grid.hi2[None, None, :, k]) if child == 1 else pad
     step = 2 * max(1, _CHUNK // (8 * grid.q.shape[0]))  # rows come in (parent, 2) pairs
     out = []
@@ -494,7 +496,9 @@ def _child_bounds(grid: _Grid, k: int, parents: torch.Tensor, size: int, pad):
         else:
             hit = (near <= hi2) & (_octant_sum(far_t, x, y, z) >= lo2)
         out.append(torch.count_nonzero(hit, dim=2))
-    ub = torch.where(inside, torch.cat(out), -1)
+    ub = torch.cat(out)
+    if inside is not None:
+        ub = torch.where(inside, ub, -1)
     return parents[:, None, :] * 2 + _OCTANTS.to(dev), ub
 
 

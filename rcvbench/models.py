@@ -43,7 +43,7 @@ class Prediction:
 
     probs: (B, N) sigmoid foreground probability of every scene point.
     voters: (B, M, 3) camera-frame metres of the sampled voters (0 where padded).
-    radii: (B, M, K) metres, each voter's predicted distance to each keypoint.
+    radii: (B, M, K) metres (clamped at 0), each voter's predicted distance to each keypoint.
     voter_valid: (B, M) bool; False marks padding (fewer than M points passed the threshold).
     voter_index: (B, M) long index of each voter among the N scene points, -1 where padded.
     timings: seconds per stage, ``segment``, ``sample``, ``regress`` (whole batch).
@@ -263,7 +263,8 @@ class Cascade(nn.Module):
         clock.lap("sample")
 
         radii, scale = self.regress_voters(voters, valid)
-        radii = torch.where(valid.unsqueeze(-1), radii * scale[:, None, None], 0.0)
+        # A distance cannot be negative: an undertrained head's negative output means "here".
+        radii = torch.where(valid.unsqueeze(-1), radii * scale[:, None, None], 0.0).clamp_min(0)
         clock.lap("regress")
         return Prediction(probs, voters, radii, valid, index, clock.timings)
 
@@ -324,7 +325,7 @@ class Parallel(nn.Module):
 
         scale = torch.as_tensor(batch["norm_scale"], device=points.device).float().reshape(-1)
         radii = gather_points(radii_all, index) * scale[:, None, None]
-        radii = torch.where(valid.unsqueeze(-1), radii, 0.0)
+        radii = torch.where(valid.unsqueeze(-1), radii, 0.0).clamp_min(0)  # as in Cascade
         clock.lap("regress")
         return Prediction(probs, voters, radii, valid, index, clock.timings)
 

@@ -70,21 +70,20 @@ def _failed_row_metrics(icp: bool) -> dict[str, float]:
     }
 
 
-def pose_from_voters(
+def vote_keypoints(
     voters: torch.Tensor,
     radii: torch.Tensor,
     valid: torch.Tensor,
-    keypoints_model: np.ndarray,
     cfg: Config,
     want_accumulators: bool = False,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, voting.VoteResult, dict[str, float]]:
-    """Vote K keypoints from (M,3) voters and (M,K) radii, then fit the model keypoints.
+) -> voting.VoteResult:
+    """Radial voting of K keypoints from (M, 3) voters and (M, K) radii (cfg.voting).
 
-    Returns (R (3,3), t (3,), keypoints_est (K,3), vote result, timings in seconds).
-    Raises InputError when the voters cannot give a pose (empty, degenerate).
+    Raises InputError when there are fewer than 3 voters or a keypoint got no vote.
     """
-    timings = {}
-    t0 = time.perf_counter()
+    n = int(valid.sum())
+    if n < 3:
+        raise InputError(f"only {n} voters above the segmentation threshold")
     result = voting.vote(
         voters,
         radii,
@@ -95,12 +94,61 @@ def pose_from_voters(
         voxel_budget=cfg.voting.voxel_budget,
         return_accumulators=want_accumulators,
     )
-    timings["vote"] = time.perf_counter() - t0
+    if not np.isfinite(_np(result.keypoints)).all():
+        raise InputError("a keypoint received no vote")
+    return result
+
+
+def refine_icp(
+    obj: Any, scene: np.ndarray, R: np.ndarray, t: np.ndarray, cfg: Config
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """ICP of the model onto the predicted foreground (cfg.eval); (R, t, fitness, rmse).
+    Fewer than 3 scene points leave the pose as it is."""
+    if len(scene) < 3:
+        return R, t, 0.0, 0.0
+    icp = pose.icp(
+        obj.points,
+        scene,
+        R,
+        t,
+        obj.diameter,
+        mode=cfg.eval.icp_mode,
+        max_corr_rel=cfg.eval.icp_max_corr_rel,
+        iterations=cfg.eval.icp_iterations,
+        src_normals=obj.normals,
+    )
+    return _np(icp.R), _np(icp.t), float(icp.fitness), float(icp.rmse)
+
+
+def _predict(sample, model, generator, oracle, timings):
+    """Voters (M, 3), radii (M, K), validity (M,) and probabilities (N,) of one sample:
+    the networks', or the GT ones in oracle mode."""
+    if oracle:
+        probs = (_np(sample["labels"]) > 0.5).astype(np.float32)
+        return (
+            torch.as_tensor(sample["fg_points"], dtype=torch.float32),
+            torch.as_tensor(sample["radii"], dtype=torch.float32),
+            torch.as_tensor(sample["fg_valid"], dtype=torch.bool),
+            probs,
+        )
+    batch = {k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in sample.items()}
+    with torch.no_grad():
+        pred = model.predict(batch, generator=generator)
+    timings.update({stage: float(sec) for stage, sec in pred.timings.items()})
+    return (
+        pred.voters[0].cpu(),
+        pred.radii[0].cpu(),
+        pred.voter_valid[0].cpu(),
+        _np(pred.probs[0]),
+    )
+
+
+def _timed(timings: dict[str, float], stage: str, fn, *args):
     t0 = time.perf_counter()
-    keypoints_est = _np(result.keypoints).astype(np.float64)
-    R, t = pose.fit_rigid(np.asarray(keypoints_model, np.float64), keypoints_est)
-    timings["fit"] = time.perf_counter() - t0
-    return _np(R), _np(t), keypoints_est, result, timings
+    try:
+        return fn(*args)
+    finally:
+        timings[stage] = time.perf_counter() - t0
 
 
 def evaluate_sample(
@@ -114,8 +162,8 @@ def evaluate_sample(
 ) -> FrameResult:
     """Run the whole inference for one sample (see module docstring) and score it."""
     timings = dict.fromkeys(STAGES, 0.0)
-    keypoints_model = _np(sample["keypoints_model"])
     R_gt, t_gt = _np(sample["R"]).astype(np.float64), _np(sample["t"]).astype(np.float64)
+    kp_gt = _np(sample["keypoints_cam"])
     labels = _np(sample["labels"]) > 0.5
     point_valid = _np(sample["point_valid"]).astype(bool)
     row: dict[str, Any] = {
@@ -128,96 +176,63 @@ def evaluate_sample(
         "diameter": float(obj.diameter),
         "failed": False,
         "failure": "",
+        "icp": bool(cfg.eval.icp),
     }
 
-    if oracle:
-        voters = torch.as_tensor(sample["fg_points"], dtype=torch.float32)
-        radii = torch.as_tensor(sample["radii"], dtype=torch.float32)
-        voter_valid = torch.as_tensor(sample["fg_valid"], dtype=torch.bool)
-        probs = labels.astype(np.float32)
-    else:
-        batch = {
-            k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in sample.items()
-        }
-        with torch.no_grad():
-            pred = model.predict(batch, generator=generator)
-        for stage, seconds in pred.timings.items():
-            timings[stage] = float(seconds)
-        voters, radii = pred.voters[0].cpu(), pred.radii[0].cpu()
-        voter_valid = pred.voter_valid[0].cpu()
-        probs = _np(pred.probs[0])
-
+    voters, radii, voter_valid, probs = _predict(sample, model, generator, oracle, timings)
     pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid
     row["miou"] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
     row["n_voters"] = int(voter_valid.sum())
-    row["vcs"] = _voter_vcs(sample, voters, radii, voter_valid, cfg) if not oracle else 1.0
+    row["vcs"] = 1.0 if oracle else _voter_vcs(sample, voters, radii, voter_valid, cfg)
     row.update(_failed_row_metrics(cfg.eval.icp))
 
-    estimate = None
+    vote = kp_est = pose_est = pose_icp = None
     try:
-        if row["n_voters"] < 3:
-            raise InputError(f"only {row['n_voters']} voters above the threshold")
-        R, t, kp_est, vote_result, vote_t = pose_from_voters(
-            voters, radii, voter_valid, keypoints_model, cfg, want_accumulators=want_detail
+        vote = _timed(timings, "vote", vote_keypoints, voters, radii, voter_valid, cfg, want_detail)
+        kp_est = _np(vote.keypoints).astype(np.float64)
+        row["kp_err_mm"] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
+        R, t = _timed(
+            timings,
+            "fit",
+            pose.fit_rigid,
+            np.asarray(sample["keypoints_model"], np.float64),
+            kp_est,
         )
-        timings.update(vote_t)
-        estimate = (R, t)
-    except InputError as e:
+        pose_est = (_np(R), _np(t))
+    except InputError as e:  # no or degenerate voters: a failed row, the run goes on
         row["failed"], row["failure"] = True, str(e)
 
-    model_points = obj.points
-    if estimate is not None:
-        R, t = estimate
-        kp_gt = _np(sample["keypoints_cam"])
-        row["kp_err_mm"] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
-        row.update(_pose_errors(R, t, R_gt, t_gt, model_points, obj, ""))
-        row["R_est"], row["t_est"] = R.reshape(-1).tolist(), t.tolist()
+    if pose_est is not None:
+        row.update(_pose_errors(*pose_est, R_gt, t_gt, obj, ""))
+        row["R_est"], row["t_est"] = pose_est[0].reshape(-1).tolist(), pose_est[1].tolist()
         if cfg.eval.icp:
-            t0 = time.perf_counter()
             scene = _np(sample["points_cam"])[pred_fg]
-            if len(scene) >= 3:
-                icp = pose.icp(
-                    model_points,
-                    scene,
-                    R,
-                    t,
-                    obj.diameter,
-                    mode=cfg.eval.icp_mode,
-                    max_corr_rel=cfg.eval.icp_max_corr_rel,
-                    iterations=cfg.eval.icp_iterations,
-                    src_normals=obj.normals,
-                )
-                R_icp, t_icp = _np(icp.R), _np(icp.t)
-                row["icp_fitness"], row["icp_rmse"] = float(icp.fitness), float(icp.rmse)
-            else:
-                R_icp, t_icp = R, t
-            timings["icp"] = time.perf_counter() - t0
-            row.update(_pose_errors(R_icp, t_icp, R_gt, t_gt, model_points, obj, "_icp"))
+            R_icp, t_icp, row["icp_fitness"], row["icp_rmse"] = _timed(
+                timings, "icp", refine_icp, obj, scene, *pose_est, cfg
+            )
+            pose_icp = (R_icp, t_icp)
+            row.update(_pose_errors(R_icp, t_icp, R_gt, t_gt, obj, "_icp"))
             row["R_est_icp"], row["t_est_icp"] = R_icp.reshape(-1).tolist(), t_icp.tolist()
     row["correct"] = bool(metrics.is_correct(row["add_s"], obj.diameter))
-    row["icp"] = bool(cfg.eval.icp)
-    row["correct_icp"] = (
-        bool(metrics.is_correct(row["add_s_icp"], obj.diameter)) if cfg.eval.icp else False
-    )
-    for stage in STAGES:
-        row[f"t_{stage}"] = timings[stage]
+    row["correct_icp"] = bool(cfg.eval.icp and metrics.is_correct(row["add_s_icp"], obj.diameter))
+    row.update({f"t_{stage}": timings[stage] for stage in STAGES})
     row["t_total"] = sum(timings.values())
     row["fps"] = 1.0 / row["t_total"] if row["t_total"] > 0 else math.inf
 
     detail: dict[str, Any] = {}
-    if want_detail:
+    if want_detail:  # kept even for a failed row: the accumulators show why it failed
         detail = {
             "points": _np(sample["points_cam"]),
             "probs": probs,
             "labels": labels,
             "voters": _np(voters)[_np(voter_valid).astype(bool)],
-            "keypoints_gt": _np(sample["keypoints_cam"]),
+            "keypoints_gt": kp_gt,
             "pose_gt": (R_gt, t_gt),
+            "vote": vote,
+            "keypoints_est": kp_est,
+            "pose_est": pose_est,
+            "pose_icp": pose_icp,
         }
-        if estimate is not None:
-            detail.update(keypoints_est=kp_est, pose_est=estimate, vote=vote_result)
-            if cfg.eval.icp:
-                detail["pose_icp"] = (R_icp, t_icp)
     return FrameResult(row=row, detail=detail)
 
 
@@ -228,9 +243,9 @@ def _voter_vcs(sample, voters, radii, valid, cfg) -> float:
     return float(metrics.vcs(true_r, radii.float(), cfg.voting.rho, valid))
 
 
-def _pose_errors(R, t, R_gt, t_gt, pts, obj, suffix: str) -> dict[str, float]:
-    add = float(metrics.add(R, t, R_gt, t_gt, pts))
-    adds = float(metrics.adds(R, t, R_gt, t_gt, pts))
+def _pose_errors(R, t, R_gt, t_gt, obj, suffix: str) -> dict[str, float]:
+    add = float(metrics.add(R, t, R_gt, t_gt, obj.points))
+    adds = float(metrics.adds(R, t, R_gt, t_gt, obj.points))
     return {
         f"add{suffix}": add,
         f"adds{suffix}": adds,
@@ -429,17 +444,11 @@ def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any]) -> Any:
     from rcvbench.recording import AccumulatorGrid, FrameDetail
 
     d, row = result.detail, result.row
-    grids = None
     vote = d.get("vote")
+    grids = None
     if vote is not None and vote.accumulators is not None:
-        grids = [
-            AccumulatorGrid(
-                _np(a),
-                _np(vote.origin[i] if _np(vote.origin).ndim == 2 else vote.origin),
-                float(vote.rho),
-            )
-            for i, a in enumerate(vote.accumulators)
-        ]
+        origin = _np(vote.origin)  # one grid shared by the K keypoints
+        grids = [AccumulatorGrid(_np(a), origin, float(vote.rho)) for a in vote.accumulators]
     return FrameDetail(
         K=_np(sample["K"]),
         points=d["points"],

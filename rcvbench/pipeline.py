@@ -15,8 +15,11 @@ from rcvbench.config import Config
 
 
 def run_id(cfg: Config) -> str:
-    """The recording id of a run: its name and the config hash (stable across machines)."""
-    return f"{cfg.name}-{cfg.hash()}"
+    """The recording id of a run: its name and the hash of what shaped its weights, so a
+    re-evaluation with other settings (ICP, threshold) appends to the same recording."""
+    from rcvbench.train import training_hash
+
+    return f"{cfg.name}-{training_hash(cfg)}"
 
 
 def run(

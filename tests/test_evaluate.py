@@ -1,0 +1,169 @@
+"""rcvbench.evaluate and pipeline: the oracle chain, a whole ci run, failures as rows."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rcvbench import cli, config, evaluate, export, pipeline
+from rcvbench.data import synth
+from rcvbench.data.bop import BopDataset
+
+
+@pytest.fixture(scope="module")
+def clean_dataset(tmp_path_factory):
+    """A noise-free ci synthetic dataset (exact ray-cast depth)."""
+    cfg = replace(config.preset("ci").synth, noise=False)
+    root = tmp_path_factory.mktemp("clean") / "dataset"
+    synth.generate(root, cfg, seed=0, progress=False)
+    return BopDataset(root)
+
+
+def _cfg(**sections) -> config.Config:
+    base = config.preset("ci")
+    d = {"voting": {"rho": 0.005}, "data": {"n_points": 2048, "n_foreground": 256}}
+    for key, values in sections.items():
+        d.setdefault(key, {}).update(values)
+    return config.from_dict(d, base=base)
+
+
+def test_oracle_radii_give_correct_poses_on_noise_free_frames(clean_dataset, tmp_path):
+    cfg = _cfg(eval={"icp": False})
+    summary = evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
+    mean = summary["mean"]
+    assert summary["n_rows"] >= 3
+    assert mean["add_s_acc"] == 100.0
+    assert mean["kp_err_mm"] < 2 * cfg.voting.rho * 1000
+    assert mean["failed"] == 0
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    assert (rows["add"] < 0.1 * rows["diameter"]).all()
+
+
+@pytest.fixture(scope="module")
+def ci_run(clean_dataset, tmp_path_factory):
+    """A whole ci run (train + evaluate + recording). Threshold 0 makes every point a voter
+    candidate, so sampling, regression and voting run even though two epochs of ED_S do not
+    yet segment; the fit may still refuse the (untrained) keypoints."""
+    cfg = _cfg(eval={"seg_threshold": 0.0}, train={"epochs": 2})
+    run_dir = tmp_path_factory.mktemp("run") / "run"
+    summary = pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
+    return cfg, run_dir, summary
+
+
+def test_a_ci_run_writes_a_row_per_frame_with_finite_metrics_or_a_reason(ci_run):
+    cfg, run_dir, summary = ci_run
+    rows = pd.read_parquet(run_dir / "results.parquet")
+    assert len(rows) == summary["n_rows"] > 0
+    for column in ("miou", "vcs", "kp_err_mm", "n_voters", "t_total"):
+        assert np.isfinite(rows[column]).all(), column
+    posed = rows[~rows["failed"]]
+    for column in ("add", "adds", "add_s", "add_s_icp"):
+        assert np.isfinite(posed[column]).all(), column
+    assert (posed["adds"] <= posed["add"] + 1e-9).all()
+    failed = rows[rows["failed"]]
+    assert (failed["failure"].str.len() > 0).all() and np.isinf(failed["add"]).all()
+    assert (rows["n_voters"] == cfg.data.n_foreground).all()
+    for stage in evaluate.STAGES:
+        assert (rows[f"t_{stage}"] >= 0).all()
+    assert (rows["t_vote"] > 0).all()
+    on_disk = json.loads((run_dir / "summary.json").read_text())
+    assert on_disk["n_rows"] == len(rows)
+    assert set(on_disk["objects"]) == {str(o) for o in cfg.data.objects}
+
+
+def test_the_bop_csv_holds_one_pose_per_posed_row_in_millimetres(ci_run):
+    _, run_dir, _ = ci_run
+    rows = pd.read_parquet(run_dir / "results.parquet")
+    posed = rows[~rows["failed"]]
+    poses = export.read_bop_csv(run_dir / "bop_results.csv")
+    assert len(poses) == len(posed)
+    for pose, (_, row) in zip(poses, posed.iterrows()):
+        assert (pose["scene_id"], pose["im_id"], pose["obj_id"]) == (
+            row["scene_id"],
+            row["im_id"],
+            row["obj_id"],
+        )
+        assert np.allclose(pose["t"], np.asarray(row["t_est_icp"]), atol=1e-6)
+
+
+def test_the_recording_holds_training_curves_and_frames(ci_run):
+    from rcvbench.recording import read_component, rrd_summary, timeline_range
+
+    cfg, run_dir, summary = ci_run
+    rrd = run_dir / "recording.rrd"
+    entities = {e.entity_path: e for e in rrd_summary(rrd)}
+    assert any(p.startswith("/train/obj_000001/ed_s") for p in entities)
+    assert any(p.startswith("/train/obj_000001/ed_m") for p in entities)
+    assert timeline_range(rrd, "frame") == (0, summary["n_rows"] - 1)
+    assert len(read_component(rrd, "metrics/miou", "Scalars:scalars", "frame")) == summary["n_rows"]
+    keypoints = read_component(rrd, "world/keypoints/est", "Points3D:positions", "frame")
+    assert keypoints and all(k.shape == (cfg.data.n_keypoints, 3) for _, k in keypoints)
+    for i in range(cfg.data.n_keypoints):
+        assert read_component(rrd, f"world/accumulator/kp{i}", "Points3D:positions", "frame")
+    gt = read_component(rrd, "world/keypoints/gt", "Points3D:positions", "frame")
+    assert len(gt) == min(summary["n_rows"], cfg.record.detail_first + cfg.record.detail_worst)
+
+
+def test_eval_command_reevaluates_a_run_and_appends_to_its_recording(ci_run, capsys):
+    _, run_dir, summary = ci_run
+    size = (run_dir / "recording.rrd").stat().st_size
+    assert cli.main(["eval", str(run_dir), "--no-icp", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "ADD(S)%" in out and "mean" in out
+    again = json.loads((run_dir / "summary.json").read_text())
+    assert again["n_rows"] == summary["n_rows"]
+    assert math.isnan(again["mean"]["add_s_acc_icp"])  # ICP was off
+    assert (run_dir / "recording.rrd").stat().st_size > size
+
+
+def test_an_empty_prediction_is_a_failed_row_and_the_run_goes_on(ci_run, clean_dataset, tmp_path):
+    cfg, run_dir, _ = ci_run
+    cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=1.0))  # nothing passes
+    summary = evaluate.evaluate(
+        run_dir, cfg, dataset=clean_dataset, progress=False, out_dir=tmp_path
+    )
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    assert rows["failed"].all()
+    assert rows["failure"].str.contains("voters").all()
+    assert np.isinf(rows["add"]).all() and not rows["correct"].any()
+    assert summary["mean"]["add_s_acc"] == 0.0 and summary["mean"]["adds_auc"] == 0.0
+    assert export.read_bop_csv(tmp_path / "bop_results.csv") == []
+
+
+def test_worst_frames_keeps_the_n_largest_errors():
+    worst = evaluate.WorstFrames(2)
+    for index, error in enumerate([0.01, 0.5, math.inf, 0.2, 0.5]):
+        worst.offer(index, error, {"i": index})
+    assert [i for i, _ in worst.items()] == [2, 1]
+
+
+def test_summary_counts_failures_as_incorrect_with_no_auc_area():
+    def row(err, correct, failed=False):
+        return {
+            "obj_id": 1,
+            "add": err,
+            "adds": err,
+            "add_s": err,
+            "add_icp": err,
+            "adds_icp": err,
+            "add_s_icp": err,
+            "correct": correct,
+            "correct_icp": correct,
+            "icp": True,
+            "miou": 0.5,
+            "vcs": 0.5,
+            "kp_err_mm": 1.0,
+            "failed": failed,
+            **{f"t_{s}": 0.01 for s in evaluate.STAGES},
+            "t_total": 0.06,
+        }
+
+    s = evaluate.summarise([row(0.0, True), row(math.inf, False, failed=True)])["objects"]["1"]
+    assert s["add_s_acc"] == 50.0 and s["failed"] == 1.0
+    assert s["adds_auc"] == pytest.approx(50.0)  # one perfect frame of two
+    assert s["fps"] == pytest.approx(1 / 0.06)

@@ -19,8 +19,7 @@ def _install(session: nox.Session, extras: str = "dev") -> None:
 def tests(session: nox.Session) -> None:
     """The test suite on the `ci` preset (benchmarks are skipped; see `bench`)."""
     _install(session)
-    session.run("pytest", "-q", "--benchmark-skip", *session.posargs,
-                env={"OMP_NUM_THREADS": "2"})
+    session.run("pytest", "-q", "--benchmark-skip", *session.posargs, env={"OMP_NUM_THREADS": "2"})
 
 
 @nox.session(python=PYTHON)
@@ -35,9 +34,14 @@ def lint(session: nox.Session) -> None:
 def bench(session: nox.Session) -> None:
     """pytest-benchmark over tests/benchmarks; JSON lands in .benchmarks/."""
     _install(session)
-    session.run("pytest", "tests/benchmarks", "--benchmark-only",
-                "--benchmark-columns=min,median,mean,max,rounds",
-                "--benchmark-autosave", *session.posargs)
+    session.run(
+        "pytest",
+        "tests/benchmarks",
+        "--benchmark-only",
+        "--benchmark-columns=min,median,mean,max,rounds",
+        "--benchmark-autosave",
+        *session.posargs,
+    )
 
 
 @nox.session(python=PYTHON)
@@ -62,7 +66,8 @@ def report(session: nox.Session) -> None:
 
     _install(session)
     matrices = session.posargs or [
-        str(p) for p in sorted(pathlib.Path("ablations").glob("*.toml"))
+        str(p)
+        for p in sorted(pathlib.Path("ablations").glob("*.toml"))
         if (pathlib.Path("runs") / p.stem / "results.parquet").exists()
     ]
     if not matrices:

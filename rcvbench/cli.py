@@ -31,6 +31,7 @@ def command(name: str, help: str, add_args: Callable[[argparse.ArgumentParser], 
 
 # --- synth ---------------------------------------------------------------------------------
 
+
 def _args_synth(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset root to write")
     p.add_argument("--preset", default="smoke", help="size preset: ci | smoke | paper")
@@ -56,12 +57,14 @@ def _run_synth(args: argparse.Namespace) -> int:
 
 # --- info ----------------------------------------------------------------------------------
 
+
 def _args_info(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="BOP dataset root")
 
 
-@command("info", "objects, splits, frame counts and visibility statistics of a BOP dataset",
-         _args_info)
+@command(
+    "info", "objects, splits, frame counts and visibility statistics of a BOP dataset", _args_info
+)
 def _run_info(args: argparse.Namespace) -> int:
     from rcvbench.data import bop
 
@@ -128,13 +131,20 @@ def _run_snapshot(args: argparse.Namespace) -> int:
 
 # --- train ---------------------------------------------------------------------------------
 
+
 def _args_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="TOML config (names a preset, overrides fields)")
-    p.add_argument("--preset", help="ci | smoke | paper: the preset to start from (replaces "
-                   "the config file's; without --config, the preset alone)")
+    p.add_argument(
+        "--preset",
+        help="ci | smoke | paper: the preset to start from (replaces "
+        "the config file's; without --config, the preset alone)",
+    )
     p.add_argument("--out", type=Path, help="run directory (default runs/<config name>)")
-    p.add_argument("--no-resume", action="store_true",
-                   help="start over, deleting this run's checkpoints (default: resume)")
+    p.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="start over, deleting this run's checkpoints (default: resume)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -166,25 +176,45 @@ def _run_train(args: argparse.Namespace) -> int:
         for network, rows in nets.items():
             best = train.best_row(rows)
             if best is not None:
-                print(f"obj {obj_id} {network}: best epoch {best['epoch']} "
-                      f"score {best['score']:.3f} val_loss {best['val_loss']:.4f}")
+                print(
+                    f"obj {obj_id} {network}: best epoch {best['epoch']} "
+                    f"score {best['score']:.3f} val_loss {best['val_loss']:.4f}"
+                )
     print(f"trained in {result.seconds:.1f} s -> {out}")
     return 0
 
 
 # --- backends ------------------------------------------------------------------------------
 
+
 def _args_backends(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--size", default="ci",
-                   help="backend width: ci | smoke | paper (standard: dgcnn only)")
-    p.add_argument("--n-points", type=int, default=4096,
-                   help="points per cloud for the forward timing (default 4096)")
-    p.add_argument("--repeats", type=int, default=3,
-                   help="timed forward passes per backend after one warm-up; the median is shown")
-    p.add_argument("--backend", action="append", metavar="NAME",
-                   help="time only this backend (repeatable; default: all six)")
-    p.add_argument("--out-channels", type=int, default=4,
-                   help="output channels, as the parallel ED_SM head (1 score + K = 3 radii)")
+    p.add_argument(
+        "--size", default="ci", help="backend width: ci | smoke | paper (standard: dgcnn only)"
+    )
+    p.add_argument(
+        "--n-points",
+        type=int,
+        default=4096,
+        help="points per cloud for the forward timing (default 4096)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="timed forward passes per backend after one warm-up; the median is shown",
+    )
+    p.add_argument(
+        "--backend",
+        action="append",
+        metavar="NAME",
+        help="time only this backend (repeatable; default: all six)",
+    )
+    p.add_argument(
+        "--out-channels",
+        type=int,
+        default=4,
+        help="output channels, as the parallel ED_SM head (1 score + K = 3 radii)",
+    )
     p.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
 
 
@@ -217,8 +247,11 @@ def _time_forward_ms(model, xyz, repeats: int) -> float:
     return statistics.median(times)
 
 
-@command("backends", "the six feature backends: parameters (ours beside the paper's) and "
-         "forward ms on this CPU", _args_backends)
+@command(
+    "backends",
+    "the six feature backends: parameters (ours beside the paper's) and forward ms on this CPU",
+    _args_backends,
+)
 def _run_backends(args: argparse.Namespace) -> int:
     import torch
 
@@ -230,20 +263,27 @@ def _run_backends(args: argparse.Namespace) -> int:
     if unknown:
         raise ConfigError(f"backends: --backend {unknown[0]!r} is not one of {', '.join(REGISTRY)}")
     if args.size not in (*SIZES, "standard"):
-        raise ConfigError(f"backends: --size {args.size!r} is not one of "
-                          f"{', '.join(SIZES)}, standard")
+        raise ConfigError(
+            f"backends: --size {args.size!r} is not one of {', '.join(SIZES)}, standard"
+        )
     if args.size == "standard" and names != ["dgcnn"]:
         raise ConfigError("backends: --size standard exists only for dgcnn (add --backend dgcnn)")
-    for option, value in (("--n-points", args.n_points), ("--repeats", args.repeats),
-                          ("--out-channels", args.out_channels), ("--threads", args.threads)):
+    for option, value in (
+        ("--n-points", args.n_points),
+        ("--repeats", args.repeats),
+        ("--out-channels", args.out_channels),
+        ("--threads", args.threads),
+    ):
         if value is not None and value < 1:
             raise ConfigError(f"backends: {option} = {value} must be >= 1")
     if args.threads:
         torch.set_num_threads(args.threads)
 
     xyz = _backend_cloud(args.n_points)
-    print(f"size {args.size}, N = {args.n_points}, batch 1, eval mode, CPU, "
-          f"{torch.get_num_threads()} torch threads, median of {args.repeats}")
+    print(
+        f"size {args.size}, N = {args.n_points}, batch 1, eval mode, CPU, "
+        f"{torch.get_num_threads()} torch threads, median of {args.repeats}"
+    )
     header = f"{'backend':<18} {'params':>11} {'paper':>7} {'ratio':>6} {'forward ms':>11}"
     print(header)
     print("-" * len(header))
@@ -259,18 +299,26 @@ def _run_backends(args: argparse.Namespace) -> int:
 
 # --- eval ----------------------------------------------------------------------------------
 
+
 def _args_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run directory written by `rcvbench train`")
-    p.add_argument("--oracle", action="store_true",
-                   help="GT foreground and GT radii into voting + fit (no network)")
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="GT foreground and GT radii into voting + fit (no network)",
+    )
     p.add_argument("--no-icp", action="store_true", help="skip the ICP refinement")
-    p.add_argument("--no-record", action="store_true",
-                   help="do not add the evaluated frames to recording.rrd")
+    p.add_argument(
+        "--no-record", action="store_true", help="do not add the evaluated frames to recording.rrd"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-@command("eval", "evaluate a trained run on its test split (results.parquet, summary.json, "
-         "bop_results.csv)", _args_eval)
+@command(
+    "eval",
+    "evaluate a trained run on its test split (results.parquet, summary.json, bop_results.csv)",
+    _args_eval,
+)
 def _run_eval(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -281,17 +329,24 @@ def _run_eval(args: argparse.Namespace) -> int:
     cfg = config.load(args.run / "config.toml")
     if args.no_icp:
         cfg = replace(cfg, eval=replace(cfg.eval, icp=False))
-    rec = open_recorder(args.run / "recording.rrd", run_id(cfg), config=cfg.record,
-                        enabled=not args.no_record, append=True)
+    rec = open_recorder(
+        args.run / "recording.rrd",
+        run_id(cfg),
+        config=cfg.record,
+        enabled=not args.no_record,
+        append=True,
+    )
     with rec:
-        summary = evaluate.evaluate(args.run, cfg, oracle=args.oracle, recorder=rec,
-                                    progress=not args.quiet)
+        summary = evaluate.evaluate(
+            args.run, cfg, oracle=args.oracle, recorder=rec, progress=not args.quiet
+        )
     print(evaluate.format_summary(summary))
     print(f"results -> {args.run}/results.parquet, summary.json, bop_results.csv")
     return 0
 
 
 # --- demo ----------------------------------------------------------------------------------
+
 
 def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="smoke", help="ci (about a minute) | smoke | paper")
@@ -301,8 +356,7 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-@command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary",
-         _args_demo)
+@command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary", _args_demo)
 def _run_demo(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
@@ -317,28 +371,41 @@ def _run_demo(args: argparse.Namespace) -> int:
     root = args.out / "dataset"
     if not synth.is_current(root, cfg.synth, cfg.seed):
         print(f"[1/3] synthetic BOP dataset -> {root}")
-        print(synth.format_report(synth.generate(root, cfg.synth, seed=cfg.seed,
-                                                 progress=not args.quiet)))
+        print(
+            synth.format_report(
+                synth.generate(root, cfg.synth, seed=cfg.seed, progress=not args.quiet)
+            )
+        )
     dataset = BopDataset(root)
     cfg = replace(cfg, data=replace(cfg.data, root=str(root.resolve())))
-    print(f"[2/3] train the cascade (ED_S, ED_M; pointnet2, {args.preset} preset) "
-          f"and [3/3] evaluate on the test split -> {args.out / 'run'}")
-    summary = pipeline.run(cfg, args.out / "run", dataset=dataset, record=not args.no_record,
-                           progress=not args.quiet)
+    print(
+        f"[2/3] train the cascade (ED_S, ED_M; pointnet2, {args.preset} preset) "
+        f"and [3/3] evaluate on the test split -> {args.out / 'run'}"
+    )
+    summary = pipeline.run(
+        cfg, args.out / "run", dataset=dataset, record=not args.no_record, progress=not args.quiet
+    )
     print(evaluate.format_summary(summary))
-    print(f"done in {time.perf_counter() - start:.0f} s; results, checkpoints and "
-          f"recording.rrd in {args.out / 'run'}")
+    print(
+        f"done in {time.perf_counter() - start:.0f} s; results, checkpoints and "
+        f"recording.rrd in {args.out / 'run'}"
+    )
     return 0
 
 
 # --- ablate / report (rcvbench.ablation, rcvbench.report) ----------------------------------
 
+
 def _args_ablate(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", type=Path, help="matrix file, e.g. ablations/backends.toml")
     p.add_argument("--executor", default="local", help="local (process pool) | ray")
     p.add_argument("--address", help="Ray cluster address (default: start or join a local Ray)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="local executor: processes (0 runs the jobs in this process)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="local executor: processes (0 runs the jobs in this process)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads per job")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run store root")
     p.add_argument("--dataset", help="BOP root instead of the matrix's dataset")
@@ -356,9 +423,15 @@ def _run_ablate(args: argparse.Namespace) -> int:
         for cell in ablation.expand(m):
             print(f"{cell.cell_id}  group {cell.group}  {cell.values}")
         return 0
-    report = ablation.run_matrix(m, runs=args.runs, executor=args.executor,
-                                 workers=args.workers, threads=args.threads,
-                                 address=args.address, progress=not args.quiet)
+    report = ablation.run_matrix(
+        m,
+        runs=args.runs,
+        executor=args.executor,
+        workers=args.workers,
+        threads=args.threads,
+        address=args.address,
+        progress=not args.quiet,
+    )
     print(ablation.format_run(report))
     return 0
 
@@ -372,8 +445,9 @@ def _args_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="tables only")
 
 
-@command("report", "paper tables (Markdown, LaTeX) and figures from an ablation's results",
-         _args_report)
+@command(
+    "report", "paper tables (Markdown, LaTeX) and figures from an ablation's results", _args_report
+)
 def _run_report(args: argparse.Namespace) -> int:
     import pandas as pd
 
@@ -384,10 +458,16 @@ def _run_report(args: argparse.Namespace) -> int:
         m = ablation.load_matrix(path, dataset=args.dataset, benchmark=args.benchmark)
         store = args.runs / m.name
         if not (store / "results.parquet").exists():
-            raise AblationError(f"{store / 'results.parquet'}: no results; run "
-                                f"`rcvbench ablate {path}` first")
-        files = report.write_report(m, pd.read_parquet(store / "results.parquet"), args.out,
-                                    store_root=store, figures=not args.no_figures)
+            raise AblationError(
+                f"{store / 'results.parquet'}: no results; run `rcvbench ablate {path}` first"
+            )
+        files = report.write_report(
+            m,
+            pd.read_parquet(store / "results.parquet"),
+            args.out,
+            store_root=store,
+            figures=not args.no_figures,
+        )
         print(f"{files.markdown}, {files.latex}, {len(files.figures)} figure files")
         for note in files.notes:
             print(f"note: {note}", file=sys.stderr)
@@ -395,6 +475,7 @@ def _run_report(args: argparse.Namespace) -> int:
 
 
 # --- entry point ---------------------------------------------------------------------------
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(

@@ -175,8 +175,9 @@ def _smoke() -> Config:
     # CPU-sized: about ten minutes of training for one object on 2 cores.
     return Config(
         preset="smoke",
-        synth=SynthConfig(train_scenes=6, train_frames_per_scene=40, test_scenes=2,
-                          test_frames_per_scene=20),
+        synth=SynthConfig(
+            train_scenes=6, train_frames_per_scene=40, test_scenes=2, test_frames_per_scene=20
+        ),
         data=DataConfig(n_points=4096, n_foreground=256),
         model=ModelConfig(size="smoke"),
         loss=LossConfig(alpha_beta_switch_epoch=16),
@@ -189,9 +190,14 @@ def _ci() -> Config:
     # Seconds on 2 cores: enough to exercise every stage, not to learn much.
     return Config(
         preset="ci",
-        synth=SynthConfig(train_scenes=2, train_frames_per_scene=3, test_scenes=1,
-                          test_frames_per_scene=3, objects_per_scene=4,
-                          distractors_per_scene=2),
+        synth=SynthConfig(
+            train_scenes=2,
+            train_frames_per_scene=3,
+            test_scenes=1,
+            test_frames_per_scene=3,
+            objects_per_scene=4,
+            distractors_per_scene=2,
+        ),
         data=DataConfig(n_points=1024, n_foreground=128),
         model=ModelConfig(size="ci"),
         loss=LossConfig(alpha_beta_switch_epoch=1),
@@ -226,15 +232,31 @@ _CHOICES = {
     "train.device": DEVICES,
 }
 _POSITIVE = {
-    "data.n_points", "data.n_foreground", "train.epochs", "train.lr", "train.batch_seg",
-    "train.batch_reg", "train.lr_step_epochs", "voting.rho", "voting.voxel_budget",
-    "synth.n_objects", "synth.train_scenes", "synth.test_scenes",
-    "synth.train_frames_per_scene", "synth.test_frames_per_scene",
-    "synth.objects_per_scene", "eval.icp_max_corr_rel", "eval.icp_iterations",
+    "data.n_points",
+    "data.n_foreground",
+    "train.epochs",
+    "train.lr",
+    "train.batch_seg",
+    "train.batch_reg",
+    "train.lr_step_epochs",
+    "voting.rho",
+    "voting.voxel_budget",
+    "synth.n_objects",
+    "synth.train_scenes",
+    "synth.test_scenes",
+    "synth.train_frames_per_scene",
+    "synth.test_frames_per_scene",
+    "synth.objects_per_scene",
+    "eval.icp_max_corr_rel",
+    "eval.icp_iterations",
     "data.keypoint_scale",
 }
-_UNIT_INTERVAL = {"eval.seg_threshold", "data.min_visib_fract", "record.accumulator_fraction",
-                  "train.val_fraction"}
+_UNIT_INTERVAL = {
+    "eval.seg_threshold",
+    "data.min_visib_fract",
+    "record.accumulator_fraction",
+    "train.val_fraction",
+}
 
 
 def validate(cfg: Config, source: str = "config") -> Config:
@@ -242,8 +264,7 @@ def validate(cfg: Config, source: str = "config") -> Config:
     flat = _flatten(to_dict(cfg))
     for key, choices in _CHOICES.items():
         if flat[key] not in choices:
-            raise ConfigError(
-                f"{source}: {key} = {flat[key]!r} is not one of {', '.join(choices)}")
+            raise ConfigError(f"{source}: {key} = {flat[key]!r} is not one of {', '.join(choices)}")
     for key in _POSITIVE:
         if not flat[key] > 0:
             raise ConfigError(f"{source}: {key} = {flat[key]!r} must be > 0")
@@ -251,22 +272,29 @@ def validate(cfg: Config, source: str = "config") -> Config:
         if not 0.0 <= flat[key] <= 1.0:
             raise ConfigError(f"{source}: {key} = {flat[key]!r} must lie in [0, 1]")
     if cfg.data.n_keypoints < 3:
-        raise ConfigError(f"{source}: data.n_keypoints = {cfg.data.n_keypoints} must be >= 3 "
-                          "(a rigid fit needs three keypoints)")
+        raise ConfigError(
+            f"{source}: data.n_keypoints = {cfg.data.n_keypoints} must be >= 3 "
+            "(a rigid fit needs three keypoints)"
+        )
     if cfg.data.n_foreground > cfg.data.n_points:
-        raise ConfigError(f"{source}: data.n_foreground = {cfg.data.n_foreground} exceeds "
-                          f"data.n_points = {cfg.data.n_points}")
+        raise ConfigError(
+            f"{source}: data.n_foreground = {cfg.data.n_foreground} exceeds "
+            f"data.n_points = {cfg.data.n_points}"
+        )
     if not cfg.data.objects:
         raise ConfigError(f"{source}: data.objects is empty (expected at least one obj_id)")
     if cfg.synth.objects_per_scene > cfg.synth.n_objects:
-        raise ConfigError(f"{source}: synth.objects_per_scene = {cfg.synth.objects_per_scene} "
-                          f"exceeds synth.n_objects = {cfg.synth.n_objects}")
+        raise ConfigError(
+            f"{source}: synth.objects_per_scene = {cfg.synth.objects_per_scene} "
+            f"exceeds synth.n_objects = {cfg.synth.n_objects}"
+        )
     if cfg.model.size == "standard" and cfg.model.backend != "dgcnn":
         raise ConfigError(f"{source}: model.size = 'standard' exists only for backend 'dgcnn'")
     return cfg
 
 
 # --- dict / TOML round trip --------------------------------------------------------------
+
 
 def to_dict(obj: Any) -> Any:
     """Nested plain dict/list/scalar form of a config (tuples become lists)."""
@@ -325,8 +353,9 @@ def _merge(obj: Any, overrides: dict[str, Any], source: str, prefix: str = "") -
     for k, v in overrides.items():
         key = f"{prefix}{k}"
         if k not in known:
-            raise ConfigError(f"{source}: unknown key {key!r} (expected one of "
-                              f"{', '.join(sorted(known))})")
+            raise ConfigError(
+                f"{source}: unknown key {key!r} (expected one of {', '.join(sorted(known))})"
+            )
         current = getattr(obj, k)
         if is_dataclass(current):
             if not isinstance(v, dict):
@@ -417,8 +446,26 @@ def save(cfg: Config, path: str | os.PathLike[str]) -> None:
 
 
 __all__ = [
-    "Config", "SynthConfig", "DataConfig", "ModelConfig", "LossConfig", "TrainConfig",
-    "VotingConfig", "EvalConfig", "RecordConfig", "preset", "load", "from_dict", "dumps",
-    "save", "validate", "to_dict", "atomic_write_text", "atomic_write_bytes", "PRESETS",
-    "BACKENDS", "ARCHITECTURES", "LOSSES",
+    "Config",
+    "SynthConfig",
+    "DataConfig",
+    "ModelConfig",
+    "LossConfig",
+    "TrainConfig",
+    "VotingConfig",
+    "EvalConfig",
+    "RecordConfig",
+    "preset",
+    "load",
+    "from_dict",
+    "dumps",
+    "save",
+    "validate",
+    "to_dict",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "PRESETS",
+    "BACKENDS",
+    "ARCHITECTURES",
+    "LOSSES",
 ]

@@ -29,6 +29,7 @@ def test_user_error_prints_one_line_and_exits_2(tmp_path, capsys):
 
 
 def test_console_entry_point_runs():
-    out = subprocess.run([sys.executable, "-m", "rcvbench.cli", "--help"],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "rcvbench.cli", "--help"], capture_output=True, text=True, check=True
+    )
     assert "synth" in out.stdout

@@ -33,7 +33,9 @@ def test_presets_are_valid_and_round_trip_through_toml(name, tmp_path):
 
 def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
     path = tmp_path / "c.toml"
-    path.write_text('preset = "ci"\nseed = 3\n[model]\nbackend = "dgcnn"\n[data]\nobjects = [2, 5]\n')
+    path.write_text(
+        'preset = "ci"\nseed = 3\n[model]\nbackend = "dgcnn"\n[data]\nobjects = [2, 5]\n'
+    )
     cfg = config.load(path)
     assert cfg.preset == "ci" and cfg.seed == 3
     assert cfg.model.backend == "dgcnn"
@@ -47,7 +49,7 @@ def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
         ("[train]\nlrr = 1.0\n", "unknown key 'train.lrr'"),
         ("[trainn]\nlr = 1.0\n", "unknown key 'trainn'"),
         ('[train]\nlr = "fast"\n', "train.lr"),
-        ("[model]\nbackend = \"resnet\"\n", "model.backend"),
+        ('[model]\nbackend = "resnet"\n', "model.backend"),
         ("[data]\nn_keypoints = 2\n", "data.n_keypoints"),
         ("[data]\nn_foreground = 99999999\n", "data.n_foreground"),
         ("[voting]\nrho = -1.0\n", "voting.rho"),

@@ -7,6 +7,9 @@ Virtual environments are reused between invocations (torch and open3d are large)
 import nox
 
 nox.options.reuse_existing_virtualenvs = True
+# Two cores: OpenMP threads that spin-wait between torch ops starve the other core's work
+# (a vote measured 116-300 ms spinning vs ~7 ms passive on the 2-core machine).
+THREADS_ENV = {"OMP_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"}
 nox.options.sessions = ["tests"]
 PYTHON = "3.11"
 
@@ -19,7 +22,7 @@ def _install(session: nox.Session, extras: str = "dev") -> None:
 def tests(session: nox.Session) -> None:
     """The test suite on the `ci` preset (benchmarks are skipped; see `bench`)."""
     _install(session)
-    session.run("pytest", "-q", "--benchmark-skip", *session.posargs, env={"OMP_NUM_THREADS": "2"})
+    session.run("pytest", "-q", "--benchmark-skip", *session.posargs, env=THREADS_ENV)
 
 
 @nox.session(python=PYTHON)
@@ -41,6 +44,7 @@ def bench(session: nox.Session) -> None:
         "--benchmark-columns=min,median,mean,max,rounds",
         "--benchmark-autosave",
         *session.posargs,
+        env=THREADS_ENV,
     )
 
 
@@ -49,7 +53,7 @@ def demo(session: nox.Session) -> None:
     """The main job on the built-in synthetic dataset, at the smoke preset, under demo/."""
     _install(session)
     args = session.posargs or ["--preset", "smoke", "--out", "demo"]
-    session.run("rcvbench", "demo", *args)
+    session.run("rcvbench", "demo", *args, env={"OMP_WAIT_POLICY": "PASSIVE"})
 
 
 @nox.session(python=PYTHON)

@@ -172,16 +172,20 @@ def _paper() -> Config:
 
 
 def _smoke() -> Config:
-    # CPU-sized: about ten minutes of training for one object on 2 cores.
+    # CPU-sized: about ten minutes of training for one object on 2 cores. 30 epochs of 128
+    # samples instead of 250 of the whole split, so the learning rate starts 10x higher and
+    # the step decay and alpha/beta switch keep the paper's proportions (2/5 of training).
     return Config(
         preset="smoke",
         synth=SynthConfig(
             train_scenes=6, train_frames_per_scene=40, test_scenes=2, test_frames_per_scene=20
         ),
-        data=DataConfig(n_points=4096, n_foreground=256),
+        data=DataConfig(n_points=2048, n_foreground=128),
         model=ModelConfig(size="smoke"),
-        loss=LossConfig(alpha_beta_switch_epoch=16),
-        train=TrainConfig(epochs=40, lr=1e-3, lr_step_epochs=15, batch_seg=8, batch_reg=16),
+        loss=LossConfig(alpha_beta_switch_epoch=12),
+        train=TrainConfig(
+            epochs=30, lr=1e-3, lr_step_epochs=12, batch_seg=8, batch_reg=16, samples_per_epoch=128
+        ),
         voting=VotingConfig(rho=0.005),
     )
 

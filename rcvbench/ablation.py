@@ -81,7 +81,14 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, from_dict, to_dict
+from rcvbench.config import (
+    Config,
+    atomic_write_bytes,
+    atomic_write_text,
+    flatten,
+    from_dict,
+    to_dict,
+)
 from rcvbench.errors import AblationError, ConfigError
 
 SPEC_KEYS = (
@@ -260,24 +267,13 @@ def parse_matrix(
         figures=tuple(want("figures", list, [])),
         record=want("record", bool, False),
         base=want("base", dict, {}),
-        axes={k: tuple(v) if isinstance(v, list) else v for k, v in _flatten(axes_raw).items()},
-        excludes=tuple(_flatten(e) if isinstance(e, dict) else e for e in excludes),
+        axes={k: tuple(v) if isinstance(v, list) else v for k, v in flatten(axes_raw).items()},
+        excludes=tuple(flatten(e) if isinstance(e, dict) else e for e in excludes),
         num_cpus=float(resources.get("num_cpus", 1)),
         num_gpus=float(resources.get("num_gpus", 0)),
     )
     _check_axes(matrix)
     return matrix
-
-
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested and dotted keys alike -> ``{"model.backend": x}``."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:

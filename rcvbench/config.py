@@ -265,7 +265,7 @@ _UNIT_INTERVAL = {
 
 def validate(cfg: Config, source: str = "config") -> Config:
     """Check domains and cross-field rules; raise ConfigError naming ``source`` and the key."""
-    flat = _flatten(to_dict(cfg))
+    flat = flatten(to_dict(cfg))
     for key, choices in _CHOICES.items():
         if flat[key] not in choices:
             raise ConfigError(f"{source}: {key} = {flat[key]!r} is not one of {', '.join(choices)}")
@@ -309,11 +309,12 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested and dotted keys alike -> ``{"model.backend": x}``."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
+            out.update(flatten(v, f"{prefix}{k}."))
         else:
             out[f"{prefix}{k}"] = v
     return out
@@ -465,6 +466,7 @@ __all__ = [
     "dumps",
     "save",
     "validate",
+    "flatten",
     "to_dict",
     "atomic_write_text",
     "atomic_write_bytes",

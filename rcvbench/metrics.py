@@ -21,23 +21,15 @@ import torch
 from scipy.spatial import cKDTree
 
 from rcvbench.errors import InputError
-
-
-def _np(x, name: str) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    try:
-        return np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a numeric array, got {type(x).__name__}") from None
+from rcvbench.pose import as_float64
 
 
 def _pose(R, t, which: str) -> tuple[np.ndarray, np.ndarray]:
-    rot, trans = _np(R, f"R_{which}"), _np(t, f"t_{which}").reshape(-1)
+    rot, trans = as_float64(R, f"R_{which}"), as_float64(t, f"t_{which}").reshape(-1)
     if rot.shape != (3, 3) or trans.shape != (3,):
         raise InputError(
             f"R_{which}/t_{which}: expected (3, 3) and (3,) (or (3, 1)), "
-            f"got {rot.shape} and {_np(t, 't').shape}"
+            f"got {rot.shape} and {as_float64(t, 't').shape}"
         )
     return rot, trans
 
@@ -46,7 +38,7 @@ def _posed(R_est, t_est, R_gt, t_gt, pts) -> tuple[np.ndarray, np.ndarray]:
     """Model points under the estimated and the GT pose: two (P, 3)."""
     re, te = _pose(R_est, t_est, "est")
     rg, tg = _pose(R_gt, t_gt, "gt")
-    p = _np(pts, "pts")
+    p = as_float64(pts, "pts")
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
         raise InputError(f"pts: expected a non-empty (P, 3) array of model points, got {p.shape}")
     return p @ re.T + te, p @ rg.T + tg
@@ -79,7 +71,7 @@ def is_correct(err, diameter: float, frac: float = 0.1):
     """err < frac * diameter (strict). err: float or array -> bool or bool array."""
     if not (np.isfinite(diameter) and diameter > 0):
         raise InputError(f"diameter: {diameter!r} must be a finite number > 0 (metres)")
-    e = _np(err, "err")
+    e = as_float64(err, "err")
     out = e < frac * diameter
     return bool(out) if out.ndim == 0 else out
 
@@ -93,7 +85,7 @@ def auc(errors_m, max_threshold: float = 0.1) -> float:
     one (d_m, max_threshold] of m / n; equal errors add their rectangle once, at the
     first of them. Empty input -> 0. errors_m: (N,) metres, >= 0.
     """
-    e = _np(errors_m, "errors_m").reshape(-1)
+    e = as_float64(errors_m, "errors_m").reshape(-1)
     if np.isnan(e).any() or (e < 0).any():
         raise InputError("errors_m: errors must be >= 0 and not NaN")
     if not max_threshold > 0:
@@ -120,7 +112,7 @@ def vcs(r, r_hat, rho: float, mask=None) -> float:
     means every keypoint's radii weigh the same, as in the paper's eps_{m,i}.
     No valid pair (M = 0 or an all-False mask) -> NaN.
     """
-    a, b = _np(r, "r"), _np(r_hat, "r_hat")
+    a, b = as_float64(r, "r"), as_float64(r_hat, "r_hat")
     if a.shape != b.shape or a.ndim not in (1, 2):
         raise InputError(f"r_hat: shape {b.shape} must equal r's shape {a.shape}, (M,) or (M, K)")
     if a.ndim == 1:
@@ -165,7 +157,7 @@ def miou(pred, gt) -> float:
 
 def keypoint_error_mm(est, gt) -> np.ndarray:
     """Euclidean error of each keypoint, millimetres. est, gt: (K, 3) metres -> (K,)."""
-    a, b = _np(est, "est"), _np(gt, "gt")
+    a, b = as_float64(est, "est"), as_float64(gt, "gt")
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"est/gt: expected two (K, 3) arrays, got {a.shape} and {b.shape}")
     return np.linalg.norm(a - b, axis=1) * 1000.0

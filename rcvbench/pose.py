@@ -23,7 +23,8 @@ ICP_MODES = ("point_to_point", "point_to_plane")
 _DEGENERATE = 1e-6  # relative singular value under which a point set counts as collinear
 
 
-def _to_numpy(x, name: str) -> np.ndarray:
+def as_float64(x, name: str) -> np.ndarray:
+    """``x`` (torch or array-like) as a float64 numpy array; InputError naming ``name``."""
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     try:
@@ -56,14 +57,14 @@ def fit_rigid(src, dst, weights=None):
     collinear points (where the rotation about their line is not determined).
     """
     like = src if isinstance(src, torch.Tensor) else None
-    p, q = _to_numpy(src, "src"), _to_numpy(dst, "dst")
+    p, q = as_float64(src, "src"), as_float64(dst, "dst")
     _check_points(p, "src")
     _check_points(q, "dst")
     if p.shape != q.shape:
         raise InputError(f"dst: shape {q.shape} does not match src {p.shape}")
     if p.shape[0] < 3:
         raise InputError(f"src: a rigid fit needs K >= 3 point pairs, got {p.shape[0]}")
-    w = np.ones(p.shape[0]) if weights is None else _to_numpy(weights, "weights")
+    w = np.ones(p.shape[0]) if weights is None else as_float64(weights, "weights")
     if w.shape != (p.shape[0],) or not np.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
         raise InputError(
             f"weights: expected ({p.shape[0]},) finite values >= 0 with a positive sum, "
@@ -136,12 +137,12 @@ def icp(
     """
     import open3d as o3d  # heavy import, only where ICP is used
 
-    src, dst = _to_numpy(src_points, "src_points"), _to_numpy(dst_points, "dst_points")
+    src, dst = as_float64(src_points, "src_points"), as_float64(dst_points, "dst_points")
     _check_points(src, "src_points")
     _check_points(dst, "dst_points")
     if src.shape[0] == 0 or dst.shape[0] == 0:
         raise InputError(f"icp: empty point set (src {src.shape[0]}, dst {dst.shape[0]} points)")
-    rot0, trans0 = _to_numpy(R0, "R0"), _to_numpy(t0, "t0").reshape(-1)
+    rot0, trans0 = as_float64(R0, "R0"), as_float64(t0, "t0").reshape(-1)
     if rot0.shape != (3, 3) or trans0.shape != (3,):
         raise InputError(f"R0/t0: expected (3, 3) and (3,), got {rot0.shape} and {trans0.shape}")
     if mode not in ICP_MODES:
@@ -157,7 +158,7 @@ def icp(
     scene = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
     if mode == "point_to_plane":
         if src_normals is not None:
-            model.normals = o3d.utility.Vector3dVector(_to_numpy(src_normals, "src_normals"))
+            model.normals = o3d.utility.Vector3dVector(as_float64(src_normals, "src_normals"))
         else:
             model.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(12, len(src))))
         method = o3d.pipelines.registration.TransformationEstimationPointToPlane()

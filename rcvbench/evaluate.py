@@ -188,7 +188,7 @@ def evaluate_sample(
 
     vote = kp_est = pose_est = pose_icp = None
     try:
-        vote = _timed(timings, "vote", vote_keypoints, voters, radii, voter_valid, cfg, want_detail)
+        vote = _timed(timings, "vote", vote_keypoints, voters, radii, voter_valid, cfg)
         kp_est = _np(vote.keypoints).astype(np.float64)
         row["kp_err_mm"] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
         R, t = _timed(
@@ -226,6 +226,7 @@ def evaluate_sample(
             "probs": probs,
             "labels": labels,
             "voters": _np(voters)[_np(voter_valid).astype(bool)],
+            "radii": _np(radii)[_np(voter_valid).astype(bool)],
             "keypoints_gt": kp_gt,
             "pose_gt": (R_gt, t_gt),
             "vote": vote,
@@ -327,19 +328,20 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 class WorstFrames:
-    """Keep the details of the ``n`` frames with the largest ADD error (bounded memory)."""
+    """Keep what the ``n`` frames with the largest ADD error need for their detail
+    (bounded memory; a NaN or infinite error counts as the worst; ties: the earlier frame)."""
 
     def __init__(self, n: int):
         self.n, self._heap = n, []
 
-    def offer(self, index: int, error: float, detail: dict[str, Any]) -> None:
+    def offer(self, index: int, error: float, detail: Any) -> None:
         item = (error if math.isfinite(error) else 1e30, -index, index, detail)
         if len(self._heap) < self.n:
             heapq.heappush(self._heap, item)
         elif self.n and item[:2] > self._heap[0][:2]:
             heapq.heapreplace(self._heap, item)
 
-    def items(self) -> list[tuple[int, dict[str, Any]]]:
+    def items(self) -> list[tuple[int, Any]]:
         return [(idx, d) for *_, idx, d in sorted(self._heap, reverse=True)]
 
 
@@ -397,15 +399,14 @@ def evaluate(
             rows.append(result.row)
             if record_detail:
                 _record_summary(recorder, index, result.row)
-                detail = _frame_detail(result, obj, samples[i])
                 if index < first:
-                    recorder.log_frame_detail(index, detail)
-                else:
-                    worst.offer(index, result.row["add"], detail)
+                    recorder.log_frame_detail(index, _frame_detail(result, obj, samples[i], cfg))
+                else:  # only the worst few get their accumulators, once all are known
+                    worst.offer(index, result.row["add"], (result, obj, samples[i]))
             key = "correct_icp" if cfg.eval.icp else "correct"
             bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
-    for index, detail in worst.items():
-        recorder.log_frame_detail(index, detail)
+    for index, (result, obj, sample) in worst.items():
+        recorder.log_frame_detail(index, _frame_detail(result, obj, sample, cfg))
     summary = summarise(rows)
     summary.update(oracle=oracle, run_dir=str(run_dir), config_hash=cfg.hash())
     write_results(Path(out_dir) if out_dir else run_dir, rows, summary)
@@ -440,13 +441,18 @@ def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
     recorder.log_frame_summary(index, text=text, **scalars)
 
 
-def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any]) -> Any:
+def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Config) -> Any:
+    """The recording's FrameDetail. The accumulators are voted again here, outside the timed
+    pipeline and only for detail frames: filling whole grids costs far more than finding
+    their peaks, and voting is deterministic, so they are the ones the frame voted with."""
     from rcvbench.recording import AccumulatorGrid, FrameDetail
 
     d, row = result.detail, result.row
-    vote = d.get("vote")
     grids = None
-    if vote is not None and vote.accumulators is not None:
+    if d.get("vote") is not None:
+        voters, radii = torch.as_tensor(d["voters"]), torch.as_tensor(d["radii"])
+        valid = torch.ones(len(voters), dtype=torch.bool)
+        vote = vote_keypoints(voters, radii, valid, cfg, want_accumulators=True)
         origin = _np(vote.origin)  # one grid shared by the K keypoints
         grids = [AccumulatorGrid(_np(a), origin, float(vote.rho)) for a in vote.accumulators]
     return FrameDetail(

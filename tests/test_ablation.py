@@ -269,7 +269,8 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
 
 
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # in the dev extra: the test session has it
+
     cells, _, _, local = killed_then_resumed
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import replace
 
 import numpy as np
@@ -167,19 +166,9 @@ def test_predict_accepts_a_single_sample():
     assert torch.equal(a.radii, b.radii) and torch.equal(a.voter_index, b.voter_index)
 
 
-def _available_backends() -> list[str]:
-    return [
-        name
-        for name, mod in REGISTRY.items()
-        if importlib.util.find_spec(f"rcvbench.backends.{mod}") is not None
-    ]
-
-
 @pytest.mark.parametrize("architecture", ["cascade", "parallel"])
 @pytest.mark.parametrize("backend", sorted(REGISTRY))
-def test_build_model_with_every_available_backend(architecture, backend):
-    if backend not in _available_backends():
-        pytest.skip(f"backend {backend} not implemented yet")
+def test_build_model_with_every_backend(architecture, backend):
     cfg = preset("ci")
     cfg = replace(
         cfg,

@@ -96,7 +96,8 @@ def test_ppf_rejects_wrong_last_dimension():
 
 
 def open3d_fpfh(x: torch.Tensor, n: torch.Tensor, radius: float, max_nn: int) -> np.ndarray:
-    o3d = pytest.importorskip("open3d")
+    import open3d as o3d
+
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x.double().numpy()))
     pcd.normals = o3d.utility.Vector3dVector(n.double().numpy())
     param = o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn)

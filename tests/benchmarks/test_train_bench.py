@@ -4,18 +4,11 @@ for ED_S, batch train.batch_reg of M voters for ED_M. Random clouds; CPU unless 
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
 import torch
 
 from rcvbench import losses, models, train
 from rcvbench.config import preset
-
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("rcvbench.backends.pointnet2") is None,
-    reason="pointnet2 backend not available",
-)
 
 
 def _batch(b: int, n: int, m: int, k: int, seed: int = 0) -> dict[str, torch.Tensor]:

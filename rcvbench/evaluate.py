@@ -441,20 +441,30 @@ def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
     recorder.log_frame_summary(index, text=text, **scalars)
 
 
+ACCUMULATOR_WINDOW = 24  # voxels each side of a voted keypoint kept for the recording
+
+
 def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Config) -> Any:
     """The recording's FrameDetail. The accumulators are voted again here, outside the timed
-    pipeline and only for detail frames: filling whole grids costs far more than finding
-    their peaks, and voting is deterministic, so they are the ones the frame voted with."""
+    pipeline and only for detail frames, in a window around each voted keypoint: filling
+    whole grids costs far more than finding their peaks, and voting is deterministic, so
+    the window holds exactly the counts the frame voted with."""
     from rcvbench.recording import AccumulatorGrid, FrameDetail
 
     d, row = result.detail, result.row
     grids = None
     if d.get("vote") is not None:
-        voters, radii = torch.as_tensor(d["voters"]), torch.as_tensor(d["radii"])
-        valid = torch.ones(len(voters), dtype=torch.bool)
-        vote = vote_keypoints(voters, radii, valid, cfg, want_accumulators=True)
-        origin = _np(vote.origin)  # one grid shared by the K keypoints
-        grids = [AccumulatorGrid(_np(a), origin, float(vote.rho)) for a in vote.accumulators]
+        windows = voting.accumulator_windows(
+            torch.as_tensor(d["voters"]),
+            torch.as_tensor(d["radii"]),
+            cfg.voting.rho,
+            torch.as_tensor(d["keypoints_est"]),
+            half_voxels=ACCUMULATOR_WINDOW,
+            shell=cfg.voting.shell,
+            margin_voxels=cfg.voting.margin_voxels,
+            voxel_budget=cfg.voting.voxel_budget,
+        )
+        grids = [AccumulatorGrid(_np(c), _np(o), cfg.voting.rho) for c, o in windows]
     return FrameDetail(
         K=_np(sample["K"]),
         points=d["points"],

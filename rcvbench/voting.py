@@ -44,7 +44,7 @@ the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -617,4 +617,50 @@ def vote(
     return _result(grid, peaks, counts, keypoints)
 
 
-__all__ = ["VoteResult", "vote", "vote_bruteforce", "H", "SHELLS"]
+def accumulator_windows(
+    voters,
+    radii,
+    rho: float,
+    centres,
+    half_voxels: int = 24,
+    shell: str = "default",
+    valid=None,
+    margin_voxels: int = 2,
+    voxel_budget: int = 64_000_000,
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Each keypoint's accumulator in a window of the full grid around a centre.
+
+    centres: (K, 3) metres, e.g. the voted keypoints. The window is the (2h + 1)^3 voxels
+    of :func:`vote`'s grid around the voxel nearest each centre (h = half_voxels, clipped
+    at the grid's edges), with the same counts as the full accumulator there. Filling a
+    window costs about voters x window^2 columns instead of voters x shell^2, which is what
+    a recording of the peak's neighbourhood needs.
+    Returns K pairs (counts (X, Y, Z) int32, origin (3,) metres = centre of voxel [0, 0, 0]).
+    """
+    grid = _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget)
+    centres = _as_tensor(centres, "centres", grid.q.device).to(torch.float64).reshape(-1, 3)
+    if centres.shape[0] != grid.lo2.shape[1] or not bool(torch.isfinite(centres).all()):
+        raise InputError(
+            f"centres: expected ({grid.lo2.shape[1]}, 3) finite, got {tuple(centres.shape)}"
+        )
+    shape = torch.tensor(grid.shape, device=grid.q.device)
+    out = []
+    for k, centre in enumerate(centres):
+        nearest = torch.round((centre - grid.origin.double()) / grid.rho).long()
+        start = (nearest - half_voxels).clamp(min=0).minimum(shape - 1)
+        size = torch.minimum(nearest + half_voxels + 1, shape) - start
+        size = size.clamp(min=1)
+        offset = start.to(grid.q.dtype)
+        window = replace(
+            grid,
+            q=grid.q - offset,
+            qt=grid.qt - offset[:, None],
+            qt32=grid.qt32 - offset[:, None].to(grid.qt32.dtype),
+            origin=grid.origin + start.to(grid.origin.dtype) * grid.rho,
+            shape=tuple(int(n) for n in size),
+        )
+        out.append((_accumulate_shells(window, k), window.origin))
+    return out
+
+
+__all__ = ["VoteResult", "vote", "vote_bruteforce", "accumulator_windows", "H", "SHELLS"]

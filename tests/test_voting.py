@@ -217,3 +217,20 @@ def test_bad_input_raises(voters, radii, kwargs, match):
     for fn in (voting.vote, voting.vote_bruteforce):
         with pytest.raises(InputError, match=match):
             fn(voters, radii, **kwargs)
+
+
+def test_accumulator_windows_equal_the_full_accumulators_there():
+    from rcvbench.voting import accumulator_windows, vote
+
+    gen = torch.Generator().manual_seed(3)
+    voters = torch.rand(60, 3, generator=gen, dtype=torch.float64).float() * 0.2
+    radii = 0.05 + torch.rand(60, 3, generator=gen, dtype=torch.float64).float() * 0.1
+    full = vote(voters, radii, 0.01, return_accumulators=True)
+    centres = torch.stack([voters[0], voters[1] + 0.3, voters[2] - 1.0])  # inside, edge, out
+    windows = accumulator_windows(voters, radii, 0.01, centres, half_voxels=4)
+    for k, (counts, origin) in enumerate(windows):
+        start = torch.round((origin - full.origin) / 0.01).long()
+        x, y, z = (int(v) for v in start)
+        sx, sy, sz = counts.shape
+        assert counts.shape[0] <= 9 and counts.numel() > 0
+        assert torch.equal(counts, full.accumulators[k][x : x + sx, y : y + sy, z : z + sz])

@@ -75,7 +75,6 @@ def vote_keypoints(
     radii: torch.Tensor,
     valid: torch.Tensor,
     cfg: Config,
-    want_accumulators: bool = False,
 ) -> voting.VoteResult:
     """Radial voting of K keypoints from (M, 3) voters and (M, K) radii (cfg.voting).
 
@@ -92,7 +91,6 @@ def vote_keypoints(
         valid=valid,
         margin_voxels=cfg.voting.margin_voxels,
         voxel_budget=cfg.voting.voxel_budget,
-        return_accumulators=want_accumulators,
     )
     if not np.isfinite(_np(result.keypoints)).all():
         raise InputError("a keypoint received no vote")
@@ -229,7 +227,6 @@ def evaluate_sample(
             "radii": _np(radii)[_np(voter_valid).astype(bool)],
             "keypoints_gt": kp_gt,
             "pose_gt": (R_gt, t_gt),
-            "vote": vote,
             "keypoints_est": kp_est,
             "pose_est": pose_est,
             "pose_icp": pose_icp,
@@ -453,7 +450,7 @@ def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Co
 
     d, row = result.detail, result.row
     grids = None
-    if d.get("vote") is not None:
+    if d["keypoints_est"] is not None:  # voting ran (the fit may still have failed)
         windows = voting.accumulator_windows(
             torch.as_tensor(d["voters"]),
             torch.as_tensor(d["radii"]),

@@ -4,8 +4,8 @@ Cascade (the paper's, Fig. framework2)::
 
     scene points (B, N, 3), normalised  --ED_S-->  foreground logit (B, N)
       threshold sigmoid >= seg_threshold, sample <= M voters with p ~ score   (sample_voters)
-      voters (B, M, 3) camera metres --normalise_voters--> (B, M, 3) in [-1, 1]
-      --ED_M--> radii (B, M, K) in foreground units  --x scale--> metres
+      voters (B, M, 3) camera metres --normalise_voters--> (B, M, 3), centred, / object radius
+      --ED_M--> radii (B, M, K) in object radii  --x object radius--> metres
 
 Parallel (the baseline, Fig. framework1): one ED_SM with 1 + K outputs on the N scene
 points; channel 0 is the foreground logit, channels 1..K the radii of every point in the
@@ -13,9 +13,14 @@ points; channel 0 is the foreground logit, channels 1..K the radii of every poin
 thresholded, sampled foreground, and their radii come from the same forward pass.
 
 Units of the regressed radii (our decision; the paper is silent): a network predicts radii
-in the units of the cloud it sees, so ED_M's targets are metres / the foreground cloud's
-normalisation scale (O(1)), ED_SM's are metres / the scene's scale. Everything leaving
-:meth:`predict` is in metres, so VCS and voting use rho in metres.
+in the units of the cloud it sees. ED_M's voters are re-centred and divided by a fixed
+length, the object's radius (half its model diameter; one network per object), so its
+targets are metres / object radius (O(1)) and the same surface point always has the same
+target. Dividing each cloud by its own extent instead makes the target depend on how much
+of the object is visible, and at inference a single false-positive voter far away
+inflates every radius with the extent (measured: radii of 1-4 m, accumulators refused).
+ED_SM's radii are metres / the scene's scale. Everything leaving :meth:`predict` is in
+metres, so VCS and voting use rho in metres.
 
 Training uses :meth:`Cascade.segment` and :meth:`Cascade.regress` (ED_M is fed the GT
 foreground, ``fg_points``), and ``Parallel.forward``; evaluation uses ``predict``.
@@ -35,6 +40,11 @@ from rcvbench.backends import build_backend
 from rcvbench.config import Config
 
 STAGES = ("segment", "sample", "regress")
+# ED_M's unit of length when the object is not known (a LINEMOD-sized object's radius).
+DEFAULT_VOTER_SCALE = 0.1
+# Voters further than this many object radii from the voters' centre (false positives at
+# inference) are clamped, so that they cannot throw the backend's neighbourhoods off.
+VOTER_CLAMP = 3.0
 
 
 @dataclass
@@ -61,15 +71,17 @@ class Prediction:
 
 
 def normalise_voters(
-    points: torch.Tensor, valid: torch.Tensor
+    points: torch.Tensor, valid: torch.Tensor, scale: float | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-cloud normalisation of the voters, as ``data.cloud.normalise`` does it, batched.
+    """Per-cloud normalisation of the voters, batched.
 
-    points: (B, M, 3) metres.  valid: (B, M) bool.
-    Each cloud is re-centred on its valid points' bounding-box centre and divided by the
-    largest absolute coordinate after centring (scale 1 for a single repeated point or an
-    empty cloud). Padded rows are filled with copies of the cloud's valid rows (cyclically),
-    so a backend's neighbourhoods see only real geometry; all-padding clouds stay at 0.
+    points: (B, M, 3) metres.  valid: (B, M) bool.  scale: metres, or None.
+    Each cloud is re-centred on its valid points' bounding-box centre and divided by
+    ``scale`` (coordinates clamped to +-VOTER_CLAMP), or, with ``scale=None``, by the
+    largest absolute coordinate after centring as ``data.cloud.normalise`` does it (scale 1
+    for a single repeated point or an empty cloud; coordinates in [-1, 1]). Padded rows are
+    filled with copies of the cloud's valid rows (cyclically), so a backend's
+    neighbourhoods see only real geometry; all-padding clouds stay at 0.
     Returns ``points_n`` (B, M, 3) float32, ``center`` (B, 3), ``scale`` (B,) metres.
     """
     points = points.float()
@@ -80,11 +92,15 @@ def normalise_voters(
     any_valid = valid.any(dim=1)
     center = torch.where(any_valid[:, None], (lo + hi) / 2, torch.zeros_like(lo))
     centred = points - center[:, None, :]
-    scale = torch.where(v, centred.abs(), 0.0).amax(dim=(1, 2))
-    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-    points_n = (centred / scale[:, None, None]).clamp(-1.0, 1.0)
+    if scale is None:
+        scales = torch.where(v, centred.abs(), 0.0).amax(dim=(1, 2))
+        scales = torch.where(scales > 0, scales, torch.ones_like(scales))
+        points_n = (centred / scales[:, None, None]).clamp(-1.0, 1.0)
+    else:
+        scales = torch.full_like(center[:, 0], float(scale))
+        points_n = (centred / scales[:, None, None]).clamp(-VOTER_CLAMP, VOTER_CLAMP)
     points_n = torch.where(v, points_n, 0.0)
-    return _fill_padding(points_n, valid), center, scale
+    return _fill_padding(points_n, valid), center, scales
 
 
 def _fill_padding(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -185,7 +201,8 @@ class Cascade(nn.Module):
 
     seg_net: backend (B, N, 3) -> (B, N, 1).  reg_net: backend (B, M, 3) -> (B, M, K).
     n_foreground: M, the most voters sampled at inference.  seg_threshold: default
-    foreground threshold on the sigmoid probability.
+    foreground threshold on the sigmoid probability.  voter_scale: ED_M's unit of length
+    in metres, the object's radius (see the module docstring).
     """
 
     architecture = "cascade"
@@ -197,6 +214,7 @@ class Cascade(nn.Module):
         n_foreground: int,
         n_keypoints: int,
         seg_threshold: float = 0.5,
+        voter_scale: float = DEFAULT_VOTER_SCALE,
     ):
         super().__init__()
         self.seg_net = seg_net
@@ -204,6 +222,7 @@ class Cascade(nn.Module):
         self.n_foreground = n_foreground
         self.n_keypoints = n_keypoints
         self.seg_threshold = seg_threshold
+        self.voter_scale = float(voter_scale)
 
     def networks(self) -> dict[str, nn.Module]:
         """The separately trained networks, by the name their checkpoints use."""
@@ -223,17 +242,17 @@ class Cascade(nn.Module):
         """ED_M on voters in metres: normalise each cloud, regress, keep the scale.
 
         voters: (B, M, 3) camera metres.  valid: (B, M) bool.
-        Returns radii (B, M, K) in each cloud's normalised units (x ``scale`` -> metres;
-        0 for clouds without a valid voter, which ED_M never sees) and scale (B,) metres.
+        Returns radii (B, M, K) in units of ``voter_scale`` (x ``scale`` -> metres; 0 for
+        clouds without a valid voter, which ED_M never sees) and scale (B,) metres.
         """
         radii = voters.new_zeros(*valid.shape, self.n_keypoints)
         scale = voters.new_ones(valid.shape[0])
         rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
         if len(rows) == len(valid):
-            voters_n, _, scale = normalise_voters(voters, valid)
+            voters_n, _, scale = normalise_voters(voters, valid, self.voter_scale)
             radii = self.regress(voters_n)
         elif len(rows):
-            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows])
+            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows], self.voter_scale)
             radii = radii.index_put((rows,), self.regress(voters_n))
             scale = scale.index_put((rows,), scale_rows)
         return radii, scale
@@ -330,9 +349,11 @@ class Parallel(nn.Module):
         return Prediction(probs, voters, radii, valid, index, clock.timings)
 
 
-def build_model(cfg: Config) -> Cascade | Parallel:
+def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | Parallel:
     """The architecture ``cfg.model.architecture`` with backend ``cfg.model.backend``.
 
+    object_diameter: metres, of the object the networks are for; the cascade's ED_M works
+    in units of half of it (DEFAULT_VOTER_SCALE when None).
     Input features: none (xyz only, ``in_channels = 0``), as in the paper's pure point cloud.
     """
     m, d = cfg.model, cfg.data
@@ -340,7 +361,8 @@ def build_model(cfg: Config) -> Cascade | Parallel:
     if m.architecture == "cascade":
         seg_net = build_backend(m.backend, 0, 1, m.size)
         reg_net = build_backend(m.backend, 0, k, m.size)
-        return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold)
+        scale = DEFAULT_VOTER_SCALE if object_diameter is None else object_diameter / 2
+        return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale)
     net = build_backend(m.backend, 0, 1 + k, m.size)
     return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
 

@@ -20,9 +20,10 @@ Decisions where the paper is silent:
   ED_SM gets both and is ranked by their mean. ``<network>_best.pt`` is the epoch with the
   best score (ties: the lower validation loss, then the earlier epoch). With a single
   training sample the validation set is that sample.
-- Radii units: ED_M regresses radii in the units of its re-normalised input cloud (metres /
-  the foreground normalisation scale), ED_SM in the scene normalisation's units; VCS is
-  computed after converting back to metres (see ``models``).
+- Radii units: ED_M regresses radii in units of the object's radius (its voters are
+  centred and divided by half the model diameter, which the ED_M checkpoint keeps), ED_SM
+  in the scene normalisation's units; VCS is computed after converting back to metres
+  (see ``models``).
 - ED_SM's regression loss runs on the same GT voters (``fg_index``, up to M) that ED_M
   trains on, so the two architectures see the same regression targets.
 
@@ -127,9 +128,11 @@ def train(
     source = sample_source(cfg, run_dir, dataset, progress)
     result = TrainResult(run_dir=run_dir)
     for obj_id in cfg.data.objects:
-        train_set, val_set = split_train_val(source(cfg.data.train_split, obj_id), cfg, obj_id)
+        samples = source(cfg.data.train_split, obj_id)
+        train_set, val_set = split_train_val(samples, cfg, obj_id)
         seed_everything(derive_seed(cfg.seed, obj_id, "init"))
-        model = build_model(cfg).to(device)
+        diameter = getattr(getattr(samples, "model", None), "diameter", None)
+        model = build_model(cfg, object_diameter=diameter).to(device)
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
         for network in model.networks():
 
@@ -263,6 +266,8 @@ def fit(
             "history": rows,
             "best": best,
             "config_hash": training_hash(cfg),
+            # ED_M's unit of length comes from the object, not the config: keep it with it.
+            "voter_scale": getattr(model, "voter_scale", None),
         }
         save_checkpoint(state, last_path)
         if improved:
@@ -631,6 +636,8 @@ def load_trained(
     for network, module in model.networks().items():
         state = load_checkpoint(checkpoint_path(Path(run_dir), obj_id, network, which), cfg, device)
         module.load_state_dict(state["model"])
+        if network == "ed_m" and state.get("voter_scale") is not None:
+            model.voter_scale = float(state["voter_scale"])
     return model.to(device).eval()
 
 

@@ -85,6 +85,33 @@ def test_normalise_voters_survives_an_empty_cloud():
     assert torch.isfinite(out).all() and scale[1] == 1 and torch.all(out[1] == 0)
 
 
+def test_voters_at_a_fixed_scale_keep_their_metric_shape_whatever_is_visible():
+    # ED_M's inputs and targets must not depend on how much of the object is visible: the
+    # same surface, half hidden, is only shifted (re-centred), never stretched.
+    g = torch.Generator().manual_seed(2)
+    pts = torch.rand(1, 40, 3, generator=g) * 0.2 + 0.5
+    half = pts[:, :20]
+    full_n, _, s_full = models.normalise_voters(pts, torch.ones(1, 40, dtype=torch.bool), 0.1)
+    half_n, _, s_half = models.normalise_voters(half, torch.ones(1, 20, dtype=torch.bool), 0.1)
+    assert s_full.item() == s_half.item() == pytest.approx(0.1)
+    shift = full_n[0, :20] - half_n[0]
+    assert torch.allclose(shift, shift[:1].expand_as(shift), atol=1e-5)
+    assert torch.allclose(torch.cdist(half_n[0], half_n[0]) * 0.1, torch.cdist(half[0], half[0]))
+
+
+def test_a_far_false_positive_voter_is_clamped_not_allowed_to_rescale_the_cloud():
+    pts = torch.tensor([[[0.0, 0.0, 1.0], [0.02, 0.0, 1.0], [5.0, 0.0, 1.0]]])
+    out, _, scale = models.normalise_voters(pts, torch.ones(1, 3, dtype=torch.bool), 0.1)
+    assert scale.item() == pytest.approx(0.1)
+    assert out.abs().max().item() == pytest.approx(models.VOTER_CLAMP)
+
+
+def test_the_cascade_regresses_in_object_radii():
+    cfg = preset("ci")
+    assert models.build_model(cfg, object_diameter=0.23).voter_scale == pytest.approx(0.115)
+    assert models.build_model(cfg).voter_scale == models.DEFAULT_VOTER_SCALE
+
+
 def test_sample_voters_keeps_all_candidates_when_few():
     probs = torch.tensor([[0.9, 0.1, 0.6, 0.7]])
     cand = probs >= 0.5
@@ -121,7 +148,7 @@ def test_sample_voters_is_reproducible_with_a_seeded_generator():
 
 def test_cascade_predict_shapes_and_radii_in_metres():
     m, k = 16, 3
-    model = models.Cascade(PointMLP(0, 1), Constant(k, 1.0), m, k).eval()
+    model = models.Cascade(PointMLP(0, 1), Constant(k, 1.0), m, k, voter_scale=0.12).eval()
     batch = fake_batch()
     pred = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.0)
     assert pred.probs.shape == (2, 64)
@@ -132,10 +159,8 @@ def test_cascade_predict_shapes_and_radii_in_metres():
     idx = pred.voter_index
     assert bool(batch["point_valid"].gather(1, idx).all())
     assert torch.equal(pred.voters, models.gather_points(batch["points_cam"], idx))
-    # ED_M outputs 1.0 in foreground units: in metres that is each voter cloud's scale
-    for b in range(2):
-        _, norm = normalise(pred.voters[b].numpy())
-        assert torch.allclose(pred.radii[b], torch.full((m, k), norm.scale), rtol=1e-5)
+    # ED_M outputs 1.0 object radius: in metres that is the voter scale, whatever the cloud
+    assert torch.allclose(pred.radii, torch.full((2, m, k), 0.12))
 
 
 def test_parallel_predict_converts_radii_with_the_scene_scale():

@@ -340,6 +340,23 @@ def test_load_trained_gives_the_best_weights_in_eval_mode(mlp_backend, tmp_path)
     assert pred.radii.shape == (1, M, K) and torch.isfinite(pred.radii).all()
 
 
+def test_load_trained_restores_the_object_scale_ed_m_was_trained_at(mlp_backend, tmp_path):
+    class WithModel(FakeSamples):
+        model = type("Obj", (), {"diameter": 0.3})()
+
+    source = fake_source()
+
+    def with_model(split, obj_id):
+        ds = WithModel(1)
+        ds.samples = source(split, obj_id).samples
+        return ds
+
+    cfg = small_cfg(epochs=1)
+    train.train(cfg, tmp_path, dataset=with_model, progress=False)
+    assert torch.load(train.checkpoint_path(tmp_path, 1, "ed_m", "best"))["voter_scale"] == 0.15
+    assert train.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale == 0.15
+
+
 def test_an_object_without_samples_is_a_dataset_error(mlp_backend, tmp_path):
     with pytest.raises(DatasetError, match="object 1"):
         train.train(

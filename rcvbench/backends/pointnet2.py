@@ -211,7 +211,11 @@ class PointNet2(nn.Module):
             raise ValueError("PointNet2Config: one FP layer per SA layer")
         self.in_channels = in_channels
         self.sa = nn.ModuleList()
-        skip_channels = [in_channels]  # channels of each level's features, finest first
+        # The finest level's skip carries the raw xyz as well (as PointNet++'s part
+        # segmentation does): without it every per-point output is only interpolated
+        # from the first level's centres, too coarse to regress radii that vary by a few
+        # millimetres from one voter to the next.
+        skip_channels = [in_channels + 3]  # channels of each level's skip, finest first
         channels = in_channels
         for sa_config in config.sa:
             layer = SetAbstractionMSG(channels, sa_config, config.centre_ratio)
@@ -237,6 +241,7 @@ class PointNet2(nn.Module):
         for sa in self.sa:
             levels.append(sa(*levels[-1]))
         coarse_xyz, coarse_features = levels[-1]
+        levels[0] = (xyz, xyz if features is None else torch.cat([xyz, features], dim=-1))
         for fp, (fine_xyz, fine_features) in zip(self.fp, reversed(levels[:-1])):
             coarse_features = fp(fine_xyz, coarse_xyz, fine_features, coarse_features)
             coarse_xyz = fine_xyz

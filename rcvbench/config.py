@@ -177,8 +177,10 @@ def _smoke() -> Config:
     # the step decay and alpha/beta switch keep the paper's proportions (2/5 of training).
     return Config(
         preset="smoke",
+        # 40 scenes of 15 views: each scene rests every object in one pose, so many short
+        # scenes show the networks many poses (600 frames, ~30 s to generate).
         synth=SynthConfig(
-            train_scenes=6, train_frames_per_scene=40, test_scenes=2, test_frames_per_scene=20
+            train_scenes=40, train_frames_per_scene=15, test_scenes=2, test_frames_per_scene=20
         ),
         data=DataConfig(n_points=2048, n_foreground=128),
         model=ModelConfig(size="smoke"),

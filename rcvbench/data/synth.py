@@ -19,8 +19,9 @@ What is in it:
   object is in every LM-O image) and ``distractors_per_scene`` random primitives resting
   on a 3 m table plane, footprints not overlapping. Each frame is a new viewpoint of the
   same static scene, looking down at the objects, every target's centre in the image and
-  0.4-1.5 m away. ``train`` spreads the objects out and looks from 40-80 deg elevation
-  (light occlusion); ``test`` packs them together, looks from 10-35 deg and puts the
+  0.4-1.5 m away. ``train`` spreads the objects out and looks from 10-80 deg elevation
+  (light occlusion, every viewpoint the test split uses, as LM's training sequences
+  circle each object); ``test`` packs them together, looks from 10-35 deg and puts the
   camera behind a target's tall neighbour, so objects hide each other as in LM-O
   (visible fractions down to ~0.3 and below).
 - Rendering: the LINEMOD camera (640x480, fx 572.4114, fy 573.57043, cx 325.2611,
@@ -102,7 +103,7 @@ TRAIN = SplitStyle(
     "train",
     spread=0.20,
     gap=0.04,
-    elevation=(40, 80),
+    elevation=(10, 80),
     distance=(0.6, 1.1),
     upright=0.6,
     occlude=False,

@@ -12,7 +12,9 @@ How a table is filled (our decisions where the paper is silent):
 - Every paper table has a :class:`Layout`: its row header columns, its value columns (each
   naming the paper column and our result column), and its rows (each naming the paper row
   key and the config values that select our cells). A row prints as a ``paper`` line (the
-  published numbers with the paper's own bold/underline) and an ``ours`` line.
+  published numbers with the paper's own bold/underline) and an ``ours`` line. Where the
+  paper prints metrics as rows (geoLoss), ``Layout.metrics_as_rows`` prints the transpose:
+  a paper and an ours line per metric, a column per row, marks ranked along each line.
 - Our value of a row and column: the matching result rows, averaged over objects per seed
   (per-object columns: that object), then over seeds: the mean, and with several seeds the
   95% interval half-width of the mean (Student t), printed ``mean ± half``.
@@ -81,6 +83,10 @@ class Layout:
     benchmark: str | None = None  # only in reports of this benchmark
     per_object: bool = False
     notes: tuple[str, ...] = ()
+    # Print the transpose, like the paper: a paper and an ours line per column (metric), a
+    # value column per row; the rows' labels become a header row (equal neighbours span)
+    # and, for further header levels, a line each.
+    metrics_as_rows: bool = False
 
 
 YES, NO = "✓", "✗"
@@ -222,10 +228,8 @@ def _geo_loss() -> Layout:
         ("Loss", "initial learning rate"),
         cols,
         rows,
-        notes=(
-            "Transposed: the paper prints metrics as rows. Ours: seconds "
-            "until the best epoch, summed over the networks.",
-        ),
+        notes=("Our convergence time: seconds until the best epoch, summed over the networks.",),
+        metrics_as_rows=True,
     )
 
 
@@ -532,7 +536,9 @@ def build_table(
             header.append(c.label)
     lines: list[Line] = []
     ours_stats: list[tuple[Line, list[Stat | None], Any]] = []
+    by_row: list[dict[str, Line]] = []  # each row's lines by source
     for row in lay.rows:
+        by_row.append({})
         if row.paper is not None and table is not None:
             line = Line(list(row.labels), "paper")
             for c in lay.columns:
@@ -540,8 +546,10 @@ def build_table(
                 text = v.text + (c.paper_suffix if v.value is not None else "")
                 line.cells.append((text, v.mark))
             lines.append(line)
+            by_row[-1]["paper"] = line
         if row.select is not None:
             line = Line(list(row.labels), "ours")
+            by_row[-1]["ours"] = line
             df = select(results, base, row.select)
             stats = []
             for c in lay.columns:
@@ -559,6 +567,21 @@ def build_table(
             marks = _marks([stats[j] for _, stats in members], c.rank)
             for (line, stats), mark in zip(members, marks):
                 line.cells.append((_format(stats[j], c), mark))
+    if lay.metrics_as_rows:
+        return _metrics_as_rows(lay, by_row)
+    return TableText(lay, header, lines)
+
+
+def _metrics_as_rows(lay: Layout, by_row: list[dict[str, Line]]) -> TableText:
+    """The transpose of a filled table; marks stay as ranked among a column's rows."""
+    header = [lay.header[0], "source", *(row.labels[0] for row in lay.rows)]
+    levels = enumerate(lay.header[1:], 1)  # further header levels: a line each
+    lines = [Line([h], "", [(row.labels[i], "") for row in lay.rows]) for i, h in levels]
+    for j, c in enumerate(lay.columns):
+        for source in ("paper", "ours"):
+            if any(source in got for got in by_row):
+                cells = [got[source].cells[j] if source in got else ("", "") for got in by_row]
+                lines.append(Line([c.label], source, cells))
     return TableText(lay, header, lines)
 
 
@@ -578,6 +601,23 @@ def _marks(stats: list[Stat | None], rank: int) -> list[str]:
     if rank == 0 or len(distinct) < 2:
         return [""] * len(stats)
     return ["best" if v == distinct[0] else "second" if v == distinct[1] else "" for v in values]
+
+
+def _n_labels(t: TableText) -> int:
+    """Header cells before the value columns (row labels and source)."""
+    return 2 if t.layout.metrics_as_rows else len(t.layout.header) + 1
+
+
+def _header_spans(t: TableText) -> list[tuple[str, int]]:
+    """Header cells and their widths: equal neighbouring value headers are one spanning cell."""
+    n = _n_labels(t)
+    spans = [(h, 1) for h in t.header[:n]]
+    for h in t.header[n:]:
+        if len(spans) > n and spans[-1][0] == h:
+            spans[-1] = (h, spans[-1][1] + 1)
+        else:
+            spans.append((h, 1))
+    return spans
 
 
 def _blank_repeats(lines: list[Line]) -> list[list[str]]:
@@ -606,7 +646,8 @@ def table_markdown(t: TableText) -> str:
     out = [f"### {t.layout.name}: {t.layout.title}", ""]
     for note in t.layout.notes:
         out += [f"_{note}_", ""]
-    out.append("| " + " | ".join(t.header) + " |")
+    header = [cell for h, n in _header_spans(t) for cell in (h, *[""] * (n - 1))]
+    out.append("| " + " | ".join(header) + " |")
     out.append("|" + "|".join("---" for _ in t.header) + "|")
     for labels, line in zip(_blank_repeats(t.lines), t.lines):
         cells = [_md_mark(text, mark) for text, mark in line.cells]
@@ -653,8 +694,15 @@ def _tex_mark(text: str, mark: str) -> str:
 
 
 def table_latex(t: TableText, matrix_name: str) -> str:
-    n_labels = len(t.layout.header) + 1
-    spec = "|".join(["l"] * n_labels + ["c"] * len(t.layout.columns))
+    n_labels = _n_labels(t)
+    spec = "|".join(["l"] * n_labels + ["c"] * (len(t.header) - n_labels))
+    spans = _header_spans(t)
+    header = []
+    for i, (h, n) in enumerate(spans):
+        rule = "|" if i + 1 < len(spans) else ""
+        header.append(
+            tex_escape(h) if n == 1 else rf"\multicolumn{{{n}}}{{c{rule}}}{{{tex_escape(h)}}}"
+        )
     caption = tex_escape(f"{t.layout.title} (ours, {matrix_name}, beside the paper's numbers)")
     label = paper.TABLES[t.layout.name].label if t.layout.name in paper.TABLES else "fig:NoofVotes"
     out = [
@@ -664,7 +712,7 @@ def table_latex(t: TableText, matrix_name: str) -> str:
         r"\resizebox{\linewidth}{!}{",
         rf"\begin{{tabular}}{{{spec}}}",
         r"\hline",
-        " & ".join(tex_escape(h) for h in t.header) + r" \\ \hline\hline",
+        " & ".join(header) + r" \\ \hline\hline",
     ]
     blanked = _blank_repeats(t.lines)
     for i, (labels, line) in enumerate(zip(blanked, t.lines)):

@@ -315,4 +315,20 @@ def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
     results.to_parquet(tmp_path / "runs" / "fixture_geo" / "results.parquet")
     assert cli.main(["report", *args, "--no-figures"]) == 0
     md = (tmp_path / "reports" / "fixture_geo.md").read_text()
-    assert "### geoLoss" in md and "| ours | **150.0 s** | **80.0** | **65.0** |" in md
+    assert (
+        "### geoLoss" in md and "| ours | 250.0 s | 300.0 s | **150.0 s** | <u>200.0 s</u> |" in md
+    )
+
+
+def test_geo_loss_prints_metrics_as_rows_like_the_paper():
+    m, results = geo_fixture()
+    md, tex = report.render(m, results)
+    assert "| Loss | source | L_eps + L_bce |  | L_r + L_bce |  |" in md
+    assert "| initial learning rate |  | 0.001 | 0.0001 | 0.001 | 0.0001 |" in md
+    # marks along each metric line: lowest time, highest VCS and ADD(S)
+    assert "| convergence time | paper | 5h | 8h | **3h** | <u>4h</u> |" in md
+    assert "| VCS | paper | 45% | 87% | <u>90%</u> | **94%** |" in md
+    assert "|  | ours | <u>40.0</u> | <u>40.0</u> | **65.0** | **65.0** |" in md
+    assert "Transposed" not in md and "seconds until the best epoch" in md
+    assert r"\multicolumn{2}{c|}{$\mathcal{L}_{\epsilon}+\mathcal{L}_{bce}$}" in tex
+    assert r"\begin{tabular}{l|l|c|c|c|c}" in tex

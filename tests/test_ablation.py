@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -368,3 +369,62 @@ def test_a_live_lock_refuses_a_second_driver_and_a_stale_one_is_taken_over(tmp_p
     with ablation.store_lock(store):  # the dead driver's lock is taken over
         assert json.loads(lock.read_text())["pid"] == os.getpid()
     assert not lock.exists()
+
+
+# --- ablations/main_results_ycbv.toml -------------------------------------------------------------
+
+YCBV_MATRIX = Path(__file__).parent.parent / "ablations" / "main_results_ycbv.toml"
+
+
+def test_ycbv_main_results_matrix_has_42_cells_with_stable_ids():
+    m = ablation.load_matrix(YCBV_MATRIX)
+    assert (m.name, m.benchmark, m.dataset, m.dataset_label) == (
+        "main_results_ycbv",
+        "ycbv",
+        "ycbv",
+        "ycbv",
+    )
+    cells = ablation.expand(m)
+    assert len(cells) == 21 * 2
+    assert [c.values for c in cells] == [
+        {"data.objects": [obj], "eval.icp": icp} for obj in range(1, 22) for icp in (False, True)
+    ]
+    assert all(c.config.model.architecture == "cascade" for c in cells)
+    assert all(c.config.model.backend == "pointnet2" for c in cells)
+    assert all(c.config.data.train_split == "train_real" for c in cells)
+    ids = [c.cell_id for c in cells]
+    assert len(set(ids)) == 42 and len({c.group for c in cells}) == 21  # ICP shares training
+    assert ids == [c.cell_id for c in ablation.expand(ablation.load_matrix(YCBV_MATRIX))]
+    # --dataset with any path to a folder named ycbv keeps the ids
+    for root in ("/data/bop/ycbv", "/elsewhere/ycbv"):
+        other = ablation.expand(ablation.load_matrix(YCBV_MATRIX, dataset=root))
+        assert [c.cell_id for c in other] == ids
+
+
+def test_ycbv_main_results_matrix_regenerates_the_ycb_tables():
+    from rcvbench import report
+
+    m = ablation.load_matrix(YCBV_MATRIX)
+    assert m.tables == ("results_mean", "YCB")
+    assert [lay.name for lay in report.report_layouts(m)] == ["results_mean", "YCB"]
+    ycb_cols = [c.label for c in report.layout("results_mean").columns if c.benchmark == "ycbv"]
+    assert ycb_cols == ["YCB ADD(S) AUC", "YCB ADD-S AUC"]
+
+
+def test_ycbv_main_results_matrix_without_a_root_stops_naming_the_dataset(
+    tmp_path, monkeypatch, capsys
+):
+    from rcvbench import cli
+
+    monkeypatch.chdir(tmp_path)  # no ./ycbv here
+    runs = tmp_path / "runs"
+    args = ["ablate", str(YCBV_MATRIX), "--runs", str(runs), "--workers", "0", "--quiet"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "main_results_ycbv.toml: dataset = 'ycbv' is not a directory" in err
+    assert not (runs / "main_results_ycbv" / "dataset").exists()  # no synthetic fallback
+    missing = tmp_path / "nowhere" / "ycbv"
+    with pytest.raises(AblationError, match=re.escape(f"dataset = '{missing}' is not a directory")):
+        m = ablation.load_matrix(YCBV_MATRIX, dataset=str(missing))
+        ablation.run_matrix(m, runs=runs, workers=0, progress=False)
+    assert not list(runs.glob("*/train"))  # stopped before any training

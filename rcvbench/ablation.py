@@ -494,7 +494,10 @@ def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
     if m.dataset != "synthetic":
         root = Path(m.dataset)
         if not root.is_dir():
-            raise AblationError(f"{m.path}: dataset = {m.dataset!r} is not a directory")
+            raise AblationError(
+                f"{m.path}: dataset = {m.dataset!r} is not a directory "
+                "(expected a BOP root; pass one with --dataset ROOT)"
+            )
         return root
     from rcvbench.data import synth
 

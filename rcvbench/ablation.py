@@ -39,6 +39,12 @@ network is trained once into ``train/<group>/`` and each cell is evaluated from 
 groups, a cascade whose ED_S is the same network (:func:`rcvbench.train.network_hash`: e.g.
 L_eps vs L_r, or another M) adopts the finished ED_S of another group instead of training
 it again (:func:`rcvbench.train.adopt_network`); such jobs run in a second phase.
+Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
+a group trains, every network of every object is adopted from a finished, equal network
+(same :func:`rcvbench.train.network_hash`, same dataset) of another store under the same runs
+root (``runs/*/train/*``), skipping stores whose driver is running. Adopted networks keep the
+donor's history, hence its training and convergence seconds; ``trained.json`` says which were
+adopted and from where (``adopted``: {obj: {network: "<matrix>/train/<group>"}}).
 
 The run store, ``runs/<matrix>/``::
 
@@ -46,6 +52,7 @@ The run store, ``runs/<matrix>/``::
     cells.json             the manifest: every cell's id, axis values, group, config
     dataset/               the synthetic dataset (dataset = "synthetic"), generated once
     train/<group>/         one training run per group (train.train's layout) + trained.json
+                           (+ adopted.json: networks copied in, written as they are adopted)
     cells/<cell_id>/       evaluate()'s files + cell.json, and ``done`` written last
     results.parquet        every done cell: one row per (cell, object)
     .lock                  host and pid of the driver running the store (one at a time)
@@ -89,7 +96,7 @@ from rcvbench.config import (
     from_dict,
     to_dict,
 )
-from rcvbench.errors import AblationError, ConfigError
+from rcvbench.errors import AblationError, CheckpointError, ConfigError
 
 SPEC_KEYS = (
     "name",
@@ -523,6 +530,8 @@ class Job:
     record: bool = False
     progress: bool = False
     donors: tuple[tuple[str, dict[str, Any]], ...] = ()  # (group, config): ED_S to adopt
+    share: bool = False  # adopt finished networks from the other stores beside this one
+    dataset_label: str = "synthetic"  # Matrix.dataset_label: donors must have trained on it
 
 
 def run_job(job: Job) -> list[str]:
@@ -541,6 +550,8 @@ def run_job(job: Job) -> list[str]:
     configs = [(cid, values, _runtime_config(d, job.threads)) for cid, values, d in job.cells]
     train_dir = store.train_dir(job.group)
     adopted = _adopt_segmentation(store, job, configs[0][2])
+    if job.share:
+        _adopt_from_other_matrices(store, job, configs[0][2])
     trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress, adopted)
     finished = []
     for cid, values, cfg in configs:
@@ -591,8 +602,81 @@ def _adopt_segmentation(store: Store, job: Job, cfg: Config) -> dict[str, str]:
             donor = from_dict(d, "cells.json")
             if train.adopt_network(store.train_dir(group), donor, train_dir, cfg, obj_id, "ed_s"):
                 adopted[str(obj_id)] = group
+                _note_adopted(train_dir, obj_id, "ed_s", f"{store.root.name}/train/{group}")
                 break
     return adopted
+
+
+def _adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:
+    """Copy every finished network of the group that another store's training has too.
+
+    Donors: ``<runs>/<other matrix>/train/<group>/`` with the config in its config.toml;
+    per object and network the first one, in path order, that :func:`train.adopt_network`
+    accepts (equal network hash, all epochs trained). Unreadable donors are skipped.
+    """
+    from rcvbench import train
+    from rcvbench.models import build_model
+
+    train_dir = store.train_dir(job.group)
+    if (train_dir / "trained.json").exists():
+        return
+    donors = _other_trainings(store, job.dataset_label)
+    for network in build_model(cfg).networks():
+        want = train.network_hash(cfg, network)
+        for obj_id in cfg.data.objects:
+            for src_dir, src_cfg in donors:
+                if train.network_hash(src_cfg, network) != want:
+                    continue
+                try:
+                    if not train.adopt_network(src_dir, src_cfg, train_dir, cfg, obj_id, network):
+                        continue
+                except CheckpointError:  # unreadable, or not the config its folder says
+                    continue
+                _note_adopted(train_dir, obj_id, network, src_dir.relative_to(store.root.parent))
+                break
+
+
+def _other_trainings(store: Store, dataset_label: str) -> list[tuple[Path, Config]]:
+    """(train dir, config) of the other stores' groups under ``store``'s runs root.
+
+    Only groups trained on ``dataset_label`` (their folder name is their group id; for the
+    synthetic dataset, the donor store's dataset must be current too) and only stores whose
+    lock is free: a running driver may be between a network's last and best checkpoint.
+    """
+    from rcvbench.config import load
+    from rcvbench.data import synth
+
+    out = []
+    for root in sorted(store.root.parent.iterdir()):
+        if root.name == store.root.name or not root.is_dir() or _lock_held(root):
+            continue
+        for train_dir in sorted((root / "train").glob("*/")):
+            try:
+                cfg = load(train_dir / "config.toml")
+            except (ConfigError, OSError, ValueError):
+                continue
+            if group_id(cfg, dataset_label) != train_dir.name:
+                continue  # another dataset, or not a group of an ablation store
+            if dataset_label == "synthetic" and not synth.is_current(
+                root / "dataset", cfg.synth, cfg.seed
+            ):
+                continue
+            out.append((train_dir, cfg))
+    return out
+
+
+def _lock_held(root: Path) -> bool:
+    """Whether a live driver holds ``root/.lock`` (see :func:`store_lock`)."""
+    path = root / ".lock"
+    return path.exists() and not _stale_lock(path, socket.gethostname())
+
+
+def _note_adopted(train_dir: Path, obj_id: int, network: str, source: str | Path) -> None:
+    """Add ``{obj: {network: source}}`` to ``train_dir/adopted.json`` (kept over resumes)."""
+    path = train_dir / "adopted.json"
+    notes = json.loads(path.read_text()) if path.exists() else {}
+    notes.setdefault(str(obj_id), {})[network] = str(source)
+    atomic_write_text(path, json.dumps(notes, indent=1))
 
 
 def _runtime_config(d: dict[str, Any], threads: int) -> Config:
@@ -612,6 +696,8 @@ def _ensure_trained(
     """Train into ``train_dir`` unless ``trained.json`` says it is done; returns its facts.
 
     adopted: {obj_id: group} whose ED_S was copied in (memory and time then leave it out).
+    ``adopted.json`` (every network copied in, and from where) becomes ``adopted``; a group
+    that trained nothing itself reports its donors' memory (their trained.json) instead.
     """
     import torch
 
@@ -633,6 +719,11 @@ def _ensure_trained(
     else:
         memory, memory_kind = _peak_rss_mb(), "cpu_peak_rss"
     networks = build_model(cfg).networks()
+    path = train_dir / "adopted.json"
+    notes = json.loads(path.read_text()) if path.exists() else {}
+    if all(n in notes.get(str(o), {}) for o in cfg.data.objects for n in networks):
+        donors = {s for nets in notes.values() for s in nets.values()}
+        memory, memory_kind = _donor_memory(train_dir.parents[2], donors) or (memory, memory_kind)
     facts = {
         "params": sum(count_parameters(n) for n in networks.values()),
         **{f"params_{name}": count_parameters(n) for name, n in networks.items()},
@@ -640,10 +731,26 @@ def _ensure_trained(
         "memory_kind": memory_kind,
         "train_wall_seconds": seconds,
         "adopted_ed_s": adopted,
+        "adopted": notes,
         "history": _history_facts(train_dir),
     }
     atomic_write_text(marker, json.dumps(facts, indent=1))
     return facts
+
+
+def _donor_memory(runs: Path, donors: set[str]) -> tuple[float, str] | None:
+    """The largest training memory of ``donors`` (train dirs relative to ``runs``), or None
+    when one has no readable trained.json or they measured different kinds of memory."""
+    facts = []
+    for donor in donors:
+        try:
+            facts.append(json.loads((runs / donor / "trained.json").read_text()))
+        except (OSError, ValueError):
+            return None
+    kinds = {f.get("memory_kind") for f in facts}
+    if len(kinds) != 1 or any(not isinstance(f.get("memory_mb"), int | float) for f in facts):
+        return None
+    return max(f["memory_mb"] for f in facts), kinds.pop()
 
 
 def _peak_rss_mb() -> float:
@@ -762,12 +869,16 @@ def make_jobs(
     threads: int = 1,
     record: bool = False,
     progress: bool = False,
+    share: bool = False,
+    dataset_label: str = "synthetic",
 ) -> list[list[Job]]:
     """Jobs in phases: one job per training group that still has an unfinished cell.
 
     Groups whose ED_S is the same network (train.network_hash) share it: the first such
     pending group runs in phase 0 and trains it, the others run in phase 1 and adopt it
     (every other group with that ED_S is a donor, so a store trained earlier also gives).
+    share: each job first adopts what the other matrices' stores (same runs root, trained
+    on ``dataset_label``) have finished.
     """
     from rcvbench.train import network_hash
 
@@ -802,6 +913,8 @@ def make_jobs(
             record=record,
             progress=progress,
             donors=donors,
+            share=share,
+            dataset_label=dataset_label,
         )
         phases[phase].append(job)
     return [p for p in phases if p]
@@ -884,13 +997,15 @@ def run_matrix(
     threads: int = 1,
     address: str | None = None,
     progress: bool = True,
+    share: bool = True,
 ) -> RunReport:
     """Run every unfinished cell of ``m`` and gather ``runs/<matrix>/results.parquet``.
 
     executor: ``local`` (``workers`` processes; 0 runs in this process) or ``ray``
     (``address`` of a cluster, or None for a local Ray). ``threads``: torch threads per job.
     Finished cells are skipped; interrupted ones resume. Live progress (cells done, ETA) goes
-    to stderr unless ``progress`` is False.
+    to stderr unless ``progress`` is False. ``share``: adopt finished networks from the other
+    matrices' stores under ``runs`` instead of training them again (module docstring).
     """
 
     if executor not in EXECUTORS:
@@ -898,10 +1013,12 @@ def run_matrix(
     t0 = time.perf_counter()
     cells = expand(m)
     with store_lock(Path(runs) / m.name):
-        return _run_locked(m, cells, runs, executor, workers, threads, address, progress, t0)
+        return _run_locked(m, cells, runs, executor, workers, threads, address, progress, share, t0)
 
 
-def _run_locked(m, cells, runs, executor, workers, threads, address, progress, t0) -> RunReport:
+def _run_locked(
+    m, cells, runs, executor, workers, threads, address, progress, share, t0
+) -> RunReport:
     from tqdm import tqdm
 
     store, dataset_root = prepare_store(m, cells, runs, progress)
@@ -913,6 +1030,8 @@ def _run_locked(m, cells, runs, executor, workers, threads, address, progress, t
         threads=threads,
         record=m.record,
         progress=progress and executor == "local" and workers == 0,
+        share=share,
+        dataset_label=m.dataset_label,
     )
     bar = tqdm(
         total=len(cells),
@@ -929,6 +1048,8 @@ def _run_locked(m, cells, runs, executor, workers, threads, address, progress, t
         nonlocal finished
         finished += len(done)
         bar.update(len(done))
+        if progress and (line := _adoption_line(store, job.group)):
+            bar.write(line, file=sys.stderr)
         gather(store, cells)  # results.parquet is current after every job
 
     try:
@@ -944,6 +1065,19 @@ def _run_locked(m, cells, runs, executor, workers, threads, address, progress, t
     bar.close()
     results = gather(store, cells)
     return RunReport(store, results, cells, skipped, finished, time.perf_counter() - t0)
+
+
+def _adoption_line(store: Store, group: str) -> str:
+    """One line naming the networks a group adopted and their donors ("" if none)."""
+    try:
+        notes = json.loads((store.train_dir(group) / "trained.json").read_text())["adopted"]
+    except (OSError, ValueError, KeyError):
+        return ""
+    if not notes:
+        return ""
+    nets = ", ".join(f"obj {o} {'+'.join(ns)}" for o, ns in notes.items())
+    donors = ", ".join(sorted({d for ns in notes.values() for d in ns.values()}))
+    return f"{store.root.name}: training {group} adopted {nets} from {donors} (not retrained)"
 
 
 def format_run(report: RunReport) -> str:

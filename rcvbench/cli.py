@@ -412,6 +412,11 @@ def _args_ablate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--benchmark", help="lmo | ycbv: the paper columns ours sit beside")
     p.add_argument("--list", action="store_true", help="list the cells and exit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--no-share",
+        action="store_true",
+        help="train every group here: adopt no finished training from the other stores in --runs",
+    )
 
 
 @command("ablate", "run an ablation matrix (resumes; local pool or Ray)", _args_ablate)
@@ -431,6 +436,7 @@ def _run_ablate(args: argparse.Namespace) -> int:
         threads=args.threads,
         address=args.address,
         progress=not args.quiet,
+        share=not args.no_share,
     )
     print(ablation.format_run(report))
     return 0

@@ -3,6 +3,7 @@
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -318,6 +319,157 @@ def test_regression_variants_adopt_the_segmentation_network(
         _stable(theirs).drop(columns=drop, errors="ignore"),
         check_dtype=False,  # the reference table mixes in a parallel cell (NaN params_ed_s)
     )
+
+
+# --- sharing finished trainings across the matrices of one runs root ----------------------------
+
+SHARE_BASE = TINY_BASE.replace("train.epochs = 1", "train.epochs = 2")  # room to stop halfway
+
+
+@pytest.fixture(scope="module")
+def donor_runs(tmp_path_factory, dataset_root) -> Path:
+    """A runs root holding matrix ``a``: one cascade training (2 epochs), done."""
+    tmp = tmp_path_factory.mktemp("donor")
+    body = SHARE_BASE + '[axes]\n"model.architecture" = ["cascade"]\n'
+    path = write_matrix(tmp / "a.toml", body, name="a", dataset=str(dataset_root))
+    ablation.run_matrix(ablation.load_matrix(path), runs=tmp / "runs", workers=0, progress=False)
+    return tmp / "runs"
+
+
+def _run_b(tmp_path, dataset, icp=(False,), **kwargs) -> ablation.RunReport:
+    """Matrix ``b`` beside a copy of ``a``: its icp=false cell is ``a``'s cell."""
+    axes = f'[axes]\n"eval.icp" = [{", ".join("true" if v else "false" for v in icp)}]\n'
+    path = write_matrix(tmp_path / "b.toml", SHARE_BASE + axes, name="b", dataset=str(dataset))
+    m = ablation.load_matrix(path)
+    return ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, **kwargs)
+
+
+def _copy_donor(donor_runs: Path, tmp_path: Path) -> ablation.Store:
+    shutil.copytree(donor_runs / "a", tmp_path / "runs" / "a")
+    return ablation.Store(tmp_path / "runs" / "a")
+
+
+@pytest.fixture
+def epochs(monkeypatch) -> list[str]:
+    """The network of every epoch trained from now on (train.fit validates once per epoch)."""
+    from rcvbench import train
+
+    seen, validate = [], train.validate
+    monkeypatch.setattr(
+        train,
+        "validate",
+        lambda model, network, *a, **k: seen.append(network) or validate(model, network, *a, **k),
+    )
+    return seen
+
+
+def _facts(store: ablation.Store, group: str) -> dict:
+    return json.loads((store.train_dir(group) / "trained.json").read_text())
+
+
+def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
+    donor_runs, dataset_root, tmp_path, epochs, capsys
+):
+    a = _copy_donor(donor_runs, tmp_path)
+    run = _run_b(tmp_path, dataset_root, icp=(False, True), progress=True)
+    group = run.cells[0].group
+    assert epochs == []  # not one epoch trained
+    where = f"a/train/{group}"
+    assert _facts(run.store, group)["adopted"] == {"1": {"ed_s": where, "ed_m": where}}
+    for cell in run.cells:
+        meta = json.loads((run.store.cell_dir(cell.cell_id) / "cell.json").read_text())
+        assert meta["adopted"] == {"1": {"ed_s": where, "ed_m": where}}
+    line = f"b: training {group} adopted obj 1 ed_s+ed_m from {where} (not retrained)"
+    assert line in capsys.readouterr().err
+    # the copies carry the donor's history: its real training seconds, not ~0
+    history = json.loads((a.train_dir(group) / "history.json").read_text())
+    assert json.loads((run.store.train_dir(group) / "history.json").read_text()) == history
+    # the shared cell scores what it scored in `a`, with a's training time and memory
+    ours = run.results[run.results["cell_id"] == run.cells[0].cell_id].reset_index(drop=True)
+    theirs = pd.read_parquet(a.results)
+    assert len(ours) == len(theirs) == 1
+    drop = ["eval.icp", "model.architecture"]  # the axis columns differ by matrix
+    pd.testing.assert_frame_equal(
+        _stable(ours).drop(columns=drop, errors="ignore"),
+        _stable(theirs).drop(columns=drop, errors="ignore"),
+    )
+    seconds = sum(r["seconds"] for nets in history.values() for rows in nets.values() for r in rows)
+    assert ours["train_seconds"][0] == theirs["train_seconds"][0] == pytest.approx(seconds)
+    assert ours["train_seconds"][0] > 0
+    for col in ("converge_seconds", "memory_mb"):
+        assert ours[col][0] == theirs[col][0]
+
+
+def test_no_share_trains_again(donor_runs, dataset_root, tmp_path, epochs):
+    _copy_donor(donor_runs, tmp_path)
+    run = _run_b(tmp_path, dataset_root, progress=False, share=False)
+    assert epochs == ["ed_s", "ed_s", "ed_m", "ed_m"]
+    assert _facts(run.store, run.cells[0].group)["adopted"] == {}
+
+
+def _rewind(path: Path) -> None:
+    """Make a finished checkpoint look like one interrupted after its first epoch."""
+    import torch
+
+    from rcvbench.train import save_checkpoint
+
+    state = torch.load(path, weights_only=True)
+    state["epoch"], state["history"] = 0, state["history"][:1]
+    save_checkpoint(state, path)
+
+
+@pytest.mark.parametrize(
+    ("spoil", "trained"),
+    [
+        ("unfinished ed_m", ["ed_m", "ed_m"]),
+        ("corrupt ed_s", ["ed_s", "ed_s"]),
+        ("unreadable config", ["ed_s", "ed_s", "ed_m", "ed_m"]),
+        ("live lock", ["ed_s", "ed_s", "ed_m", "ed_m"]),
+        ("other dataset", ["ed_s", "ed_s", "ed_m", "ed_m"]),
+    ],
+)
+def test_a_donor_that_is_unfinished_unreadable_busy_or_foreign_is_skipped(
+    donor_runs, dataset_root, tmp_path, epochs, spoil, trained
+):
+    import socket
+
+    from rcvbench.train import checkpoint_path
+
+    a = _copy_donor(donor_runs, tmp_path)
+    (group,) = (p.name for p in (a.root / "train").iterdir())
+    dataset = dataset_root
+    if spoil == "unfinished ed_m":
+        _rewind(checkpoint_path(a.train_dir(group), 1, "ed_m", "last"))
+        (a.train_dir(group) / "trained.json").unlink()
+    elif spoil == "corrupt ed_s":
+        checkpoint_path(a.train_dir(group), 1, "ed_s", "last").write_bytes(b"\0" * 100)
+    elif spoil == "unreadable config":
+        (a.train_dir(group) / "config.toml").write_text("seed = [")
+    elif spoil == "live lock":
+        (a.root / ".lock").write_text(
+            json.dumps({"host": socket.gethostname(), "pid": os.getpid()})
+        )
+    else:  # the same frames under another name: not the dataset `a` was trained on
+        dataset = tmp_path / "otherset"
+        shutil.copytree(dataset_root, dataset)
+    run = _run_b(tmp_path, dataset, progress=False)
+    assert epochs == trained
+    kept = {n for n in ("ed_s", "ed_m") if n not in trained}
+    want = {"1": {n: f"a/train/{group}" for n in kept}} if kept else {}
+    assert _facts(run.store, run.cells[0].group)["adopted"] == want
+    assert len(run.results) == 1
+
+
+def test_cli_no_share_turns_sharing_off(tmp_path, monkeypatch):
+    from rcvbench import cli
+
+    seen = []
+    monkeypatch.setattr(ablation, "run_matrix", lambda m, **kw: seen.append(kw["share"]))
+    monkeypatch.setattr(ablation, "format_run", lambda report: "")
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
+    for flags in ([], ["--no-share"]):
+        assert cli.main(["ablate", str(path), "--quiet", *flags]) == 0
+    assert seen == [True, False]
 
 
 def test_groups_split_by_objects(tmp_path):

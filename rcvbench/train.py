@@ -573,6 +573,12 @@ def set_rng_state(state: dict[str, Any]) -> None:
 # --- checkpoints ---------------------------------------------------------------------------
 
 
+# Part of every training hash: bump it when the code changes what trained weights mean, so
+# that older checkpoints are refused instead of silently misread (2: ED_M in object radii,
+# pointnet2's finest skip carries xyz).
+TRAINING_VERSION = 2
+
+
 def training_hash(cfg: Config) -> str:
     """12-hex digest of everything that shapes training: seed, synth, data, model, loss,
     train, minus what does not: run name, preset label, train.device, train.threads,
@@ -583,6 +589,7 @@ def training_hash(cfg: Config) -> str:
     d = {k: d[k] for k in ("seed", "synth", "data", "model", "loss", "train")}
     d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
     d["data"] = {k: v for k, v in d["data"].items() if k not in ("test_split", "objects")}
+    d["version"] = TRAINING_VERSION
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -615,9 +622,9 @@ def load_checkpoint(path: Path, cfg: Config, device: torch.device | str = "cpu")
     want = training_hash(cfg)
     if state["config_hash"] != want:
         raise CheckpointError(
-            f"{path}: checkpoint belongs to another config (its training-config hash is "
-            f"{state['config_hash']}, this config's is {want}); use a new run directory or "
-            "--no-resume to start over"
+            f"{path}: checkpoint belongs to another config or an older rcvbench (its "
+            f"training-config hash is {state['config_hash']}, this config's is {want}); use "
+            "a new run directory or --no-resume to start over"
         )
     return state
 
@@ -661,6 +668,7 @@ def network_hash(cfg: Config, network: str) -> str:
     skip_data = ("test_split", "objects", "n_foreground")
     blob = {
         "network": network,
+        "version": TRAINING_VERSION,
         "seed": d["seed"],
         "synth": d["synth"],
         "data": {k: v for k, v in d["data"].items() if k not in skip_data},

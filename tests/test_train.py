@@ -357,6 +357,15 @@ def test_load_trained_restores_the_object_scale_ed_m_was_trained_at(mlp_backend,
     assert train.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale == 0.15
 
 
+def test_a_checkpoint_from_an_older_training_version_is_refused(mlp_backend, tmp_path, monkeypatch):
+    cfg = small_cfg(epochs=1)
+    monkeypatch.setattr(train, "TRAINING_VERSION", train.TRAINING_VERSION - 1)
+    train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
+    monkeypatch.undo()
+    with pytest.raises(CheckpointError, match="older rcvbench"):
+        train.load_trained(cfg, tmp_path, 1, device="cpu")
+
+
 def test_an_object_without_samples_is_a_dataset_error(mlp_backend, tmp_path):
     with pytest.raises(DatasetError, match="object 1"):
         train.train(

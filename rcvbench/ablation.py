@@ -673,10 +673,15 @@ def _lock_held(root: Path) -> bool:
 
 def _note_adopted(train_dir: Path, obj_id: int, network: str, source: str | Path) -> None:
     """Add ``{obj: {network: source}}`` to ``train_dir/adopted.json`` (kept over resumes)."""
-    path = train_dir / "adopted.json"
-    notes = json.loads(path.read_text()) if path.exists() else {}
+    notes = _adopted_notes(train_dir)
     notes.setdefault(str(obj_id), {})[network] = str(source)
-    atomic_write_text(path, json.dumps(notes, indent=1))
+    atomic_write_text(train_dir / "adopted.json", json.dumps(notes, indent=1))
+
+
+def _adopted_notes(train_dir: Path) -> dict[str, dict[str, str]]:
+    """``train_dir/adopted.json``: {obj: {network: source}}, empty when nothing was adopted."""
+    path = train_dir / "adopted.json"
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _runtime_config(d: dict[str, Any], threads: int) -> Config:
@@ -719,8 +724,7 @@ def _ensure_trained(
     else:
         memory, memory_kind = _peak_rss_mb(), "cpu_peak_rss"
     networks = build_model(cfg).networks()
-    path = train_dir / "adopted.json"
-    notes = json.loads(path.read_text()) if path.exists() else {}
+    notes = _adopted_notes(train_dir)
     if all(n in notes.get(str(o), {}) for o in cfg.data.objects for n in networks):
         donors = {s for nets in notes.values() for s in nets.values()}
         memory, memory_kind = _donor_memory(train_dir.parents[2], donors) or (memory, memory_kind)

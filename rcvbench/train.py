@@ -269,9 +269,12 @@ def fit(
             # ED_M's unit of length comes from the object, not the config: keep it with it.
             "voter_scale": getattr(model, "voter_scale", None),
         }
-        save_checkpoint(state, last_path)
+        # best before last: a kill between the two then only repeats this epoch on resume
+        # (exact, so the same best is written again); the other order would resume past an
+        # improved epoch whose _best.pt was never written.
         if improved:
             save_checkpoint(state, checkpoint_path(run_dir, obj_id, network, "best"))
+        save_checkpoint(state, last_path)
         if on_epoch is not None:
             on_epoch(rows)
         bar.set_postfix(

@@ -272,6 +272,40 @@ def test_best_checkpoint_is_the_best_validation_epoch(mlp_backend, tmp_path):
     assert train.best_row(rows)["epoch"] == 2
 
 
+def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
+    mlp_backend, tmp_path, monkeypatch
+):
+    cfg = small_cfg()
+    source = fake_source()
+    straight = train.train(cfg, tmp_path / "straight", dataset=source, progress=False)
+    writes = []
+    real_save = train.save_checkpoint
+    monkeypatch.setattr(train, "save_checkpoint", lambda s, p: (writes.append(p), real_save(s, p)))
+    train.train(cfg, tmp_path / "count", dataset=source, progress=False)
+    monkeypatch.setattr(train, "save_checkpoint", real_save)
+
+    for k in range(len(writes)):  # the process dies just before its k-th checkpoint write
+        run_dir, calls = tmp_path / f"killed_{k}", []
+
+        def dying_save(state, path, calls=calls, k=k):
+            if len(calls) == k:
+                raise Interrupt
+            calls.append(path)
+            real_save(state, path)
+
+        monkeypatch.setattr(train, "save_checkpoint", dying_save)
+        with pytest.raises(Interrupt):
+            train.train(cfg, run_dir, dataset=source, progress=False)
+        monkeypatch.setattr(train, "save_checkpoint", real_save)
+        train.train(cfg, run_dir, dataset=source, progress=False)
+        for network, rows in straight.history[1].items():
+            want = torch.load(straight.checkpoints[1][network], weights_only=True)
+            got = torch.load(train.checkpoint_path(run_dir, 1, network, "best"), weights_only=True)
+            assert got["epoch"] == want["epoch"] == train.best_row(rows)["epoch"], (k, network)
+            for name in want["model"]:
+                assert torch.equal(got["model"][name], want["model"][name]), (k, network, name)
+
+
 def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
     cfg = small_cfg(epochs=1)
     train.train(cfg, tmp_path, dataset=fake_source(), progress=False)

@@ -499,19 +499,24 @@ def prepare_store(
 def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
     """The matrix's BOP root; the synthetic one is generated once under the store."""
     if m.dataset != "synthetic":
-        root = Path(m.dataset)
-        if not root.is_dir():
-            raise AblationError(
-                f"{m.path}: dataset = {m.dataset!r} is not a directory "
-                "(expected a BOP root; pass one with --dataset ROOT)"
-            )
-        return root
+        return _bop_root(m)
     from rcvbench.data import synth
 
     cfg = m.base_config()
     root = store.root / "dataset"
     if not synth.is_current(root, cfg.synth, cfg.seed):
         synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)
+    return root
+
+
+def _bop_root(m: Matrix) -> Path:
+    """The matrix's BOP root, or AblationError naming the matrix file and its dataset."""
+    root = Path(m.dataset)
+    if not root.is_dir():
+        raise AblationError(
+            f"{m.path}: dataset = {m.dataset!r} is not a directory "
+            "(expected a BOP root; pass one with --dataset ROOT)"
+        )
     return root
 
 
@@ -1016,6 +1021,8 @@ def run_matrix(
         raise AblationError(f"--executor {executor!r} is not one of {', '.join(EXECUTORS)}")
     t0 = time.perf_counter()
     cells = expand(m)
+    if m.dataset != "synthetic":
+        _bop_root(m)  # before the store exists: a wrong root leaves nothing behind
     with store_lock(Path(runs) / m.name):
         return _run_locked(m, cells, runs, executor, workers, threads, address, progress, share, t0)
 

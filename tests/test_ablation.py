@@ -574,9 +574,9 @@ def test_ycbv_main_results_matrix_without_a_root_stops_naming_the_dataset(
     assert cli.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert "main_results_ycbv.toml: dataset = 'ycbv' is not a directory" in err
-    assert not (runs / "main_results_ycbv" / "dataset").exists()  # no synthetic fallback
+    assert not (runs / "main_results_ycbv").exists()  # no store, no synthetic fallback
     missing = tmp_path / "nowhere" / "ycbv"
     with pytest.raises(AblationError, match=re.escape(f"dataset = '{missing}' is not a directory")):
         m = ablation.load_matrix(YCBV_MATRIX, dataset=str(missing))
         ablation.run_matrix(m, runs=runs, workers=0, progress=False)
-    assert not list(runs.glob("*/train"))  # stopped before any training
+    assert not runs.exists()  # stopped before any store or training

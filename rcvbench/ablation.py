@@ -81,6 +81,7 @@ import os
 import resource
 import socket
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable
@@ -939,7 +940,13 @@ def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]]
 
     # spawn + one job per process: a fresh torch per job, and peak RSS is that job's own.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=ctx,
+        max_tasks_per_child=1,
+        initializer=_exit_with_driver,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures = {pool.submit(run_job, job): job for job in jobs}
         errors = []
         for fut in as_completed(futures):
@@ -948,6 +955,22 @@ def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]]
             except Exception as e:  # keep the other jobs going; report them all at the end
                 errors.append((futures[fut], e))
         _raise_first(errors)
+
+
+def _exit_with_driver(driver: int, poll_s: float = 0.5) -> None:
+    """Pool-worker initializer: end this worker as soon as its driver process is gone.
+
+    A pool worker outlives a driver killed on its own (SIGTERM/SIGKILL to its pid, not its
+    group) and would go on training into the store while the next ``rcvbench ablate``,
+    finding the lock stale, trains the same group beside it.
+    """
+
+    def watch() -> None:
+        while os.getppid() == driver:
+            time.sleep(poll_s)
+        os._exit(1)  # checkpoints are written atomically: nothing is left half-written
+
+    threading.Thread(target=watch, name="exit-with-driver", daemon=True).start()
 
 
 def _run_ray(

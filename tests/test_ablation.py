@@ -1,5 +1,6 @@
 """rcvbench.ablation: expansion, stable ids, malformed matrices, kill-and-resume, Ray = local."""
 
+import contextlib
 import json
 import os
 import re
@@ -268,6 +269,39 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert again.finished == 0 and len(again.results) == len(df)
     manifest = json.loads((report.store.root / "cells.json").read_text())
     assert [c["cell_id"] for c in manifest] == [c.cell_id for c in cells]
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
+    body = TINY_BASE.replace("train.epochs = 1", "train.epochs = 500")  # trains for minutes
+    body += '[axes]\n"model.architecture" = ["cascade"]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
+    driver = subprocess.Popen([*cmd, "--workers", "1", "--quiet"], start_new_session=True)
+    children = Path(f"/proc/{driver.pid}/task/{driver.pid}/children")
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt")):
+        assert driver.poll() is None and time.monotonic() < deadline, "no worker ever trained"
+        time.sleep(0.1)
+    workers = [int(p) for p in children.read_text().split()]
+    assert workers
+    try:
+        driver.kill()  # the driver alone, not its process group
+        driver.wait()
+        deadline = time.monotonic() + 10
+        while any(_pid_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_pid_alive(p) for p in workers), "a pool worker outlived its driver"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
 
 
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):

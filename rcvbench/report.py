@@ -986,6 +986,22 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
     return paths
 
 
+NETWORK_NAMES = {"ed_s": "ED_S", "ed_m": "ED_M", "ed_sm": "ED_SM"}
+
+
+def training_labels(store_root: Path) -> dict[str, str]:
+    """Training group id -> the axis values its cells train with (evaluation axes left out:
+    a group's cells differ only in those), from the store's ``cells.json``; {} without one."""
+    manifest = store_root / "cells.json"
+    if not manifest.exists():
+        return {}
+    labels: dict[str, str] = {}
+    for cell in json.loads(manifest.read_text()):
+        trained = [str(v) for k, v in cell["values"].items() if not k.startswith("eval.")]
+        labels.setdefault(cell["group"], " ".join(trained) or cell["group"][:6])
+    return labels
+
+
 def fig_training(store_root: Path, out: Path) -> list[Path]:
     """Validation score and training loss per epoch of every trained group and network."""
     import matplotlib.pyplot as plt
@@ -993,18 +1009,20 @@ def fig_training(store_root: Path, out: Path) -> list[Path]:
     histories = sorted((store_root / "train").glob("*/history.json"))
     if not histories:
         return []
+    variants = training_labels(store_root)
     fig, (ax_s, ax_l) = plt.subplots(1, 2, figsize=(9, 3.2))
     for path in histories:
         for obj, nets in json.loads(path.read_text()).items():
             for network, rows in nets.items():
-                label = f"{path.parent.name[:6]} {obj[-2:]} {network}"
+                variant = variants.get(path.parent.name, path.parent.name[:6])
+                label = f"{variant} obj_{int(obj.rsplit('_', 1)[-1])} {NETWORK_NAMES[network]}"
                 epochs = [r["epoch"] for r in rows]
                 score = [math.nan if r["score"] is None else 100 * r["score"] for r in rows]
                 ax_s.plot(epochs, score, ".-", label=label)
                 ax_l.plot(epochs, [r["train_loss"] for r in rows], ".-", label=label)
     ax_s.set(xlabel="epoch", ylabel="validation score % (mIoU / VCS)")
     ax_l.set(xlabel="epoch", ylabel="training loss", yscale="log")
-    ax_s.legend(fontsize=5)
+    ax_s.legend(fontsize=6)
     paths = _save(fig, out, "training_curves")
     plt.close(fig)
     return paths
@@ -1063,6 +1081,7 @@ __all__ = [
     "write_report",
     "ReportFiles",
     "make_figures",
+    "training_labels",
     "report_layouts",
     "tex_escape",
 ]

@@ -299,6 +299,18 @@ def test_write_report_makes_files_and_figures(tmp_path):
     assert "![votes](fixture_votes_figures/votes.png)" in files.markdown.read_text()
 
 
+def test_training_curves_are_labelled_by_what_each_group_trains(tmp_path):
+    cells = [
+        {"cell_id": "a", "group": "g1", "values": {"model.architecture": "cascade", "eval.icp": 0}},
+        {"cell_id": "b", "group": "g1", "values": {"model.architecture": "cascade", "eval.icp": 1}},
+        {"cell_id": "c", "group": "g2", "values": {"model.architecture": "parallel"}},
+        {"cell_id": "d", "group": "g3", "values": {"eval.icp": True}},
+    ]
+    (tmp_path / "cells.json").write_text(json.dumps(cells))
+    assert report.training_labels(tmp_path) == {"g1": "cascade", "g2": "parallel", "g3": "g3"}
+    assert report.training_labels(tmp_path / "elsewhere") == {}
+
+
 def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
     from rcvbench import cli
 

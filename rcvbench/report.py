@@ -986,9 +986,6 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
     return paths
 
 
-NETWORK_NAMES = {"ed_s": "ED_S", "ed_m": "ED_M", "ed_sm": "ED_SM"}
-
-
 def training_labels(store_root: Path) -> dict[str, str]:
     """Training group id -> the axis values its cells train with (evaluation axes left out:
     a group's cells differ only in those), from the store's ``cells.json``; {} without one."""
@@ -1015,7 +1012,7 @@ def fig_training(store_root: Path, out: Path) -> list[Path]:
         for obj, nets in json.loads(path.read_text()).items():
             for network, rows in nets.items():
                 variant = variants.get(path.parent.name, path.parent.name[:6])
-                label = f"{variant} obj_{int(obj.rsplit('_', 1)[-1])} {NETWORK_NAMES[network]}"
+                label = f"{variant} obj_{int(obj.rsplit('_', 1)[-1])} {network.upper()}"
                 epochs = [r["epoch"] for r in rows]
                 score = [math.nan if r["score"] is None else 100 * r["score"] for r in rows]
                 ax_s.plot(epochs, score, ".-", label=label)

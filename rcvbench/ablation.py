@@ -37,8 +37,9 @@ Reuse: cells whose configs differ only in what does not change the weights (``ev
 ``voting``, ``record``: :func:`rcvbench.train.training_hash`) share one training job; the
 network is trained once into ``train/<group>/`` and each cell is evaluated from it. Across
 groups, a cascade whose ED_S is the same network (:func:`rcvbench.train.network_hash`: e.g.
-L_eps vs L_r, or another M) adopts the finished ED_S of another group instead of training
-it again (:func:`rcvbench.train.adopt_network`); such jobs run in a second phase.
+L_eps vs L_r, another M or other keypoints) adopts the finished ED_S of another group
+instead of training it again (:func:`rcvbench.train.adopt_network`); such jobs run in a
+second phase.
 Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
 a group trains, every network of every object is adopted from a finished, equal network
 (same :func:`rcvbench.train.network_hash`, same dataset) of another store under the same runs

@@ -658,10 +658,11 @@ def network_hash(cfg: Config, network: str) -> str:
     """12-hex digest of what shapes ``network``'s weights alone (:func:`fit` read closely).
 
     ED_S (cascade only) sees the N scene points and labels: not M (the voters are drawn
-    after the scene points, from the same generator), not the regression loss or
-    train.batch_reg (keypoint settings stay in, to be safe); its best epoch is ranked by mIoU at
-    eval.seg_threshold, which is therefore in. Other networks: the whole training_hash plus
-    the ranking settings (eval.seg_threshold, voting.rho): shared only by equal trainings.
+    after the scene points, from the same generator), not the keypoints (placed from the
+    model alone, they only shape the radii), not the regression loss or train.batch_reg; its
+    best epoch is ranked by mIoU at eval.seg_threshold, which is therefore in. Other
+    networks: the whole training_hash plus the ranking settings (eval.seg_threshold,
+    voting.rho): shared only by equal trainings.
     """
     d = to_dict(cfg)
     ranking = {"seg_threshold": cfg.eval.seg_threshold}
@@ -669,6 +670,7 @@ def network_hash(cfg: Config, network: str) -> str:
         ranking["rho"] = cfg.voting.rho
         return _digest({"network": network, "training": training_hash(cfg), **ranking})
     skip_data = ("test_split", "objects", "n_foreground")
+    skip_data += ("n_keypoints", "keypoint_strategy", "keypoint_scale")
     blob = {
         "network": network,
         "version": TRAINING_VERSION,

@@ -355,6 +355,33 @@ def test_regression_variants_adopt_the_segmentation_network(
     )
 
 
+def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path):
+    import torch
+
+    from rcvbench.train import checkpoint_path
+
+    def ed_s_weights(run, cell):
+        path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_s", "best")
+        return torch.load(path, weights_only=True)["model"]
+
+    body = TINY_BASE + '[axes]\n"data.keypoint_scale" = [2.0, 0.5]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    run = ablation.run_matrix(
+        ablation.load_matrix(path), runs=tmp_path / "runs", workers=0, progress=False
+    )
+    first, second = run.cells
+    facts = json.loads((run.store.train_dir(second.group) / "trained.json").read_text())
+    assert facts["adopted_ed_s"] == {"1": first.group}
+    # and the adopted ED_S is the one a training at keypoint_scale 0.5 reaches on its own
+    alone = TINY_BASE + '[axes]\n"data.keypoint_scale" = [0.5]\n'
+    path = write_matrix(tmp_path / "alone.toml", alone, name="alone", dataset=str(dataset_root))
+    scratch = ablation.run_matrix(
+        ablation.load_matrix(path), runs=tmp_path / "other_runs", workers=0, progress=False
+    )
+    a, b = ed_s_weights(run, second), ed_s_weights(scratch, scratch.cells[0])
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 # --- sharing finished trainings across the matrices of one runs root ----------------------------
 
 SHARE_BASE = TINY_BASE.replace("train.epochs = 1", "train.epochs = 2")  # room to stop halfway

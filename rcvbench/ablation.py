@@ -511,6 +511,31 @@ def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
     return root
 
 
+def check_objects_present(m: Matrix, cells: list[Cell], dataset_root: str | Path) -> None:
+    """AblationError, before anything trains, if a cell's object has no visible instance
+    in its train or test split (each object trains for minutes before its test split is
+    read); it names the matrix file, the object and the split."""
+    from rcvbench.data.bop import BopDataset
+
+    dataset = BopDataset(dataset_root)
+    seen: set[tuple[str, int, float]] = set()
+    for cell in cells:
+        data = cell.config.data
+        for split in (data.train_split, data.test_split):
+            for obj_id in data.objects:
+                key = (split, obj_id, data.min_visib_fract)
+                if key in seen:
+                    continue
+                seen.add(key)
+                if not dataset.frame_keys(split, [obj_id], data.min_visib_fract):
+                    knob = "train_scenes" if split == data.train_split else "test_scenes"
+                    hint = f" (raise synth.{knob})" if m.dataset == "synthetic" else ""
+                    raise AblationError(
+                        f"{m.path}: object {obj_id} has no visible instance in split "
+                        f"{split!r} of {dataset_root}{hint}"
+                    )
+
+
 def _bop_root(m: Matrix) -> Path:
     """The matrix's BOP root, or AblationError naming the matrix file and its dataset."""
     root = Path(m.dataset)
@@ -1057,6 +1082,7 @@ def _run_locked(
     from tqdm import tqdm
 
     store, dataset_root = prepare_store(m, cells, runs, progress)
+    check_objects_present(m, cells, dataset_root)
     skipped = sum(store.is_done(c.cell_id) for c in cells)
     jobs = make_jobs(
         store,

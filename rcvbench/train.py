@@ -588,13 +588,23 @@ def training_hash(cfg: Config) -> str:
     data.test_split, data.objects (each object's checkpoints live in their own folder, so
     objects can be added to a run), and the eval, voting and record sections (voting.rho
     only enters through the VCS that ranks epochs for ``_best.pt``)."""
+    blob = json.dumps(_training_dict(cfg), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _training_dict(cfg: Config) -> dict[str, Any]:
     d = to_dict(cfg)
     d = {k: d[k] for k in ("seed", "synth", "data", "model", "loss", "train")}
     d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
     d["data"] = {k: v for k, v in d["data"].items() if k not in ("test_split", "objects")}
     d["version"] = TRAINING_VERSION
-    blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+    return d
+
+
+# The synthetic test split's size: its scenes are seeded by (seed, split, scene), so it does
+# not change the training split. training_hash keeps it (checkpoints carry that hash, and
+# changing it would orphan every stored one); network_hash leaves it out.
+_TEST_SPLIT_SYNTH = ("test_scenes", "test_frames_per_scene")
 
 
 def checkpoint_path(run_dir: Path, obj_id: int, network: str, which: str) -> Path:
@@ -661,21 +671,24 @@ def network_hash(cfg: Config, network: str) -> str:
     after the scene points, from the same generator), not the keypoints (placed from the
     model alone, they only shape the radii), not the regression loss or train.batch_reg; its
     best epoch is ranked by mIoU at eval.seg_threshold, which is therefore in. Other
-    networks: the whole training_hash plus the ranking settings (eval.seg_threshold,
-    voting.rho): shared only by equal trainings.
+    networks: what training_hash digests plus the ranking settings (eval.seg_threshold,
+    voting.rho): shared only by equal trainings. Neither sees the synthetic test split's
+    size (``_TEST_SPLIT_SYNTH``).
     """
     d = to_dict(cfg)
     ranking = {"seg_threshold": cfg.eval.seg_threshold}
+    synth = {k: v for k, v in d["synth"].items() if k not in _TEST_SPLIT_SYNTH}
     if network != "ed_s" or cfg.model.architecture != "cascade":
         ranking["rho"] = cfg.voting.rho
-        return _digest({"network": network, "training": training_hash(cfg), **ranking})
+        training = {**_training_dict(cfg), "synth": synth}
+        return _digest({"network": network, "training": training, **ranking})
     skip_data = ("test_split", "objects", "n_foreground")
     skip_data += ("n_keypoints", "keypoint_strategy", "keypoint_scale")
     blob = {
         "network": network,
         "version": TRAINING_VERSION,
         "seed": d["seed"],
-        "synth": d["synth"],
+        "synth": synth,
         "data": {k: v for k, v in d["data"].items() if k not in skip_data},
         "model": d["model"],
         "seg_loss": losses.loss_variant(cfg.loss.name).seg.__name__,

@@ -428,6 +428,48 @@ def _facts(store: ablation.Store, group: str) -> dict:
     return json.loads((store.train_dir(group) / "trained.json").read_text())
 
 
+def test_a_larger_synthetic_test_split_adopts_the_trained_networks(
+    donor_runs, dataset_root, tmp_path, epochs
+):
+    # its scenes are seeded by (seed, split, scene): the training split stays the same
+    _copy_donor(donor_runs, tmp_path)
+    body = SHARE_BASE + 'synth.test_scenes = 7\n[axes]\n"model.architecture" = ["cascade"]\n'
+    path = write_matrix(tmp_path / "c.toml", body, name="c", dataset=str(dataset_root))
+    run = ablation.run_matrix(
+        ablation.load_matrix(path), runs=tmp_path / "runs", workers=0, progress=False
+    )
+    assert epochs == []
+    assert set(_facts(run.store, run.cells[0].group)["adopted"]["1"]) == {"ed_s", "ed_m"}
+
+
+def test_an_object_missing_from_the_test_split_is_refused_before_training(tmp_path, epochs):
+    # seed 0 rests objects 2 and 3 in the two training scenes, only 2 in the test scene
+    synth = "".join(
+        f"synth.{k} = {v}\n"
+        for k, v in dict(
+            n_objects=3,
+            objects_per_scene=2,
+            distractors_per_scene=0,
+            train_scenes=2,
+            train_frames_per_scene=2,
+            test_scenes=1,
+            test_frames_per_scene=2,
+        ).items()
+    )
+    body = TINY_BASE.replace("[1]", "[1, 2, 3]") + synth + '[axes]\n"eval.icp" = [false]\n'
+    path = write_matrix(tmp_path / "m.toml", body)
+    with pytest.raises(AblationError) as e:
+        ablation.run_matrix(
+            ablation.load_matrix(path), runs=tmp_path / "runs", workers=0, progress=False
+        )
+    assert str(e.value) == (
+        f"{path}: object 3 has no visible instance in split 'test' of "
+        f"{tmp_path / 'runs' / 'm' / 'dataset'} (raise synth.test_scenes)"
+    )
+    assert epochs == []
+    assert not list((tmp_path / "runs" / "m").glob("train/*/checkpoints"))
+
+
 def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
     donor_runs, dataset_root, tmp_path, epochs, capsys
 ):

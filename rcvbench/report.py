@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from rcvbench import paper
-from rcvbench.config import atomic_write_bytes, atomic_write_text, to_dict
+from rcvbench.config import RecordConfig, atomic_write_bytes, atomic_write_text, to_dict
 from rcvbench.errors import RecordingError
 
 # --- layouts ----------------------------------------------------------------------------------
@@ -763,32 +763,42 @@ def header_lines(m: Any, results: Any) -> list[str]:
     names = paper.LMO_OBJECTS if m.benchmark == "lmo" else paper.YCB_OBJECTS
     cells = results["cell_id"].nunique() if len(results) else 0
     seeds = sorted(results["seed"].unique().tolist()) if len(results) else []
+    compared = f"compared with the paper's {bench} numbers" if m.tables else "no paper table"
     lines = [
         f"Matrix `{m.name}` ({Path(m.path).name}): {m.description}".rstrip(": "),
-        f"Preset `{base.preset}`, dataset `{m.dataset_label}`, compared with the paper's "
-        f"{bench} numbers; {cells} cells with results, seeds {seeds}, objects {objects}.",
+        f"Preset `{base.preset}`, dataset `{m.dataset_label}`, {compared}; {cells} cells "
+        f"with results, seeds {seeds}, objects {objects}.",
     ]
     if base.preset != "paper":
         lines.append(
             f"**These are `{base.preset}`-preset numbers** (CPU-sized networks and epochs): they "
             "exercise the pipeline, they do not reproduce the paper's experiment."
         )
-    if m.dataset == "synthetic":
-        mapped = ", ".join(f"obj_{o} beside {n}" for o, n in zip(objects, names))
-        lines.append(
-            f"Our objects are the synthetic dataset's (ours: obj_1..obj_"
-            f"{base.synth.n_objects}), NOT {bench}'s: per-object columns pair them "
-            f"by position for layout only ({mapped or 'none'})."
-        )
-    else:
-        lines.append(f"Per-object columns hold the paper's objects by their BOP ids in {bench}.")
+    if m.tables:
+        lines += _pairing_lines(m, objects, bench, names)
     lines += [
-        "Each row shows the paper's published numbers (its own bold = best, underline = "
-        "second) and ours; among ours, bold = best and underline = second best.",
         "With several seeds ours is mean ± the 95% interval half-width (Student t).",
         f"Regenerate: `rcvbench ablate {m.path}` then `rcvbench report {m.path}`.",
     ]
     return lines
+
+
+def _pairing_lines(m: Any, objects: list[int], bench: str, names: tuple[str, ...]) -> list[str]:
+    """How our objects and rows sit beside the paper's."""
+    if m.dataset == "synthetic":
+        mapped = ", ".join(f"obj_{o} beside {n}" for o, n in zip(objects, names))
+        pairing = (
+            f"Our objects are the synthetic dataset's (ours: obj_1..obj_"
+            f"{m.base_config().synth.n_objects}), NOT {bench}'s: per-object columns pair them "
+            f"by position for layout only ({mapped or 'none'})."
+        )
+    else:
+        pairing = f"Per-object columns hold the paper's objects by their BOP ids in {bench}."
+    return [
+        pairing,
+        "Each row shows the paper's published numbers (its own bold = best, underline = "
+        "second) and ours; among ours, bold = best and underline = second best.",
+    ]
 
 
 def render(m: Any, results: Any) -> tuple[str, str]:
@@ -1025,39 +1035,59 @@ def fig_training(store_root: Path, out: Path) -> list[Path]:
     return paths
 
 
-def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], list[str]]:
-    """Viewer snapshots of a good and a failed frame of the first recorded cell."""
+def snapshot_picks(store_root: Path, results: Any) -> dict[str, tuple[str, int]]:
+    """{kind: (cell_id, frame)} to picture: ``good``, the first correct frame with 3D detail
+    (the first ``record.detail_first`` frames have it) of the first recorded cell that has
+    one; ``failed``, the frame with the largest ADD of the first recorded cell (the worst
+    frames have detail too). Empty when no cell was recorded."""
     import pandas as pd
 
+    detail_first = {}  # cell -> record.detail_first, from the store's manifest
+    manifest = store_root / "cells.json"
+    if manifest.exists():
+        for c in json.loads(manifest.read_text()):
+            detail_first[c["cell_id"]] = c["config"]["record"]["detail_first"]
+    picks: dict[str, tuple[str, int]] = {}
     for cell_id in results["cell_id"].unique():
-        rrd = store_root / "cells" / cell_id / "recording.rrd"
-        frames = store_root / "cells" / cell_id / "results.parquet"
-        if not (rrd.exists() and frames.exists()):
+        cell = store_root / "cells" / cell_id
+        if not ((cell / "recording.rrd").exists() and (cell / "results.parquet").exists()):
             continue
-        rows = pd.read_parquet(frames).reset_index(drop=True)
+        rows = pd.read_parquet(cell / "results.parquet").reset_index(drop=True)
+        if "failed" not in picks:
+            picks["failed"] = (cell_id, int(rows["add"].replace(math.inf, 1e30).idxmax()))
         good = rows.index[rows["correct_icp"] | rows["correct"]]
-        picks = {
-            "good": int(good[0]) if len(good) else None,
-            "failed": int(rows["add"].replace(math.inf, 1e30).idxmax()),
-        }
-        files, notes = [], []
+        good = good[good < detail_first.get(cell_id, RecordConfig().detail_first)]
+        if len(good):
+            picks["good"] = (cell_id, int(good[0]))
+            break
+    return picks
+
+
+def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], list[str]]:
+    """Viewer snapshots of a good and a failed frame (:func:`snapshot_picks`)."""
+    picks = snapshot_picks(store_root, results)
+    if not picks:
+        return [], ["snapshots: no recorded cell (set record = true in the matrix)"]
+    try:
+        from rcvbench import recording
+    except ImportError as e:
+        return [], [f"snapshots: recording module unavailable ({e})"]
+    files, notes = [], []
+    if "good" not in picks:
+        notes.append(
+            "snapshot good: no recorded cell has a correct frame among those with 3D detail "
+            "(record.detail_first)"
+        )
+    for kind, (cell_id, frame) in picks.items():
+        png = out / f"snapshot_{kind}.png"
         try:
-            from rcvbench import recording
-        except ImportError as e:
-            return [], [f"snapshots: recording module unavailable ({e})"]
-        for kind, frame in picks.items():
-            if frame is None:
-                notes.append(f"snapshot {kind}: no such frame in cell {cell_id}")
-                continue
-            png = out / f"snapshot_{kind}.png"
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-                recording.snapshot(rrd, frame, png)
-                files.append(png)
-            except RecordingError as e:
-                notes.append(f"snapshot {kind} (cell {cell_id}, frame {frame}) not made: {e}")
-        return files, notes
-    return [], ["snapshots: no recorded cell (set record = true in the matrix)"]
+            out.mkdir(parents=True, exist_ok=True)
+            recording.snapshot(store_root / "cells" / cell_id / "recording.rrd", frame, png)
+            files.append(png)
+            notes.append(f"snapshot {kind}: cell {cell_id}, frame {frame}")
+        except RecordingError as e:
+            notes.append(f"snapshot {kind} (cell {cell_id}, frame {frame}) not made: {e}")
+    return files, notes
 
 
 __all__ = [
@@ -1079,6 +1109,7 @@ __all__ = [
     "ReportFiles",
     "make_figures",
     "training_labels",
+    "snapshot_picks",
     "report_layouts",
     "tex_escape",
 ]

@@ -344,3 +344,35 @@ def test_geo_loss_prints_metrics_as_rows_like_the_paper():
     assert "Transposed" not in md and "seconds until the best epoch" in md
     assert r"\multicolumn{2}{c|}{$\mathcal{L}_{\epsilon}+\mathcal{L}_{bce}$}" in tex
     assert r"\begin{tabular}{l|l|c|c|c|c}" in tex
+
+
+def test_the_good_snapshot_comes_from_the_first_recorded_cell_with_a_correct_frame(tmp_path):
+    import pandas as pd
+
+    frames = {  # cell -> (add, correct, correct_icp) per frame; "c" is not recorded
+        "a": ([0.3, 0.9, 0.2], [False] * 3, [False] * 3),
+        "c": ([0.1], [True], [True]),
+        "d": ([0.5, 0.4, 0.01], [False, False, True], [False, False, True]),
+        "b": ([0.5, 0.01, 0.02], [False, False, True], [False, True, True]),
+    }
+    # d's correct frame 2 lies past its 3D detail (its first two frames; b keeps the default)
+    cells = [{"cell_id": c, "config": {"record": {"detail_first": 2}}} for c in "acd"]
+    (tmp_path / "cells.json").write_text(json.dumps(cells))
+    for cell, (add, correct, correct_icp) in frames.items():
+        d = tmp_path / "cells" / cell
+        d.mkdir(parents=True)
+        rows = {"add": add, "correct": correct, "correct_icp": correct_icp}
+        pd.DataFrame(rows).to_parquet(d / "results.parquet")
+        if cell != "c":
+            (d / "recording.rrd").write_bytes(b"")
+    results = pd.DataFrame({"cell_id": ["a", "c", "d", "b"]})
+    assert report.snapshot_picks(tmp_path, results) == {"failed": ("a", 1), "good": ("b", 1)}
+    assert report.snapshot_picks(tmp_path, results[results.cell_id == "a"]) == {"failed": ("a", 1)}
+
+
+def test_a_matrix_without_paper_tables_claims_no_paper_comparison():
+    m, results = votes_fixture()
+    m = ablation.Matrix(**{**m.__dict__, "tables": ()})
+    text = "\n".join(report.header_lines(m, results))
+    assert "no paper table" in text
+    assert "paper's published numbers" not in text and "beside" not in text

@@ -996,14 +996,17 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
     return paths
 
 
+def _manifest(store_root: Path) -> list[dict[str, Any]]:
+    """The store's ``cells.json`` (every cell's id, values, group and config); [] without one."""
+    manifest = store_root / "cells.json"
+    return json.loads(manifest.read_text()) if manifest.exists() else []
+
+
 def training_labels(store_root: Path) -> dict[str, str]:
     """Training group id -> the axis values its cells train with (evaluation axes left out:
     a group's cells differ only in those), from the store's ``cells.json``; {} without one."""
-    manifest = store_root / "cells.json"
-    if not manifest.exists():
-        return {}
     labels: dict[str, str] = {}
-    for cell in json.loads(manifest.read_text()):
+    for cell in _manifest(store_root):
         trained = [str(v) for k, v in cell["values"].items() if not k.startswith("eval.")]
         labels.setdefault(cell["group"], " ".join(trained) or cell["group"][:6])
     return labels
@@ -1042,11 +1045,9 @@ def snapshot_picks(store_root: Path, results: Any) -> dict[str, tuple[str, int]]
     frames have detail too). Empty when no cell was recorded."""
     import pandas as pd
 
-    detail_first = {}  # cell -> record.detail_first, from the store's manifest
-    manifest = store_root / "cells.json"
-    if manifest.exists():
-        for c in json.loads(manifest.read_text()):
-            detail_first[c["cell_id"]] = c["config"]["record"]["detail_first"]
+    detail_first = {
+        c["cell_id"]: c["config"]["record"]["detail_first"] for c in _manifest(store_root)
+    }
     picks: dict[str, tuple[str, int]] = {}
     for cell_id in results["cell_id"].unique():
         cell = store_root / "cells" / cell_id

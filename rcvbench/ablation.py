@@ -841,7 +841,8 @@ def gather(store: Store, cells: list[Cell]) -> Any:
     """One row per (done cell, object), in cell order; written atomically to results.parquet.
 
     Columns: matrix-independent ``cell_id``, ``group``, the axis keys (dotted), ``seed``,
-    ``icp``, ``obj_id``, every per-object summary metric, ``score_*`` (the cell's ICP
+    ``icp``, ``obj_id``, ``symmetric`` (the object is scored with ADD-S; None when the
+    cell kept no per-frame results), every per-object summary metric, ``score_*`` (the cell's ICP
     setting applied), ``train_miou``/``train_vcs`` (best-epoch validation on held-out
     training frames), ``params*``, ``memory_mb``, ``train_seconds``, ``converge_seconds``.
     """
@@ -854,13 +855,27 @@ def gather(store: Store, cells: list[Cell]) -> Any:
         cell_dir = store.cell_dir(cell.cell_id)
         meta = json.loads((cell_dir / "cell.json").read_text())
         summary = json.loads((cell_dir / "summary.json").read_text())
+        symmetric = _symmetric_flags(cell_dir)
         for obj, metrics in summary["objects"].items():
-            rows.append(_row(cell, meta, int(obj), metrics))
+            row = _row(cell, meta, int(obj), metrics)
+            row["symmetric"] = symmetric.get(int(obj))
+            rows.append(row)
     df = pd.DataFrame(rows)
     buf = io.BytesIO()
     df.to_parquet(buf, index=False)
     atomic_write_bytes(store.results, buf.getvalue())
     return df
+
+
+def _symmetric_flags(cell_dir: Path) -> dict[int, bool]:
+    """{obj_id: scored with ADD-S} from the cell's per-frame results (empty if it has none)."""
+    import pandas as pd
+
+    frames = cell_dir / "results.parquet"
+    if not frames.exists():
+        return {}
+    rows = pd.read_parquet(frames, columns=["obj_id", "symmetric"])
+    return {int(o): bool(v) for o, v in rows.groupby("obj_id")["symmetric"].first().items()}
 
 
 def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float]):

@@ -467,12 +467,23 @@ def _run_report(args: argparse.Namespace) -> int:
             raise AblationError(
                 f"{store / 'results.parquet'}: no results; run `rcvbench ablate {path}` first"
             )
+        results = pd.read_parquet(store / "results.parquet")
+        cell_ids = [c.cell_id for c in ablation.expand(m)]
+        stale = sorted(set(results["cell_id"]) - set(cell_ids)) if len(results) else []
+        if stale:  # the matrix was edited since the run: its results no longer name them
+            results = results[results["cell_id"].isin(cell_ids)]
+            print(
+                f"note: {store / 'results.parquet'}: left out {len(stale)} cells that "
+                f"{path} no longer has ({', '.join(stale)})",
+                file=sys.stderr,
+            )
         files = report.write_report(
             m,
-            pd.read_parquet(store / "results.parquet"),
+            results,
             args.out,
             store_root=store,
             figures=not args.no_figures,
+            cells_total=len(cell_ids),
         )
         print(f"{files.markdown}, {files.latex}, {len(files.figures)} figure files")
         for note in files.notes:

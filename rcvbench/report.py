@@ -23,6 +23,10 @@ How a table is filled (our decisions where the paper is silent):
   values is not marked.
 - Per-object columns: our objects are not LM-O's or YCB-V's. Column i holds our i-th object
   (sorted obj_ids) beside the paper's i-th object, for layout only; the header says so.
+  A ``*`` marks symmetric objects (ADD-S): after the paper's name the paper's, after our
+  obj_id ours (the gathered ``symmetric`` column).
+- A partial run (fewer cells with results than the matrix has) says so in the header;
+  its missing cells print ``-``.
 - A column of the other benchmark (YCB columns on an LM-O run) shows ``-`` for ours.
 - "ADD(S)" means our ``score_add_s``: ADD(S) accuracy at 10% of the diameter with the cell's
   ICP setting; AUC columns likewise. "train" mIoU/VCS are the best epoch's validation on
@@ -497,6 +501,14 @@ def column_objects(m: Any, results: Any) -> list[int | None]:
     return [ours[i] if i < len(ours) else None for i in range(len(names))]
 
 
+def symmetric_objects(results: Any) -> frozenset[int]:
+    """Our obj_ids scored with ADD-S (the ``symmetric`` column; none when it is absent)."""
+    if not len(results) or "symmetric" not in results.columns:
+        return frozenset()
+    flags = results["symmetric"].fillna(False).astype(bool)
+    return frozenset(int(o) for o in results.loc[flags, "obj_id"].unique())
+
+
 # --- the table model, shared by both renderers ----------------------------------------------
 
 
@@ -528,10 +540,12 @@ def build_table(
     """
     table = paper.TABLES.get(lay.name)
     header = [*lay.header, "source"]
+    symmetric = symmetric_objects(results)
     for c in lay.columns:
         if c.obj_index is not None and synthetic:
             ours = objects[c.obj_index]
-            header.append(f"{c.label} / ours {'-' if ours is None else f'obj_{ours}'}")
+            name = "-" if ours is None else f"obj_{ours}{'*' if ours in symmetric else ''}"
+            header.append(f"{c.label} / ours {name}")
         else:
             header.append(c.label)
     lines: list[Line] = []
@@ -756,7 +770,9 @@ def report_layouts(m: Any) -> list[Layout]:
     return [lay for lay in lays if lay.benchmark in (None, m.benchmark)]
 
 
-def header_lines(m: Any, results: Any) -> list[str]:
+def header_lines(m: Any, results: Any, cells_total: int | None = None) -> list[str]:
+    """The report's preamble; cells_total: the matrix's cell count, to say when a run is
+    partial (None: not known, nothing said)."""
     base = m.base_config()
     objects = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
     bench = "LM-O" if m.benchmark == "lmo" else "YCB-V"
@@ -769,6 +785,12 @@ def header_lines(m: Any, results: Any) -> list[str]:
         f"Preset `{base.preset}`, dataset `{m.dataset_label}`, {compared}; {cells} cells "
         f"with results, seeds {seeds}, objects {objects}.",
     ]
+    if cells_total is not None and cells < cells_total:
+        lines.append(
+            f"**A partial run: {cells} of the matrix's {cells_total} cells have results**; "
+            f"the tables show those and `-` for the rest (`rcvbench ablate {m.path}` "
+            "resumes the run)."
+        )
     if base.preset != "paper":
         lines.append(
             f"**These are `{base.preset}`-preset numbers** (CPU-sized networks and epochs): they "
@@ -792,6 +814,11 @@ def _pairing_lines(m: Any, objects: list[int], bench: str, names: tuple[str, ...
             f"{m.base_config().synth.n_objects}), NOT {bench}'s: per-object columns pair them "
             f"by position for layout only ({mapped or 'none'})."
         )
+        if any(lay.per_object for lay in report_layouts(m)):
+            pairing += (
+                " In their headers `*` marks a symmetric object (scored with ADD-S): the "
+                "paper's after its name, ours after our obj_id."
+            )
     else:
         pairing = f"Per-object columns hold the paper's objects by their BOP ids in {bench}."
     return [
@@ -801,8 +828,9 @@ def _pairing_lines(m: Any, objects: list[int], bench: str, names: tuple[str, ...
     ]
 
 
-def render(m: Any, results: Any) -> tuple[str, str]:
-    """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files)."""
+def render(m: Any, results: Any, cells_total: int | None = None) -> tuple[str, str]:
+    """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files);
+    cells_total: see :func:`header_lines`."""
     base = _flat(to_dict(m.base_config()))
     objects = column_objects(m, results)
     synthetic = m.dataset == "synthetic"
@@ -810,7 +838,7 @@ def render(m: Any, results: Any) -> tuple[str, str]:
         build_table(lay, results, base, m.benchmark, objects, synthetic)
         for lay in report_layouts(m)
     ]
-    head = header_lines(m, results)
+    head = header_lines(m, results, cells_total)
     md = [f"# {m.name}", "", *[f"{line}  " for line in head], ""]
     md += [table_markdown(t) for t in tables]
     md += [cells_markdown(m, results)]
@@ -849,14 +877,20 @@ def write_report(
     out_dir: str | Path = "reports",
     store_root: str | Path | None = None,
     figures: bool = True,
+    cells_total: int | None = None,
 ) -> ReportFiles:
-    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures in ``<out_dir>/<name>_figures/``."""
+    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures in ``<out_dir>/<name>_figures/``.
+
+    The figure folder ends up holding exactly this report's figures: files an earlier
+    report made that this one does not (a snapshot no longer drawn) are removed.
+    """
     out_dir = Path(out_dir)
-    md, tex = render(m, results)
+    md, tex = render(m, results, cells_total)
     files = ReportFiles(out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex")
     if figures and len(results):
         fig_dir = out_dir / f"{m.name}_figures"
         files.figures, files.notes = make_figures(m, results, fig_dir, store_root)
+        _remove_stale_figures(fig_dir, files.figures)
         md += "\n## Figures\n\n"
         md += "".join(
             f"![{p.stem}]({fig_dir.name}/{p.name})\n\n" for p in files.figures if p.suffix == ".png"
@@ -865,6 +899,15 @@ def write_report(
     atomic_write_text(files.markdown, md)
     atomic_write_text(files.latex, tex)
     return files
+
+
+def _remove_stale_figures(fig_dir: Path, keep: list[Path]) -> None:
+    """Delete the PNG/PDF files in fig_dir that are not in keep (written before the report
+    text, so a report never points at a removed file)."""
+    kept = {p.name for p in keep}
+    for p in fig_dir.glob("*"):
+        if p.suffix in (".png", ".pdf") and p.name not in kept:
+            p.unlink(missing_ok=True)
 
 
 # --- figures ----------------------------------------------------------------------------------
@@ -1102,6 +1145,7 @@ __all__ = [
     "select",
     "our_value",
     "column_objects",
+    "symmetric_objects",
     "build_table",
     "table_markdown",
     "table_latex",

@@ -258,6 +258,7 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert df.groupby(["cell_id", "obj_id"]).size().eq(1).all()
     assert set(df["model.architecture"]) == {"parallel", "cascade"}
     assert (df["params"] > 0).all() and (df["n"] == 2).all()
+    assert df["symmetric"].tolist() == [False, False]  # synth's obj 1 is asymmetric: ADD
     # results.parquet on disk is the returned table, and a third run changes nothing
     pd.testing.assert_frame_equal(pd.read_parquet(report.store.results), df)
     again = ablation.run_matrix(

@@ -100,6 +100,7 @@ def lmo_fixture():
             "train_vcs": miou[key] - 10.0,
             "memory_mb": 512.0 if key[0] == "parallel" else 700.0,
             "params": 44244 if key[0] == "parallel" else 88356,
+            "symmetric": obj == 3,
             **timing(100.0 if key[0] == "parallel" else 130.0),
         }
 
@@ -236,7 +237,7 @@ def test_synthetic_objects_are_mapped_and_said_so():
     m, results = lmo_fixture()
     md, _ = report.render(m, results)
     assert "NOT LM-O's" in md and "obj_1 beside ape, obj_3 beside can" in md
-    assert "| ape / ours obj_1 | can / ours obj_3 | cat / ours - |" in md
+    assert "| ape / ours obj_1 | can / ours obj_3* | cat / ours - |" in md
 
 
 def test_real_dataset_objects_go_by_bop_id():
@@ -324,12 +325,63 @@ def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
     assert cli.main(["report", *args]) == 2
     assert "no results; run `rcvbench ablate" in capsys.readouterr().err
     (tmp_path / "runs" / "fixture_geo").mkdir(parents=True)
+    # the fixture's rows are in the matrix's cell order: give them the real cell ids
+    ids = [c.cell_id for c in ablation.expand(ablation.load_matrix(path))]
+    results["cell_id"] = results["cell_id"].map({f"cell{i:02d}": cid for i, cid in enumerate(ids)})
     results.to_parquet(tmp_path / "runs" / "fixture_geo" / "results.parquet")
     assert cli.main(["report", *args, "--no-figures"]) == 0
     md = (tmp_path / "reports" / "fixture_geo.md").read_text()
     assert (
         "### geoLoss" in md and "| ours | 250.0 s | 300.0 s | **150.0 s** | <u>200.0 s</u> |" in md
     )
+    assert "partial run" not in md
+
+
+def test_a_partial_or_edited_run_is_reported_as_such(tmp_path, capsys):
+    from rcvbench import cli
+
+    m, results = geo_fixture()
+    path = tmp_path / "fixture_geo.toml"
+    path.write_text(
+        'name = "fixture_geo"\npreset = "ci"\ntables = ["geoLoss"]\n'
+        '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n"train.lr" = [1e-3, 1e-4]\n'
+    )
+    ids = [c.cell_id for c in ablation.expand(ablation.load_matrix(path))]
+    # two cells done, and one row of a cell the matrix no longer has (it was edited)
+    results["cell_id"] = results["cell_id"].map({"cell00": ids[0], "cell01": ids[1]})
+    results["cell_id"] = results["cell_id"].fillna("0123456789ab")
+    results = results.iloc[:3]
+    (tmp_path / "runs" / "fixture_geo").mkdir(parents=True)
+    results.to_parquet(tmp_path / "runs" / "fixture_geo" / "results.parquet")
+    args = [str(path), "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "reports")]
+    assert cli.main(["report", *args, "--no-figures"]) == 0
+    err = capsys.readouterr().err
+    assert "left out 1 cells that" in err and "0123456789ab" in err
+    md = (tmp_path / "reports" / "fixture_geo.md").read_text()
+    assert "**A partial run: 2 of the matrix's 4 cells have results**" in md
+    assert "0123456789ab" not in md
+    assert "|  | ours | **250.0 s** | <u>300.0 s</u> | - | - |" in md
+
+
+def test_regenerating_a_report_removes_the_figures_it_no_longer_makes(tmp_path):
+    m, results = votes_fixture()
+    fig_dir = tmp_path / "reports" / "fixture_votes_figures"
+    fig_dir.mkdir(parents=True)
+    for name in ("snapshot_good.png", "snapshot_good.pdf", "notes.txt"):
+        (fig_dir / name).write_text("from an earlier report")
+    files = report.write_report(m, results, tmp_path / "reports")
+    assert sorted(p.name for p in fig_dir.iterdir()) == sorted(
+        [p.name for p in files.figures] + ["notes.txt"]
+    )
+    assert "snapshot_good" not in files.markdown.read_text()
+
+
+def test_our_symmetric_objects_are_starred_in_per_object_headers():
+    m, results = lmo_fixture()
+    assert report.symmetric_objects(results) == {3}
+    assert report.symmetric_objects(results.drop(columns="symmetric")) == set()
+    md, _ = report.render(m, results)
+    assert "| ape / ours obj_1 | can / ours obj_3* |" in md
 
 
 def test_geo_loss_prints_metrics_as_rows_like_the_paper():

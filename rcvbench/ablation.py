@@ -1117,15 +1117,27 @@ def _run_locked(
         disable=not progress,
         dynamic_ncols=True,
         file=sys.stderr,
+        # tqdm's own ETA is cells per second, and adopting groups finish cells in seconds
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} cells "
+        "[{elapsed}{postfix}]",
     )
+    jobs_left = sum(len(p) for p in jobs)
+    trained_jobs, t_jobs = 0, time.perf_counter()
+    bar.set_postfix_str(eta_text(0.0, 0, jobs_left))
     finished = 0
 
     def on_done(job: Job, done: list[str]) -> None:
-        nonlocal finished
+        nonlocal finished, jobs_left, trained_jobs
         finished += len(done)
+        jobs_left -= 1
+        adoption = _adoption_line(store, job.group)
+        trained_jobs += not _all_adopted(store, job)
+        bar.set_postfix_str(
+            eta_text(time.perf_counter() - t_jobs, trained_jobs, jobs_left), refresh=False
+        )
         bar.update(len(done))
-        if progress and (line := _adoption_line(store, job.group)):
-            bar.write(line, file=sys.stderr)
+        if progress and adoption:
+            bar.write(adoption, file=sys.stderr)
         gather(store, cells)  # results.parquet is current after every job
 
     try:
@@ -1141,6 +1153,38 @@ def _run_locked(
     bar.close()
     results = gather(store, cells)
     return RunReport(store, results, cells, skipped, finished, time.perf_counter() - t0)
+
+
+def eta_text(elapsed_s: float, trained_jobs: int, jobs_left: int) -> str:
+    """The progress bar's time left: the run's seconds per job that trained, times the jobs
+    left. Jobs that only adopt finished networks take seconds; counting them in the rate
+    (as a cells-per-second ETA does) promised hours too few. An upper bound when some of
+    the jobs left will adopt too."""
+    if jobs_left <= 0:
+        return "0 jobs left"
+    if trained_jobs == 0:
+        return f"{jobs_left} jobs left, ETA after the first training"
+    per_job = elapsed_s / trained_jobs
+    return (
+        f"{jobs_left} jobs left, {_clock(per_job)} per training job, "
+        f"ETA {_clock(per_job * jobs_left)}"
+    )
+
+
+def _clock(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
+
+
+def _all_adopted(store: Store, job: Job) -> bool:
+    """Whether the job trained nothing: every network of every object was adopted."""
+    try:
+        facts = json.loads((store.train_dir(job.group) / "trained.json").read_text())
+        notes, objects = facts["adopted"], job.cells[0][2]["data"]["objects"]
+    except (OSError, ValueError, KeyError):
+        return False
+    networks = [k.removeprefix("params_") for k in facts if k.startswith("params_")]
+    return all(n in notes.get(str(o), {}) for o in objects for n in networks)
 
 
 def _adoption_line(store: Store, group: str) -> str:
@@ -1184,6 +1228,7 @@ __all__ = [
     "gather",
     "run_matrix",
     "format_run",
+    "eta_text",
     "VOLATILE_PREFIXES",
     "EXECUTORS",
     "BENCHMARKS",

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from rcvbench import ablation
-from rcvbench.config import preset
+from rcvbench.config import preset, to_dict
 from rcvbench.errors import AblationError
 
 # Everything that shapes the tiny runs: ci sizes, one epoch, one object; a threshold of 0
@@ -471,6 +471,11 @@ def test_an_object_missing_from_the_test_split_is_refused_before_training(tmp_pa
     assert not list((tmp_path / "runs" / "m").glob("train/*/checkpoints"))
 
 
+def _job(run, group: str) -> ablation.Job:
+    cell = next(c for c in run.cells if c.group == group)
+    return ablation.Job(str(run.store.root), "", group, ((cell.cell_id, {}, to_dict(cell.config)),))
+
+
 def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
     donor_runs, dataset_root, tmp_path, epochs, capsys
 ):
@@ -484,7 +489,11 @@ def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
         meta = json.loads((run.store.cell_dir(cell.cell_id) / "cell.json").read_text())
         assert meta["adopted"] == {"1": {"ed_s": where, "ed_m": where}}
     line = f"b: training {group} adopted obj 1 ed_s+ed_m from {where} (not retrained)"
-    assert line in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert line in err
+    # a job that trained nothing does not set the bar's rate
+    assert ablation._all_adopted(run.store, _job(run, group))
+    assert "1 jobs left, ETA after the first training" in err and "0 jobs left" in err
     # the copies carry the donor's history: its real training seconds, not ~0
     history = json.loads((a.train_dir(group) / "history.json").read_text())
     assert json.loads((run.store.train_dir(group) / "history.json").read_text()) == history
@@ -508,6 +517,7 @@ def test_no_share_trains_again(donor_runs, dataset_root, tmp_path, epochs):
     _copy_donor(donor_runs, tmp_path)
     run = _run_b(tmp_path, dataset_root, progress=False, share=False)
     assert epochs == ["ed_s", "ed_s", "ed_m", "ed_m"]
+    assert not ablation._all_adopted(run.store, _job(run, run.cells[0].group))
     assert _facts(run.store, run.cells[0].group)["adopted"] == {}
 
 
@@ -684,3 +694,10 @@ def test_ycbv_main_results_matrix_without_a_root_stops_naming_the_dataset(
         m = ablation.load_matrix(YCBV_MATRIX, dataset=str(missing))
         ablation.run_matrix(m, runs=runs, workers=0, progress=False)
     assert not runs.exists()  # stopped before any store or training
+
+
+def test_the_eta_counts_only_jobs_that_trained():
+    assert ablation.eta_text(0.0, 0, 48) == "48 jobs left, ETA after the first training"
+    # two jobs in 45 min, one of them adopted everything: 45 min per training job
+    assert ablation.eta_text(2700.0, 1, 46) == "46 jobs left, 45m per training job, ETA 34h30m"
+    assert ablation.eta_text(100.0, 3, 0) == "0 jobs left"

@@ -26,7 +26,9 @@ How a table is filled (our decisions where the paper is silent):
   A ``*`` marks symmetric objects (ADD-S): after the paper's name the paper's, after our
   obj_id ours (the gathered ``symmetric`` column).
 - A partial run (fewer cells with results than the matrix has) says so in the header;
-  its missing cells print ``-``.
+  its missing cells print ``-``, and where a table's rows of ours have results for
+  different objects, its means over objects take only the objects they all have (a note
+  under the table names them): a mean over other objects would not compare.
 - A column of the other benchmark (YCB columns on an LM-O run) shows ``-`` for ours.
 - "ADD(S)" means our ``score_add_s``: ADD(S) accuracy at 10% of the diameter with the cell's
   ICP setting; AUC columns likewise. "train" mIoU/VCS are the best epoch's validation on
@@ -524,6 +526,7 @@ class TableText:
     layout: Layout
     header: list[str]
     lines: list[Line]
+    notes: list[str] = field(default_factory=list)  # about these results (the layout's: always)
 
 
 def build_table(
@@ -551,7 +554,9 @@ def build_table(
     lines: list[Line] = []
     ours_stats: list[tuple[Line, list[Stat | None], Any]] = []
     by_row: list[dict[str, Line]] = []  # each row's lines by source
-    for row in lay.rows:
+    row_dfs = {i: select(results, base, r.select) for i, r in enumerate(lay.rows) if r.select}
+    common, notes = _common_objects(row_dfs.values())
+    for i, row in enumerate(lay.rows):
         by_row.append({})
         if row.paper is not None and table is not None:
             line = Line(list(row.labels), "paper")
@@ -564,7 +569,8 @@ def build_table(
         if row.select is not None:
             line = Line(list(row.labels), "ours")
             by_row[-1]["ours"] = line
-            df = select(results, base, row.select)
+            df = row_dfs[i]
+            mean_df = df if common is None else df[df["obj_id"].isin(common)]
             stats = []
             for c in lay.columns:
                 metric = c.metric or row.metric
@@ -572,7 +578,7 @@ def build_table(
                 obj = None if c.obj_index is None else objects[c.obj_index]
                 if c.obj_index is not None and obj is None:
                     ok = False
-                stats.append(our_value(df, metric, obj) if ok else None)
+                stats.append(our_value(mean_df if obj is None else df, metric, obj) if ok else None)
             ours_stats.append((line, stats, row.group))
             lines.append(line)
     for j, c in enumerate(lay.columns):
@@ -582,11 +588,25 @@ def build_table(
             for (line, stats), mark in zip(members, marks):
                 line.cells.append((_format(stats[j], c), mark))
     if lay.metrics_as_rows:
-        return _metrics_as_rows(lay, by_row)
-    return TableText(lay, header, lines)
+        return _metrics_as_rows(lay, by_row, notes)
+    return TableText(lay, header, lines, notes)
 
 
-def _metrics_as_rows(lay: Layout, by_row: list[dict[str, Line]]) -> TableText:
+def _common_objects(row_dfs: Any) -> tuple[set[int] | None, list[str]]:
+    """The objects every row of ours with results has, when the rows differ (a partial run:
+    a mean over other objects would not compare), with the note saying so; else None."""
+    sets = [set(int(o) for o in df["obj_id"].unique()) for df in row_dfs if len(df)]
+    if not sets or all(s_ == sets[0] for s_ in sets):
+        return None, []
+    common = set.intersection(*sets)
+    names = ", ".join(f"obj_{o}" for o in sorted(common)) or "none"
+    return common, [
+        f"Ours, over objects: only those every row of ours has results for ({names}); "
+        "the rows have different objects (a partial run)."
+    ]
+
+
+def _metrics_as_rows(lay: Layout, by_row: list[dict[str, Line]], notes: list[str]) -> TableText:
     """The transpose of a filled table; marks stay as ranked among a column's rows."""
     header = [lay.header[0], "source", *(row.labels[0] for row in lay.rows)]
     levels = enumerate(lay.header[1:], 1)  # further header levels: a line each
@@ -596,7 +616,7 @@ def _metrics_as_rows(lay: Layout, by_row: list[dict[str, Line]]) -> TableText:
             if any(source in got for got in by_row):
                 cells = [got[source].cells[j] if source in got else ("", "") for got in by_row]
                 lines.append(Line([c.label], source, cells))
-    return TableText(lay, header, lines)
+    return TableText(lay, header, lines, notes)
 
 
 def _format(s: Stat | None, c: Col) -> str:
@@ -658,7 +678,7 @@ def _md_mark(text: str, mark: str) -> str:
 
 def table_markdown(t: TableText) -> str:
     out = [f"### {t.layout.name}: {t.layout.title}", ""]
-    for note in t.layout.notes:
+    for note in (*t.layout.notes, *t.notes):
         out += [f"_{note}_", ""]
     header = [cell for h, n in _header_spans(t) for cell in (h, *[""] * (n - 1))]
     out.append("| " + " | ".join(header) + " |")
@@ -721,6 +741,7 @@ def table_latex(t: TableText, matrix_name: str) -> str:
     label = paper.TABLES[t.layout.name].label if t.layout.name in paper.TABLES else "fig:NoofVotes"
     out = [
         rf"% {t.layout.name}: regenerated beside the paper's \ref{{{label}}}",
+        *[f"% {note}" for note in t.notes],
         r"\begin{table}[t]",
         r"\centering",
         r"\resizebox{\linewidth}{!}{",

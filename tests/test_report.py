@@ -428,3 +428,21 @@ def test_a_matrix_without_paper_tables_claims_no_paper_comparison():
     text = "\n".join(report.header_lines(m, results))
     assert "no paper table" in text
     assert "paper's published numbers" not in text and "beside" not in text
+
+
+def test_means_of_a_partial_run_cover_only_the_objects_every_row_has():
+    m, results = ycb_fixture()
+    # lppf has finished object 1 only, pointnet2 all three (1, 13, 21)
+    partial = results[(results["model.backend"] == "pointnet2") | (results["obj_id"] == 1)]
+    md, tex = report.render(m, partial)
+    combined = md.split("### descriptors_combined")[1].split("###")[0]
+    note = (
+        "Ours, over objects: only those every row of ours has results for (obj_1); "
+        "the rows have different objects (a partial run)."
+    )
+    assert f"_{note}_" in combined and f"% {note}" in tex
+    # pointnet2 without ICP over object 1 alone: ADD-S AUC 85 + 5 + 0.1 (not 91.2 over all)
+    assert "|  |  | ours | - | <u>90.1</u> | <u>85.1</u> |" in combined
+    full, _ = report.render(m, results)
+    assert "a partial run" not in full.split("### descriptors_combined")[1].split("###")[0]
+    assert "|  |  | ours | - | <u>91.2</u> | <u>86.2</u> |" in full

@@ -346,12 +346,21 @@ def _digest(obj: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
+# Settings added after run stores existed, with the value every earlier cell had: a cell id
+# leaves one out at that value, so adding a setting does not orphan every finished cell.
+_ADDED_LATER = {("record", "detail_best"): 0}
+
+
 def _hashable_config(cfg: Config) -> dict[str, Any]:
-    """The config as it enters a cell id: no name, root, device or threads."""
+    """The config as it enters a cell id: no name, root, device or threads (nor a setting
+    of ``_ADDED_LATER`` at its earlier value)."""
     d = to_dict(cfg)
     d.pop("name")
     d["data"] = {k: v for k, v in d["data"].items() if k != "root"}
     d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
+    for (section, key), earlier in _ADDED_LATER.items():
+        if d[section].get(key) == earlier:
+            del d[section][key]
     return d
 
 

@@ -136,6 +136,7 @@ class RecordConfig:
     enabled: bool = True
     detail_first: int = 10
     detail_worst: int = 5
+    detail_best: int = 0  # the best frames by the cell's ADD(S) error (a good frame to view)
     accumulator_fraction: float = 0.5  # voxels above this fraction of the peak are logged
 
 

@@ -342,6 +342,14 @@ class WorstFrames:
         return [(idx, d) for *_, idx, d in sorted(self._heap, reverse=True)]
 
 
+class BestFrames(WorstFrames):
+    """The ``n`` frames with the smallest error (a NaN or infinite one is never among them
+    while a finite one is left; ties: the earlier frame)."""
+
+    def offer(self, index: int, error: float, detail: Any) -> None:
+        super().offer(index, -error if math.isfinite(error) else -1e30, detail)
+
+
 # --- the whole split -------------------------------------------------------------------
 
 
@@ -361,7 +369,9 @@ def evaluate(
     (ICP, thresholds) can be varied over one trained run.
     oracle: GT foreground and GT radii instead of the networks (no checkpoint needed).
     recorder: a ``recording`` recorder (or None): a summary of every frame, full detail for
-    the first ``record.detail_first`` and the ``record.detail_worst`` worst frames by ADD.
+    the first ``record.detail_first`` frames and, among the others, the
+    ``record.detail_worst`` worst by ADD and the ``record.detail_best`` best by ADD(S) error
+    (after ICP when it runs): :func:`rcvbench.recording.select_detail_frames`.
     Writes results.parquet, summary.json and bop_results.csv; returns the summary.
     """
     from tqdm import tqdm
@@ -376,6 +386,8 @@ def evaluate(
     source = train_mod.sample_source(cfg, run_dir, dataset, progress)
     record_detail = recorder is not None and getattr(recorder, "enabled", False)
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
+    best = BestFrames(cfg.record.detail_best)
+    score = "add_s_icp" if cfg.eval.icp else "add_s"
 
     rows: list[dict[str, Any]] = []
     for obj_id in cfg.data.objects:
@@ -398,12 +410,16 @@ def evaluate(
                 _record_summary(recorder, index, result.row)
                 if index < first:
                     recorder.log_frame_detail(index, _frame_detail(result, obj, samples[i], cfg))
-                else:  # only the worst few get their accumulators, once all are known
+                else:  # only the worst and best few get accumulators, once all are known
                     worst.offer(index, result.row["add"], (result, obj, samples[i]))
+                    best.offer(index, result.row[score], (result, obj, samples[i]))
             key = "correct_icp" if cfg.eval.icp else "correct"
             bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
-    for index, (result, obj, sample) in worst.items():
-        recorder.log_frame_detail(index, _frame_detail(result, obj, sample, cfg))
+    detailed = set()
+    for index, (result, obj, sample) in [*worst.items(), *best.items()]:
+        if index not in detailed:  # a frame can be both when frames are few
+            detailed.add(index)
+            recorder.log_frame_detail(index, _frame_detail(result, obj, sample, cfg))
     summary = summarise(rows)
     summary.update(oracle=oracle, run_dir=str(run_dir), config_hash=cfg.hash())
     write_results(Path(out_dir) if out_dir else run_dir, rows, summary)

@@ -12,13 +12,13 @@ Calling it (``frame_index`` is the evaluation's row index, one per (frame, objec
         rec.log_epoch(epoch, "seg", loss=0.3, miou=0.8, lr=1e-3, alpha=0.8, beta=0.2)
         for i, row in enumerate(rows):                 # every evaluated frame
             rec.log_frame_summary(i, add=row.add, add_pass=row.ok, text="scene 1 frame 3")
-        for i in sorted(rec.select_detail_frames(adds)):   # first N and worst M by ADD
+        for i in sorted(rec.select_detail_frames(adds)):   # first N, worst M, best by ADD
             rec.log_frame_detail(i, FrameDetail(K=K, points=xyz, ...))
 
 The worst frames are known only after all frames are evaluated, so the caller picks the
 detail frames with :func:`select_detail_frames` (``rec.select_detail_frames`` uses the
-run's ``record.detail_first/detail_worst``; it returns an empty set when recording is off,
-so no FrameDetail is ever built then) and either keeps FrameDetails for candidate frames or
+run's ``record.detail_*`` counts; it returns an empty set when recording is off, so no
+FrameDetail is ever built then) and either keeps FrameDetails for candidate frames or
 re-runs the chosen frames. Detail for a frame may be logged before or after its summary:
 the frame index is just a position on the ``frame`` timeline.
 
@@ -188,19 +188,34 @@ def _pose(pose: Pose, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def select_detail_frames(
-    adds: Mapping[int, float] | Sequence[float], first: int = 10, worst: int = 5
+    adds: Mapping[int, float] | Sequence[float],
+    first: int = 10,
+    worst: int = 5,
+    best: int = 0,
+    scores: Mapping[int, float] | Sequence[float] | None = None,
 ) -> set[int]:
-    """The frame indices that get full 3D detail: the ``first`` lowest and the ``worst`` by ADD.
+    """The frame indices that get full 3D detail: the ``first`` lowest indices, then among
+    the others the ``worst`` by ADD and the ``best`` by ``scores`` (ADD(S) error; default
+    ``adds``).
 
-    adds: ADD error (metres) per frame index, as a mapping or a sequence (index = position).
-    A NaN or None ADD (no pose) counts as worse than any number; ties go to the lower index.
+    adds, scores: error (metres) per frame index, as a mapping or a sequence (index =
+    position). A NaN or None error (no pose) counts as worse than any number; ties go to
+    the lower index. This is what ``evaluate`` details while it streams the frames.
     """
-    items = sorted(adds.items() if isinstance(adds, Mapping) else enumerate(adds))
-    items = [(int(i), np.nan if e is None else float(e)) for i, e in items]
+
+    def pairs(errors):
+        items = sorted(errors.items() if isinstance(errors, Mapping) else enumerate(errors))
+        return [(int(i), np.nan if e is None else float(e)) for i, e in items]
+
+    items = pairs(adds)
     chosen = {i for i, _ in items[: max(first, 0)]}
-    by_error = sorted(items, key=lambda ie: (-np.inf if np.isnan(ie[1]) else -ie[1], ie[0]))
-    chosen.update(i for i, _ in by_error[: max(worst, 0)])
-    return chosen
+    rest = [ie for ie in items if ie[0] not in chosen]
+    by_error = sorted(rest, key=lambda ie: (-np.inf if np.isnan(ie[1]) else -ie[1], ie[0]))
+    picked = {i for i, _ in by_error[: max(worst, 0)]}
+    rest_scores = [ie for ie in pairs(adds if scores is None else scores) if ie[0] not in chosen]
+    by_score = sorted(rest_scores, key=lambda ie: (np.inf if np.isnan(ie[1]) else ie[1], ie[0]))
+    picked.update(i for i, _ in by_score[: max(best, 0)])
+    return chosen | picked
 
 
 # --- recorders ---------------------------------------------------------------------------
@@ -248,7 +263,11 @@ class NullRecorder:
     def log_frame_detail(self, frame_index: int, detail: FrameDetail) -> None:
         pass
 
-    def select_detail_frames(self, adds: Mapping[int, float] | Sequence[float]) -> set[int]:
+    def select_detail_frames(
+        self,
+        adds: Mapping[int, float] | Sequence[float],
+        scores: Mapping[int, float] | Sequence[float] | None = None,
+    ) -> set[int]:
         return set()
 
     def close(self) -> None:
@@ -489,9 +508,14 @@ class Recorder:
             ),
         )
 
-    def select_detail_frames(self, adds: Mapping[int, float] | Sequence[float]) -> set[int]:
-        """:func:`select_detail_frames` with this run's ``record.detail_first/detail_worst``."""
-        return select_detail_frames(adds, self.config.detail_first, self.config.detail_worst)
+    def select_detail_frames(
+        self,
+        adds: Mapping[int, float] | Sequence[float],
+        scores: Mapping[int, float] | Sequence[float] | None = None,
+    ) -> set[int]:
+        """:func:`select_detail_frames` with this run's ``record.detail_*`` counts."""
+        c = self.config
+        return select_detail_frames(adds, c.detail_first, c.detail_worst, c.detail_best, scores)
 
     # -- finishing
 

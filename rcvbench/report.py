@@ -1104,28 +1104,50 @@ def fig_training(store_root: Path, out: Path) -> list[Path]:
 
 def snapshot_picks(store_root: Path, results: Any) -> dict[str, tuple[str, int]]:
     """{kind: (cell_id, frame)} to picture: ``good``, the first correct frame with 3D detail
-    (the first ``record.detail_first`` frames have it) of the first recorded cell that has
-    one; ``failed``, the frame with the largest ADD of the first recorded cell (the worst
-    frames have detail too). Empty when no cell was recorded."""
+    (:func:`rcvbench.recording.select_detail_frames` with the cell's ``record`` counts) of
+    the first recorded cell that has one; ``failed``, the frame with the largest ADD of the
+    first recorded cell (the worst frames have detail). Empty when no cell was recorded."""
     import pandas as pd
 
-    detail_first = {
-        c["cell_id"]: c["config"]["record"]["detail_first"] for c in _manifest(store_root)
-    }
+    from rcvbench.recording import select_detail_frames
+
+    records = {c["cell_id"]: c["config"].get("record", {}) for c in _manifest(store_root)}
     picks: dict[str, tuple[str, int]] = {}
     for cell_id in results["cell_id"].unique():
         cell = store_root / "cells" / cell_id
         if not ((cell / "recording.rrd").exists() and (cell / "results.parquet").exists()):
             continue
         rows = pd.read_parquet(cell / "results.parquet").reset_index(drop=True)
+        adds = rows["add"].replace(math.inf, math.nan).tolist()
         if "failed" not in picks:
             picks["failed"] = (cell_id, int(rows["add"].replace(math.inf, 1e30).idxmax()))
-        good = rows.index[rows["correct_icp"] | rows["correct"]]
-        good = good[good < detail_first.get(cell_id, RecordConfig().detail_first)]
-        if len(good):
+        detailed = select_detail_frames(
+            adds, *_detail_counts(records.get(cell_id, {})), scores=_scores(rows)
+        )
+        good = [i for i in rows.index[rows["correct_icp"] | rows["correct"]] if i in detailed]
+        if good:
             picks["good"] = (cell_id, int(good[0]))
             break
     return picks
+
+
+def _detail_counts(record: dict[str, Any]) -> tuple[int, int, int]:
+    """(first, worst, best) detail counts of a cell's ``record`` settings (defaults if unset)."""
+    d = RecordConfig()
+    return (
+        record.get("detail_first", d.detail_first),
+        record.get("detail_worst", d.detail_worst),
+        record.get("detail_best", d.detail_best),
+    )
+
+
+def _scores(rows: Any) -> list[float] | None:
+    """Each frame's ADD(S) error with its cell's ICP setting, as evaluate ranks the best."""
+    if "add_s" not in rows.columns:
+        return None
+    icp = bool(rows["icp"].iloc[0]) if "icp" in rows.columns and len(rows) else False
+    col = rows["add_s_icp"] if icp and "add_s_icp" in rows.columns else rows["add_s"]
+    return col.replace(math.inf, math.nan).tolist()
 
 
 def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], list[str]]:
@@ -1141,7 +1163,7 @@ def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], li
     if "good" not in picks:
         notes.append(
             "snapshot good: no recorded cell has a correct frame among those with 3D detail "
-            "(record.detail_first)"
+            "(record.detail_first, detail_worst, detail_best)"
         )
     for kind, (cell_id, frame) in picks.items():
         png = out / f"snapshot_{kind}.png"

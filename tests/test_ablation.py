@@ -701,3 +701,17 @@ def test_the_eta_counts_only_jobs_that_trained():
     # two jobs in 45 min, one of them adopted everything: 45 min per training job
     assert ablation.eta_text(2700.0, 1, 46) == "46 jobs left, 45m per training job, ETA 34h30m"
     assert ablation.eta_text(100.0, 3, 0) == "0 jobs left"
+
+
+def test_a_setting_added_later_keeps_earlier_cell_ids_at_its_earlier_value():
+    # the demo's cell ids as computed before record.detail_best existed (its runs/demo store)
+    demo = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "demo.toml")
+    cells = ablation.expand(demo)
+    assert [c.cell_id for c in cells] == [
+        "ba904c99f255",
+        "85527374d9fd",
+        "a83fd15dc4ac",
+        "70dcc7ba7bf9",
+    ]
+    more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
+    assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id

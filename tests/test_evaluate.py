@@ -142,6 +142,18 @@ def test_worst_frames_keeps_the_n_largest_errors():
     assert [i for i, _ in worst.items()] == [2, 1]
 
 
+def test_best_frames_keeps_the_n_smallest_errors_and_matches_the_reference():
+    from rcvbench.recording import select_detail_frames
+
+    errors = [0.3, math.inf, 0.01, 0.2, 0.01, math.nan, 0.5]
+    best = evaluate.BestFrames(3)
+    for index, error in enumerate(errors):
+        best.offer(index, error, None)
+    assert sorted(i for i, _ in best.items()) == [2, 3, 4]
+    reference = [None if not math.isfinite(e) else e for e in errors]
+    assert select_detail_frames(reference, first=0, worst=0, best=3) == {2, 3, 4}
+
+
 def test_summary_counts_failures_as_incorrect_with_no_auc_area():
     def row(err, correct, failed=False):
         return {
@@ -167,3 +179,21 @@ def test_summary_counts_failures_as_incorrect_with_no_auc_area():
     assert s["add_s_acc"] == 50.0 and s["failed"] == 1.0
     assert s["adds_auc"] == pytest.approx(50.0)  # one perfect frame of two
     assert s["fps"] == pytest.approx(1 / 0.06)
+
+
+def test_the_recording_details_the_first_worst_and_best_frames(clean_dataset, tmp_path):
+    from rcvbench.recording import open_recorder, read_component, select_detail_frames
+
+    cfg = _cfg(record={"detail_first": 0, "detail_worst": 1, "detail_best": 1}, eval={"icp": False})
+    rrd = tmp_path / "recording.rrd"
+    with open_recorder(rrd, "best", config=cfg.record) as rec:  # GT radii: finite errors
+        evaluate.evaluate(
+            tmp_path, cfg, dataset=clean_dataset, oracle=True, recorder=rec, progress=False
+        )
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    score = rows["add_s_icp"] if cfg.eval.icp else rows["add_s"]
+    want = select_detail_frames(rows["add"].tolist(), 0, 1, 1, scores=score.tolist())
+    gt = read_component(rrd, "world/keypoints/gt", "Points3D:positions", "frame")
+    assert {int(frame) for frame, _ in gt} == want
+    # the worst by ADD and the best by the cell's ADD(S) error: two frames
+    assert want == {int(rows["add"].idxmax()), int(score.idxmin())} and len(want) == 2

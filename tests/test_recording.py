@@ -267,12 +267,20 @@ def test_without_append_a_new_recording_replaces_the_old(tmp_path):
 
 def test_select_detail_frames_takes_first_and_worst():
     adds = [0.01, 0.5, 0.02, 0.3, float("nan"), 0.03, 0.3]
-    assert select_detail_frames(adds, first=2, worst=2) == {0, 1, 4}  # NaN is worst, then 0.5
+    assert select_detail_frames(adds, first=2, worst=2) == {0, 1, 3, 4}  # after the first: NaN, 0.3
     assert select_detail_frames(adds, first=0, worst=3) == {1, 3, 4}  # tie 0.3: lower index
     assert select_detail_frames({10: 0.1, 11: 0.9, 12: 0.2}, first=1, worst=1) == {10, 11}
     assert select_detail_frames([], first=10, worst=5) == set()
     assert select_detail_frames([0.1, None, 0.2], first=0, worst=1) == {1}  # None: no pose
     assert open_recorder(None, "x").select_detail_frames(adds) == set()
+
+
+def test_select_detail_frames_takes_the_best_by_their_score_after_the_first():
+    adds = [0.01, 0.5, 0.02, 0.3, float("nan"), 0.03, 0.3]
+    assert select_detail_frames(adds, first=1, worst=0, best=2) == {0, 2, 5}  # 0.01 is first
+    scores = [0.9, 0.9, 0.9, 0.001, None, 0.9, 0.002]  # e.g. ADD(S) after ICP
+    assert select_detail_frames(adds, first=0, worst=1, best=2, scores=scores) == {3, 4, 6}
+    assert select_detail_frames([None, None], first=0, worst=0, best=1) == {0}  # only NaN left
 
 
 def test_recording_off_returns_null_recorder_and_never_imports_rerun():

@@ -408,18 +408,26 @@ def test_the_good_snapshot_comes_from_the_first_recorded_cell_with_a_correct_fra
         "b": ([0.5, 0.01, 0.02], [False, False, True], [False, True, True]),
     }
     # d's correct frame 2 lies past its 3D detail (its first two frames; b keeps the default)
-    cells = [{"cell_id": c, "config": {"record": {"detail_first": 2}}} for c in "acd"]
+    record = {"detail_first": 2, "detail_worst": 0}
+    cells = [{"cell_id": c, "config": {"record": record}} for c in "acd"]
+    # e details no first or worst frame, only its best one by ADD(S) after ICP: frame 2
+    frames["e"] = ([0.5, 0.4, 0.3], [False] * 3, [False, True, True])
+    record = {"detail_first": 0, "detail_worst": 0, "detail_best": 1}
+    cells.append({"cell_id": "e", "config": {"record": record}})
     (tmp_path / "cells.json").write_text(json.dumps(cells))
     for cell, (add, correct, correct_icp) in frames.items():
         d = tmp_path / "cells" / cell
         d.mkdir(parents=True)
         rows = {"add": add, "correct": correct, "correct_icp": correct_icp}
-        pd.DataFrame(rows).to_parquet(d / "results.parquet")
+        rows |= {"add_s": add, "add_s_icp": [0.5, 0.2, 0.1], "icp": [True] * 3}
+        pd.DataFrame({k: v[: len(add)] for k, v in rows.items()}).to_parquet(d / "results.parquet")
         if cell != "c":
             (d / "recording.rrd").write_bytes(b"")
     results = pd.DataFrame({"cell_id": ["a", "c", "d", "b"]})
     assert report.snapshot_picks(tmp_path, results) == {"failed": ("a", 1), "good": ("b", 1)}
     assert report.snapshot_picks(tmp_path, results[results.cell_id == "a"]) == {"failed": ("a", 1)}
+    results = pd.DataFrame({"cell_id": ["e", "b"]})
+    assert report.snapshot_picks(tmp_path, results) == {"failed": ("e", 0), "good": ("e", 2)}
 
 
 def test_a_matrix_without_paper_tables_claims_no_paper_comparison():

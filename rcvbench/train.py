@@ -119,6 +119,10 @@ def train(
     if resume:
         for path in sorted((run_dir / "checkpoints").glob("*/*_last.pt")):
             load_checkpoint(path, cfg, device)
+        # A process killed while writing a checkpoint leaves its temporary file (a checkpoint's
+        # size each); the renamed ones are whole, so the leftovers are only litter.
+        for tmp in (run_dir / "checkpoints").glob("*/.*.pt.*.tmp"):
+            tmp.unlink(missing_ok=True)
     else:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
         (run_dir / "history.json").unlink(missing_ok=True)

@@ -297,7 +297,11 @@ def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
         with pytest.raises(Interrupt):
             train.train(cfg, run_dir, dataset=source, progress=False)
         monkeypatch.setattr(train, "save_checkpoint", real_save)
+        litter = train.checkpoint_path(run_dir, 1, "ed_s", "last").parent / ".ed_s_last.pt.x.tmp"
+        litter.parent.mkdir(parents=True, exist_ok=True)
+        litter.write_bytes(b"")  # what a SIGKILL inside atomic_write_bytes leaves
         train.train(cfg, run_dir, dataset=source, progress=False)
+        assert not litter.exists()
         for network, rows in straight.history[1].items():
             want = torch.load(straight.checkpoints[1][network], weights_only=True)
             got = torch.load(train.checkpoint_path(run_dir, 1, network, "best"), weights_only=True)

@@ -1167,8 +1167,9 @@ def _run_locked(
 def eta_text(elapsed_s: float, trained_jobs: int, jobs_left: int) -> str:
     """The progress bar's time left: the run's seconds per job that trained, times the jobs
     left. Jobs that only adopt finished networks take seconds; counting them in the rate
-    (as a cells-per-second ETA does) promised hours too few. An upper bound when some of
-    the jobs left will adopt too."""
+    (as a cells-per-second ETA does) promised hours too few. Rough either way: it runs high
+    when jobs left will adopt too, and low just after a resume, whose first jobs finish
+    trainings an earlier run began."""
     if jobs_left <= 0:
         return "0 jobs left"
     if trained_jobs == 0:

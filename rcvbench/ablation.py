@@ -953,16 +953,20 @@ def make_jobs(
     for c in cells:
         if not store.is_done(c.cell_id):
             pending.setdefault(c.group, []).append(c)
+    objects = {g: set(c.config.data.objects) for g, c in first.items()}
     phases: list[list[Job]] = [[], []]
-    claimed: set[str] = set()
+    claimed: set[tuple[str, int]] = set()  # (ED_S network hash, object) a phase-0 job trains
     for g, cs in pending.items():
         key = seg_key[g]
+        # ED_S is adopted object by object: only a group with one of our objects can give
         donors = tuple(
-            (d, to_dict(first[d].config)) for d in first if d != g and key and seg_key[d] == key
+            (d, to_dict(first[d].config))
+            for d in first
+            if d != g and key and seg_key[d] == key and objects[d] & objects[g]
         )
-        phase = 1 if key and key in claimed else 0
-        if key:
-            claimed.add(key)
+        mine = {(key, o) for o in objects[g]} if key else set()
+        phase = 1 if mine & claimed else 0
+        claimed |= mine
         cell_specs = tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs)
         job = Job(
             str(store.root),
@@ -980,11 +984,19 @@ def make_jobs(
     return [p for p in phases if p]
 
 
-def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]], None]) -> None:
+Errors = list[tuple[Job, Exception]]
+
+
+def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]], None]) -> Errors:
+    """Run the jobs; returns the (job, error) of each that failed (the others go on)."""
     if workers <= 0:
+        errors = []
         for job in jobs:
-            on_done(job, run_job(job))
-        return
+            try:
+                on_done(job, run_job(job))
+            except Exception as e:
+                errors.append((job, e))
+        return errors
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -1004,7 +1016,7 @@ def _run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]]
                 on_done(futures[fut], fut.result())
             except Exception as e:  # keep the other jobs going; report them all at the end
                 errors.append((futures[fut], e))
-        _raise_first(errors)
+    return errors
 
 
 def _exit_with_driver(driver: int, poll_s: float = 0.5) -> None:
@@ -1029,7 +1041,7 @@ def _run_ray(
     num_cpus: float,
     num_gpus: float,
     on_done: Callable[[Job, list[str]], None],
-) -> None:
+) -> Errors:
     try:
         import ray
     except ImportError:
@@ -1048,10 +1060,10 @@ def _run_ray(
             on_done(job, ray.get(ready[0]))
         except Exception as e:
             errors.append((job, e))
-    _raise_first(errors)
+    return errors
 
 
-def _raise_first(errors: list[tuple[Job, Exception]]) -> None:
+def _raise_first(errors: Errors) -> None:
     if not errors:
         return
     for job, e in errors[1:]:
@@ -1149,12 +1161,16 @@ def _run_locked(
             bar.write(adoption, file=sys.stderr)
         gather(store, cells)  # results.parquet is current after every job
 
+    errors: Errors = []
     try:
-        for phase in jobs:  # phase 1 adopts the ED_S that phase 0 trains
+        # phase 1 adopts the ED_S that phase 0 trains; a failed job does not stop the rest
+        # (an adopting job whose donor failed trains its own ED_S)
+        for phase in jobs:
             if executor == "local":
-                _run_local(phase, workers, on_done)
+                errors += _run_local(phase, workers, on_done)
             else:
-                _run_ray(phase, address, m.num_cpus, m.num_gpus, on_done)
+                errors += _run_ray(phase, address, m.num_cpus, m.num_gpus, on_done)
+        _raise_first(errors)
     except Exception:
         gather(store, cells)
         bar.close()

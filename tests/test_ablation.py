@@ -594,6 +594,55 @@ def test_groups_split_by_objects(tmp_path):
     assert len({c.group for c in cells}) == 2  # one training per object, shared by ICP off/on
 
 
+def test_trainings_of_other_objects_run_side_by_side_and_adopt_nothing(tmp_path):
+    # backends.toml runs object by object: ED_S of obj 2 is not obj 1's, so obj 2's job must
+    # not wait for obj 1's (a second phase) nor name it as a donor
+    path = write_matrix(
+        tmp_path / "m.toml",
+        '[axes]\n"data.objects" = [[1], [2], [1, 2]]\n"data.keypoint_scale" = [2.0, 0.5]\n',
+    )
+    cells = ablation.expand(ablation.load_matrix(path))
+    store = ablation.Store(tmp_path / "runs" / "m")
+    first, second = ablation.make_jobs(store, "unused", cells)
+    labels = {
+        j.group: (j.cells[0][1]["data.objects"], j.cells[0][1]["data.keypoint_scale"])
+        for j in first + second
+    }
+    assert [labels[j.group] for j in first] == [([1], 2.0), ([2], 2.0)]
+    # the others share an object's ED_S with a phase-0 job and adopt it
+    assert [labels[j.group] for j in second] == [
+        ([1], 0.5),
+        ([2], 0.5),
+        ([1, 2], 2.0),
+        ([1, 2], 0.5),
+    ]
+    for job in first + second:  # a donor shares an object (and the ED_S) with its adopter
+        mine = set(labels[job.group][0])
+        assert job.donors and all(mine & set(labels[g][0]) for g, _ in job.donors)
+
+
+def test_a_failed_job_does_not_stop_the_next_phase(dataset_root, tmp_path, monkeypatch):
+    body = TINY_BASE + '[axes]\n"data.keypoint_scale" = [2.0, 0.5]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    m = ablation.load_matrix(path)
+    first, second = ablation.expand(m)
+    real = ablation.run_job
+
+    def run_job(job):
+        if job.group == first.group:  # the phase-0 job, whose ED_S phase 1 would adopt
+            raise RuntimeError("boom")
+        return real(job)
+
+    monkeypatch.setattr(ablation, "run_job", run_job)
+    with pytest.raises(RuntimeError, match="boom"):
+        ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, progress=False)
+    store = ablation.Store(tmp_path / "runs" / "m")
+    assert store.is_done(second.cell_id) and not store.is_done(first.cell_id)
+    assert list(pd.read_parquet(store.results)["cell_id"]) == [second.cell_id]
+    facts = json.loads((store.train_dir(second.group) / "trained.json").read_text())
+    assert facts["adopted_ed_s"] == {}  # its donor failed: it trained its own
+
+
 def test_unknown_executor_is_refused(tmp_path):
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
     with pytest.raises(AblationError, match="--executor 'slurm'"):

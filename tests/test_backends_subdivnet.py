@@ -128,6 +128,22 @@ def test_points_sharing_x_y_take_their_nearest_face():
     assert torch.isfinite(out).all()
 
 
+def test_a_batch_mixing_degenerate_and_small_clouds_with_normal_ones_runs():
+    # ED_M's voter clouds: one with two distinct voters (padding repeats them, so no
+    # triangle and identity pooling) and one so small that a level has < pool_k faces
+    xyz, _ = random_cloud(3, 64)
+    xyz[1] = xyz[1, :2].repeat(32, 1)
+    xyz[2, 6:] = xyz[2, :6].repeat(10, 1)[:58]
+    model = build_backend(NAME, 0, 3, "ci").eval()
+    mesh = subdivnet.build_hierarchy(xyz, len(subdivnet.SIZES["ci"].widths), subdivnet.SIZES["ci"])
+    assert all(lvl.pool_index.shape[1] == subdivnet.SIZES["ci"].pool_k for lvl in mesh.levels[1:])
+    with torch.no_grad():
+        batched = model(xyz)
+        alone = torch.cat([model(xyz[i : i + 1]) for i in range(3)])
+    assert torch.isfinite(batched).all()
+    torch.testing.assert_close(batched, alone, rtol=1e-4, atol=1e-5)
+
+
 def test_a_cloud_gives_the_same_output_alone_or_in_a_batch():
     torch.manual_seed(0)
     model = build_backend(NAME, 2, 4, "ci").eval()

@@ -249,7 +249,7 @@ def _cloud_hierarchy(points: torch.Tensor, n_levels: int, cfg: SubdivNetSize) ->
                 dict(
                     adjacency=prev["adjacency"],
                     centroids=prev["centroids"],
-                    pool_index=own,
+                    pool_index=own.expand(-1, cfg.pool_k).contiguous(),
                     unpool_index=own.expand(-1, 3).contiguous(),
                     unpool_weight=torch.tensor([1.0, 0.0, 0.0]).expand(n_faces, -1).contiguous(),
                 )
@@ -259,6 +259,9 @@ def _cloud_hierarchy(points: torch.Tensor, n_levels: int, cfg: SubdivNetSize) ->
         cents = vertices[tri].mean(1)
         k = min(cfg.pool_k, prev["centroids"].shape[0])
         _, pool_index = knn(cents[None], prev["centroids"][None], k)
+        # Every cloud of a batch pools pool_k faces (stacked into one mesh): with fewer finer
+        # faces, repeat the nearest one, which leaves the max-pool as it is.
+        pool_index = torch.cat([pool_index, pool_index[..., :1].expand(-1, -1, cfg.pool_k - k)], -1)
         unpool_index, unpool_weight = _interpolation(prev["centroids"], cents)
         levels.append(
             dict(

@@ -312,15 +312,21 @@ def test_training_curves_are_labelled_by_what_each_group_trains(tmp_path):
     assert report.training_labels(tmp_path / "elsewhere") == {}
 
 
-def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
-    from rcvbench import cli
-
-    m, results = geo_fixture()
+def geo_matrix_file(tmp_path: Path) -> Path:
+    """geo_fixture's matrix as a file, for the CLI."""
     path = tmp_path / "fixture_geo.toml"
     path.write_text(
         'name = "fixture_geo"\npreset = "ci"\ntables = ["geoLoss"]\n'
         '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n"train.lr" = [1e-3, 1e-4]\n'
     )
+    return path
+
+
+def test_cli_report_writes_files_or_says_what_is_missing(tmp_path, capsys):
+    from rcvbench import cli
+
+    m, results = geo_fixture()
+    path = geo_matrix_file(tmp_path)
     args = [str(path), "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "reports")]
     assert cli.main(["report", *args]) == 2
     assert "no results; run `rcvbench ablate" in capsys.readouterr().err
@@ -341,11 +347,7 @@ def test_a_partial_or_edited_run_is_reported_as_such(tmp_path, capsys):
     from rcvbench import cli
 
     m, results = geo_fixture()
-    path = tmp_path / "fixture_geo.toml"
-    path.write_text(
-        'name = "fixture_geo"\npreset = "ci"\ntables = ["geoLoss"]\n'
-        '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n"train.lr" = [1e-3, 1e-4]\n'
-    )
+    path = geo_matrix_file(tmp_path)
     ids = [c.cell_id for c in ablation.expand(ablation.load_matrix(path))]
     # two cells done, and one row of a cell the matrix no longer has (it was edited)
     results["cell_id"] = results["cell_id"].map({"cell00": ids[0], "cell01": ids[1]})

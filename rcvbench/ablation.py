@@ -766,7 +766,7 @@ def _ensure_trained(
         memory, memory_kind = _peak_rss_mb(), "cpu_peak_rss"
     networks = build_model(cfg).networks()
     notes = _adopted_notes(train_dir)
-    if all(n in notes.get(str(o), {}) for o in cfg.data.objects for n in networks):
+    if _covers(notes, cfg.data.objects, networks):
         donors = {s for nets in notes.values() for s in nets.values()}
         memory, memory_kind = _donor_memory(train_dir.parents[2], donors) or (memory, memory_kind)
     facts = {
@@ -1210,6 +1210,11 @@ def _all_adopted(store: Store, job: Job) -> bool:
     except (OSError, ValueError, KeyError):
         return False
     networks = [k.removeprefix("params_") for k in facts if k.startswith("params_")]
+    return _covers(notes, objects, networks)
+
+
+def _covers(notes: dict[str, dict[str, str]], objects: Any, networks: Any) -> bool:
+    """Whether the adoption notes name every network of every object (nothing trained)."""
     return all(n in notes.get(str(o), {}) for o in objects for n in networks)
 
 

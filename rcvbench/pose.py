@@ -7,7 +7,11 @@ Poses are model-to-camera, ``x_cam = R @ x_model + t``, metres.
   cross-covariance (Umeyama 1991; the closed form Horn's quaternion method also reaches).
   The sign correction makes it reflection-safe: R is always a proper rotation.
 - :func:`icp`: open3d's point-to-point or point-to-plane ICP from an initial pose, with the
-  maximum correspondence distance a fraction of the object diameter.
+  maximum correspondence distance a fraction of the object diameter. It runs on one thread:
+  open3d's multithreaded reductions sum in a varying order, so the same call could return
+  poses a few ulps apart, and ICP's iterations grew that over a test split (an ADD-S AUC
+  of 23.11, 23.13, 23.25 in three evaluations of one network).
+  A partial voter cloud takes milliseconds either way.
 """
 
 from __future__ import annotations
@@ -166,14 +170,19 @@ def icp(
         method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     T0 = np.eye(4)
     T0[:3, :3], T0[:3, 3] = rot0, trans0
-    result = o3d.pipelines.registration.registration_icp(
-        scene,
-        model,
-        max_corr_rel * diameter,
-        np.linalg.inv(T0),  # camera -> model
-        method,
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations),
-    )
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)  # one summation order: the same call, the same pose
+    try:
+        result = o3d.pipelines.registration.registration_icp(
+            scene,
+            model,
+            max_corr_rel * diameter,
+            np.linalg.inv(T0),  # camera -> model
+            method,
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations),
+        )
+    finally:
+        o3d.utility.set_max_threads(threads)
     if result.fitness == 0.0:
         return IcpResult(R=rot0.copy(), t=trans0.copy(), fitness=0.0, rmse=0.0)
     T = np.linalg.inv(np.asarray(result.transformation))

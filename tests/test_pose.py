@@ -137,6 +137,18 @@ def test_icp_improves_a_perturbed_pose(mode):
     assert np.linalg.det(res.R) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_icp_repeats_its_pose_bit_for_bit():
+    # point-to-plane (evaluate's default) on open3d's threads gave poses ~1e-16 apart
+    # within 100 calls in each of 3 tries; point-to-point's never differed here
+    rng = np.random.default_rng(0)
+    model = rng.normal(0.0, 0.05, (3000, 3))
+    R_gt = Rotation.from_euler("xyz", [10, 5, 3], degrees=True).as_matrix()
+    scene = model[:800] @ R_gt.T + [0.01, 0.02, 0.5] + rng.normal(0.0, 0.001, (800, 3))
+    poses = [pose.icp(model, scene, np.eye(3), np.array([0.0, 0.0, 0.5]), 0.2) for _ in range(100)]
+    for res in poses[1:]:
+        assert np.array_equal(res.R, poses[0].R) and np.array_equal(res.t, poses[0].t)
+
+
 def test_icp_bad_input_raises():
     pts = np.random.default_rng(0).random((10, 3))
     with pytest.raises(InputError, match="empty"):

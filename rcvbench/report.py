@@ -983,18 +983,12 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
     import numpy as np
 
     objects = sorted(results["obj_id"].unique())
-    variants = results.drop_duplicates("cell_id")
-    width = 0.8 / max(len(variants), 1)
+    series = per_object_series(results, axes)
+    width = 0.8 / max(len(series), 1)
     fig, ax = plt.subplots(figsize=(max(6, len(objects) * 1.2), 3.5))
     x = np.arange(len(objects))
-    for i, (_, v) in enumerate(variants.iterrows()):
-        rows = results[results["cell_id"] == v["cell_id"]].set_index("obj_id")
-        ax.bar(
-            x + i * width,
-            [rows["score_add_s"].get(o, np.nan) for o in objects],
-            width,
-            label=_variant_label(v, axes),
-        )
+    for i, (label, by_object) in enumerate(series.items()):
+        ax.bar(x + i * width, [by_object.get(o, np.nan) for o in objects], width, label=label)
     table, key = (
         (paper.OCC_LINEMOD, "RCVPose3D+ICP")
         if m.benchmark == "lmo"
@@ -1012,10 +1006,27 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
     ax.set_xticks(x + 0.4 - width / 2, [f"obj_{o}" for o in objects])
     ax.set_ylabel("ADD(S) %" if m.benchmark == "lmo" else "ADD(S) AUC %")
     ax.set_title(f"{m.name}: per object (ours are synthetic objects)")
-    ax.legend(fontsize=6)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside, not over
     paths = _save(fig, out, "per_object")
     plt.close(fig)
     return paths
+
+
+def per_object_series(results: Any, axes: list[str]) -> dict[str, dict[int, float]]:
+    """The per-object figure's bars: variant label -> {obj_id: mean ADD(S) score}.
+
+    A variant is a combination of the axes other than ``data.objects``: where a matrix
+    sweeps the objects (backends does), the object is the bar's position, not a series of
+    its own. Seeds and the cells of one variant on one object are averaged.
+    """
+    series_axes = [a for a in axes if a != "data.objects"]
+    labels = [_variant_label(row, series_axes) for _, row in results.iterrows()]
+    scores = results.assign(_label=labels).groupby(["_label", "obj_id"], sort=False)
+    means = scores["score_add_s"].mean()
+    out: dict[str, dict[int, float]] = {}
+    for (label, obj_id), value in means.items():
+        out.setdefault(label, {})[int(obj_id)] = float(value)
+    return out
 
 
 def fig_runtime(results: Any, axes: list[str], out: Path) -> list[Path]:

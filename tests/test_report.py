@@ -456,3 +456,22 @@ def test_means_of_a_partial_run_cover_only_the_objects_every_row_has():
     full, _ = report.render(m, results)
     assert "a partial run" not in full.split("### descriptors_combined")[1].split("###")[0]
     assert "|  |  | ours | - | <u>91.2</u> | <u>86.2</u> |" in full
+
+
+def test_per_object_bars_are_one_series_per_variant_when_objects_are_an_axis():
+    rows = [
+        {"cell_id": f"{b}{o}{icp}", "data.objects": [o], "model.backend": b, "eval.icp": icp,
+         "obj_id": o, "score_add_s": 10.0 * o + icp}
+        for b in ("pointnet2", "lppf") for o in (1, 2) for icp in (False, True)
+    ]  # fmt: skip
+    rows.append({**rows[0], "cell_id": "seed1", "score_add_s": 20.0})  # a second seed
+    results = pd.DataFrame(rows)
+    series = report.per_object_series(results, ["data.objects", "model.backend", "eval.icp"])
+    assert list(series) == [
+        "backend=pointnet2, icp=False",
+        "backend=pointnet2, icp=True",
+        "backend=lppf, icp=False",
+        "backend=lppf, icp=True",
+    ]
+    assert series["backend=pointnet2, icp=False"] == {1: 15.0, 2: 20.0}
+    assert series["backend=lppf, icp=True"] == {1: 11.0, 2: 21.0}

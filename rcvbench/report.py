@@ -987,8 +987,10 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
     width = 0.8 / max(len(series), 1)
     fig, ax = plt.subplots(figsize=(max(6, len(objects) * 1.2), 3.5))
     x = np.arange(len(objects))
+    colours = plt.get_cmap("tab20").colors if len(series) > 10 else [None] * len(series)
     for i, (label, by_object) in enumerate(series.items()):
-        ax.bar(x + i * width, [by_object.get(o, np.nan) for o in objects], width, label=label)
+        values = [by_object.get(o, np.nan) for o in objects]
+        ax.bar(x + i * width, values, width, label=label, color=colours[i % len(colours)])
     table, key = (
         (paper.OCC_LINEMOD, "RCVPose3D+ICP")
         if m.benchmark == "lmo"

@@ -485,7 +485,9 @@ def _run_report(args: argparse.Namespace) -> int:
             figures=not args.no_figures,
             cells_total=len(cell_ids),
         )
-        print(f"{files.markdown}, {files.latex}, {len(files.figures)} figure files")
+        print(
+            f"{files.markdown}, {files.latex}, {files.results}, {len(files.figures)} figure files"
+        )
         for note in files.notes:
             print(f"note: {note}", file=sys.stderr)
     return 0

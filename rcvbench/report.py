@@ -2,7 +2,9 @@
 
 :func:`render` turns a matrix and its ``results.parquet`` (one row per cell and object, see
 :func:`rcvbench.ablation.gather`) into Markdown and LaTeX text; :func:`write_report` writes
-``reports/<matrix>.md``, ``reports/<matrix>.tex`` and the figures in
+``reports/<matrix>.md``, ``reports/<matrix>.tex``, the results it was built from as
+``reports/<matrix>_results.csv`` (``runs/`` is local to the machine that ran the matrix;
+the CSV keeps every number, unrounded, beside the tables) and the figures in
 ``reports/<matrix>_figures/`` (PNG and PDF): per-object bars, training curves, the runtime
 breakdown, the votes curve, and viewer snapshots of a good and a failed frame when the cells
 were recorded.
@@ -888,6 +890,7 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 class ReportFiles:
     markdown: Path
     latex: Path
+    results: Path
     figures: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
@@ -900,14 +903,17 @@ def write_report(
     figures: bool = True,
     cells_total: int | None = None,
 ) -> ReportFiles:
-    """Write ``<out_dir>/<name>.md``, ``.tex`` and figures in ``<out_dir>/<name>_figures/``.
+    """Write ``<out_dir>/<name>.md``, ``.tex``, ``_results.csv`` (``results``, one row per
+    cell and object) and figures in ``<out_dir>/<name>_figures/``.
 
     The figure folder ends up holding exactly this report's figures: files an earlier
     report made that this one does not (a snapshot no longer drawn) are removed.
     """
     out_dir = Path(out_dir)
     md, tex = render(m, results, cells_total)
-    files = ReportFiles(out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex")
+    files = ReportFiles(
+        out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex", out_dir / f"{m.name}_results.csv"
+    )
     if figures and len(results):
         fig_dir = out_dir / f"{m.name}_figures"
         files.figures, files.notes = make_figures(m, results, fig_dir, store_root)
@@ -917,6 +923,7 @@ def write_report(
             f"![{p.stem}]({fig_dir.name}/{p.name})\n\n" for p in files.figures if p.suffix == ".png"
         )
         md += "".join(f"- {note}\n" for note in files.notes)
+    atomic_write_text(files.results, results.to_csv(index=False))
     atomic_write_text(files.markdown, md)
     atomic_write_text(files.latex, tex)
     return files

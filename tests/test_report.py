@@ -300,6 +300,19 @@ def test_write_report_makes_files_and_figures(tmp_path):
     assert "![votes](fixture_votes_figures/votes.png)" in files.markdown.read_text()
 
 
+def test_the_report_keeps_the_results_it_was_built_from_as_csv(tmp_path):
+
+    m, results = geo_fixture()
+    results["vcs"] += 1 / 3  # digits the tables round away
+    files = report.write_report(m, results, tmp_path / "reports", figures=False)
+    assert files.results == tmp_path / "reports" / "fixture_geo_results.csv"
+    back = pd.read_csv(files.results)
+    assert list(back.columns) == list(results.columns)
+    assert list(back["cell_id"]) == list(results["cell_id"])
+    for col in ("score_add_s", "converge_seconds", "vcs"):  # unrounded, unlike the tables
+        assert back[col].tolist() == pytest.approx(results[col].tolist(), rel=1e-12)
+
+
 def test_training_curves_are_labelled_by_what_each_group_trains(tmp_path):
     cells = [
         {"cell_id": "a", "group": "g1", "values": {"model.architecture": "cascade", "eval.icp": 0}},

@@ -301,7 +301,6 @@ def test_write_report_makes_files_and_figures(tmp_path):
 
 
 def test_the_report_keeps_the_results_it_was_built_from_as_csv(tmp_path):
-
     m, results = geo_fixture()
     results["vcs"] += 1 / 3  # digits the tables round away
     files = report.write_report(m, results, tmp_path / "reports", figures=False)

@@ -29,20 +29,21 @@ to vary, excluded combinations, the metrics and the paper tables it regenerates:
     num_cpus = 1
     num_gpus = 0
 
-Cells are the product of the axes minus the excludes, in file order. A cell's id is a hash
-of its resolved config (without the run name, device and threads, and with the dataset
-named by its label, never by an absolute path), so ids are the same on every machine.
+Cells are the product of the axes minus the excludes, in file order. Every id comes from
+the scopes the config's fields declare (``rcvbench.config.digest``): a cell's id digests
+every scope (runtime fields such as the run name, device and threads are in none), with the
+dataset named by its label, never by an absolute path, so ids are the same on every machine.
 
-Reuse: cells whose configs differ only in what does not change the weights (``eval``,
-``voting``, ``record``: :func:`rcvbench.train.training_hash`) share one training job; the
-network is trained once into ``train/<group>/`` and each cell is evaluated from it. Across
-groups, a cascade whose ED_S is the same network (:func:`rcvbench.train.network_hash`: e.g.
-L_eps vs L_r, another M or other keypoints) adopts the finished ED_S of another group
-instead of training it again (:func:`rcvbench.train.adopt_network`); such jobs run in a
-second phase.
+Reuse: cells whose configs differ only in what shapes no network (the ``eval`` and
+``record`` scopes) share one training job, the group (:func:`group_id`: the networks' ids
+and the objects); the network is trained once into ``train/<group>/`` and each cell is
+evaluated from it. Across groups, a cascade whose ED_S is the same network
+(:func:`rcvbench.train.network_id`: e.g. L_eps vs L_r, another M or other keypoints)
+adopts the finished ED_S of another group instead of training it again
+(:func:`rcvbench.train.adopt_network`); such jobs run in a second phase.
 Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
 a group trains, every network of every object is adopted from a finished, equal network
-(same :func:`rcvbench.train.network_hash`, same dataset) of another store under the same runs
+(same :func:`rcvbench.train.network_id`, same dataset) of another store under the same runs
 root (``runs/*/train/*``), skipping stores whose driver is running. Adopted networks keep the
 donor's history, hence its training and convergence seconds; ``trained.json`` says which were
 adopted and from where (``adopted``: {obj: {network: "<matrix>/train/<group>"}}).
@@ -73,7 +74,6 @@ a shared filesystem.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import itertools
 import json
@@ -91,11 +91,15 @@ from pathlib import Path
 from typing import Any
 
 from rcvbench.config import (
+    OBJECTS,
+    SCOPES,
     Config,
     atomic_write_bytes,
     atomic_write_text,
+    digest,
     flatten,
     from_dict,
+    networks_of,
     to_dict,
 )
 from rcvbench.errors import AblationError, CheckpointError, ConfigError
@@ -341,49 +345,21 @@ def _check_axes(m: Matrix) -> None:
 # --- cells ------------------------------------------------------------------------------------
 
 
-def _digest(obj: Any) -> str:
-    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
-
-
-# Settings added after run stores existed, with the value every earlier cell had: a cell id
-# leaves one out at that value, so adding a setting does not orphan every finished cell.
-_ADDED_LATER = {("record", "detail_best"): 0}
-
-
-def _hashable_config(cfg: Config) -> dict[str, Any]:
-    """The config as it enters a cell id: no name, root, device or threads (nor a setting
-    of ``_ADDED_LATER`` at its earlier value)."""
-    d = to_dict(cfg)
-    d.pop("name")
-    d["data"] = {k: v for k, v in d["data"].items() if k != "root"}
-    d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
-    for (section, key), earlier in _ADDED_LATER.items():
-        if d[section].get(key) == earlier:
-            del d[section][key]
-    return d
+def _labelled(cfg: Config, dataset_label: str) -> Config:
+    """``cfg`` with its dataset named by its label, never by a path, so that ids are the
+    same on every machine."""
+    return replace(cfg, data=replace(cfg.data, root=dataset_label))
 
 
 def cell_id(cfg: Config, dataset_label: str) -> str:
-    """12-hex id of a resolved cell config on a dataset (stable across runs and machines)."""
-    return _digest({"config": _hashable_config(cfg), "dataset": dataset_label})
+    """12-hex id of a resolved cell config on a dataset: every scope (config.SCOPES)."""
+    return digest(_labelled(cfg, dataset_label), *SCOPES)
 
 
 def group_id(cfg: Config, dataset_label: str) -> str:
-    """12-hex id of the training job a cell needs: training_hash, objects, dataset label.
-
-    (training_hash leaves data.objects out, since checkpoints are per object; a job trains
-    exactly its cell's objects, so they are part of the job.)
-    """
-    from rcvbench.train import training_hash
-
-    return _digest(
-        {
-            "training": training_hash(cfg),
-            "objects": list(cfg.data.objects),
-            "dataset": dataset_label,
-        }
-    )
+    """12-hex id of the training job a cell needs: its architecture's networks and objects
+    (a job trains exactly its cell's objects; the networks' ids leave them out)."""
+    return digest(_labelled(cfg, dataset_label), *networks_of(cfg), OBJECTS)
 
 
 def expand(m: Matrix) -> list[Cell]:
@@ -515,8 +491,7 @@ def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
 
     cfg = m.base_config()
     root = store.root / "dataset"
-    if not synth.is_current(root, cfg.synth, cfg.seed):
-        synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)
+    synth.ensure(root, cfg.synth, seed=cfg.seed, progress=progress)
     return root
 
 
@@ -663,10 +638,10 @@ def _adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:
         return
     donors = _other_trainings(store, job.dataset_label)
     for network in build_model(cfg).networks():
-        want = train.network_hash(cfg, network)
+        want = train.network_id(cfg, network)
         for obj_id in cfg.data.objects:
             for src_dir, src_cfg in donors:
-                if train.network_hash(src_cfg, network) != want:
+                if train.network_id(src_cfg, network) != want:
                     continue
                 try:
                     if not train.adopt_network(src_dir, src_cfg, train_dir, cfg, obj_id, network):
@@ -934,19 +909,19 @@ def make_jobs(
 ) -> list[list[Job]]:
     """Jobs in phases: one job per training group that still has an unfinished cell.
 
-    Groups whose ED_S is the same network (train.network_hash) share it: the first such
+    Groups whose ED_S is the same network (train.network_id) share it: the first such
     pending group runs in phase 0 and trains it, the others run in phase 1 and adopt it
     (every other group with that ED_S is a donor, so a store trained earlier also gives).
     share: each job first adopts what the other matrices' stores (same runs root, trained
     on ``dataset_label``) have finished.
     """
-    from rcvbench.train import network_hash
+    from rcvbench.train import network_id
 
     first: dict[str, Cell] = {}  # group -> its first cell
     for c in cells:
         first.setdefault(c.group, c)
     seg_key = {
-        g: network_hash(c.config, "ed_s") if c.config.model.architecture == "cascade" else None
+        g: network_id(c.config, "ed_s") if c.config.model.architecture == "cascade" else None
         for g, c in first.items()
     }
     pending: dict[str, list[Cell]] = {}
@@ -955,7 +930,7 @@ def make_jobs(
             pending.setdefault(c.group, []).append(c)
     objects = {g: set(c.config.data.objects) for g, c in first.items()}
     phases: list[list[Job]] = [[], []]
-    claimed: set[tuple[str, int]] = set()  # (ED_S network hash, object) a phase-0 job trains
+    claimed: set[tuple[str, int]] = set()  # (ED_S network id, object) a phase-0 job trains
     for g, cs in pending.items():
         key = seg_key[g]
         # ED_S is adopted object by object: only a group with one of our objects can give

@@ -369,13 +369,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", backend="pointnet2"))
     start = time.perf_counter()
     root = args.out / "dataset"
-    if not synth.is_current(root, cfg.synth, cfg.seed):
-        print(f"[1/3] synthetic BOP dataset -> {root}")
-        print(
-            synth.format_report(
-                synth.generate(root, cfg.synth, seed=cfg.seed, progress=not args.quiet)
-            )
-        )
+    print(f"[1/3] synthetic BOP dataset -> {root}")
+    report = synth.ensure(root, cfg.synth, seed=cfg.seed, progress=not args.quiet)
+    print(synth.format_report(report) if report else "      (already there)")
     dataset = BopDataset(root)
     cfg = replace(cfg, data=replace(cfg.data, root=str(root.resolve())))
     print(

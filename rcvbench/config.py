@@ -15,6 +15,13 @@ A TOML file names a preset and overrides any field::
 
 Unknown sections or keys, and values of the wrong type or outside their domain, raise
 :class:`~rcvbench.errors.ConfigError` naming the file and the dotted key.
+
+Run identity: every field declares its *scope* (:func:`setting`), the artefacts whose
+identity it enters: the synthetic dataset, the samples cache, each network's weights, the
+objects of a run, the evaluation, the recording; runtime fields (name, device, threads)
+enter none. Every id (dataset, sample cache, network, training job, ablation cell) is
+:func:`digest` of some scopes, so "may this trained network be reused?" is answered by the
+declarations here and nowhere else.
 """
 
 from __future__ import annotations
@@ -35,118 +42,191 @@ from rcvbench.errors import ConfigError
 PRESETS = ("ci", "smoke", "paper")
 ARCHITECTURES = ("cascade", "parallel")
 BACKENDS = ("pointnet2", "point_transformer", "dgcnn", "subdivnet", "lppf", "lfpfh")
-LOSSES = ("Lr+Lbce", "Leps+Lbce", "Ls")
 KEYPOINT_STRATEGIES = ("disperse", "fps", "bbox")
 SHELLS = ("default", "reference")
 ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
 
 
+# --- scopes: what a setting can change -----------------------------------------------------
+#
+# Every field below declares its scope: the set of artefacts whose identity it enters. Each
+# id is :func:`digest` of the fields of some scopes, so which settings may share a dataset,
+# a sample cache, a trained network, a training job or an ablation cell is written once,
+# here, and nowhere else. A field with an empty scope (run name, device, threads) is
+# runtime: it changes no result, so it is in no id.
+DATASET = "dataset"  # the generated synthetic dataset (rcvbench.data.synth)
+SAMPLES = "samples"  # one built sample of a (root, split, frame, object): the samples cache
+ED_S, ED_M, ED_SM = "ed_s", "ed_m", "ed_sm"  # a network's weights, its best epoch included
+OBJECTS = "objects"  # which objects a run trains and evaluates (its networks are per object)
+EVAL = "eval"  # the evaluation of trained networks (result rows)
+RECORD = "record"  # what the recording holds
+NETWORKS = (ED_S, ED_M, ED_SM)
+SCOPES = (DATASET, SAMPLES, *NETWORKS, OBJECTS, EVAL, RECORD)
+# The networks each architecture trains, by the names their checkpoints use.
+NETWORKS_OF = {"cascade": (ED_S, ED_M), "parallel": (ED_SM,)}
+# Code versions: bump one when the code changes what its artefact holds, so that stored
+# ones are refused or rebuilt instead of misread (the generator's output: DATASET; a built
+# sample: SAMPLES; what trained weights mean: the networks).
+SCOPE_VERSIONS = {
+    DATASET: 2,
+    SAMPLES: 2,
+    ED_S: 3,
+    ED_M: 3,
+    ED_SM: 3,
+    OBJECTS: 1,
+    EVAL: 1,
+    RECORD: 1,
+}
+
+# The loss variants (Tab. e2evs2s): name -> (segmentation loss, radial pair term L_P used).
+# ED_S sees only the first part, so L_eps and L_r cascades share one ED_S.
+LOSS_VARIANTS = {
+    "Lr+Lbce": ("bce", True),
+    "Leps+Lbce": ("bce", False),
+    "Ls": ("smooth_l1", False),
+}
+LOSSES = tuple(LOSS_VARIANTS)
+
+
+def setting(default: Any, *scope: str, views: dict[str, Any] | None = None) -> Any:
+    """A config field with its scope (see above). ``views`` maps a scope to a function of
+    the value giving what that scope sees of it (default: the value itself)."""
+    unknown = set(scope) - set(SCOPES)
+    if unknown:
+        raise ValueError(f"unknown scope {unknown}")
+    meta = {"scope": frozenset(scope), "views": dict(views or {})}
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("config defaults must be immutable")
+    return field(default=default, metadata=meta)
+
+
+def _seg_loss(name: str) -> str:
+    return LOSS_VARIANTS[name][0] if name in LOSS_VARIANTS else name
+
+
+_ALL_NETS = NETWORKS
+_REG_NETS = (ED_M, ED_SM)
+_SEG_NETS = (ED_S, ED_SM)
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """Size of the generated BOP dataset (``rcvbench synth``)."""
 
-    n_objects: int = 8
-    train_scenes: int = 4
-    train_frames_per_scene: int = 50
-    test_scenes: int = 2
-    test_frames_per_scene: int = 25
-    objects_per_scene: int = 5  # target objects placed in each scene (<= n_objects)
-    distractors_per_scene: int = 4
-    noise: bool = True  # sensor model on; off gives exact ray-cast depth
+    n_objects: int = setting(8, DATASET, *_ALL_NETS)
+    train_scenes: int = setting(4, DATASET, *_ALL_NETS)
+    train_frames_per_scene: int = setting(50, DATASET, *_ALL_NETS)
+    # The synthetic test split's scenes are seeded by (seed, split, scene): its size does
+    # not change the training split, hence no network.
+    test_scenes: int = setting(2, DATASET, EVAL)
+    test_frames_per_scene: int = setting(25, DATASET, EVAL)
+    objects_per_scene: int = setting(5, DATASET, *_ALL_NETS)  # target objects per scene
+    distractors_per_scene: int = setting(4, DATASET, *_ALL_NETS)
+    noise: bool = setting(True, DATASET, *_ALL_NETS)  # sensor model; off: exact depth
 
 
 @dataclass(frozen=True)
 class DataConfig:
     """What a sample is: scene points, foreground voters and keypoints (Sec. 5.2)."""
 
-    root: str = ""  # BOP dataset root; empty -> the run's synthetic dataset
-    train_split: str = "train"
-    test_split: str = "test"
-    objects: tuple[int, ...] = (1,)  # target obj_ids; one network per object as in the paper
-    n_points: int = 2**15  # N, scene points after sampling
-    n_foreground: int = 1024  # M, voters fed to ED_M
-    n_keypoints: int = 3  # K
-    keypoint_strategy: str = "disperse"
-    keypoint_scale: float = 2.0  # disperse/bbox: keypoints this far out, in half-extents
-    min_visib_fract: float = 0.0  # instances below are skipped (and counted)
-    max_frames: int = 0  # 0 -> every frame of the split
+    # BOP dataset root; empty -> the run's synthetic dataset (then synth.* names it).
+    root: str = setting("", *_ALL_NETS, EVAL)
+    train_split: str = setting("train", *_ALL_NETS)
+    test_split: str = setting("test", EVAL)
+    # Target obj_ids; one network per object as in the paper (each in its own folder).
+    objects: tuple[int, ...] = setting((1,), OBJECTS)
+    n_points: int = setting(2**15, SAMPLES, *_ALL_NETS)  # N, scene points after sampling
+    # M, voters fed to ED_M. ED_S does not see it: the voters are drawn after the scene
+    # points, from the same generator.
+    n_foreground: int = setting(1024, SAMPLES, *_REG_NETS, EVAL)
+    # K and the keypoints' placement: from the model alone, they shape only the radii.
+    n_keypoints: int = setting(3, SAMPLES, *_REG_NETS)
+    keypoint_strategy: str = setting("disperse", SAMPLES, *_REG_NETS)
+    keypoint_scale: float = setting(2.0, SAMPLES, *_REG_NETS)  # in half-extents
+    min_visib_fract: float = setting(0.0, SAMPLES, *_ALL_NETS, EVAL)  # skipped below (counted)
+    max_frames: int = setting(0, *_ALL_NETS, EVAL)  # 0 -> every frame of the split
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     """Which architecture and backend, at which width."""
 
-    architecture: str = "cascade"
-    backend: str = "pointnet2"
-    size: str = "paper"  # backend width: ci | smoke | paper | standard (dgcnn)
+    architecture: str = setting("cascade", *_ALL_NETS)
+    backend: str = setting("pointnet2", *_ALL_NETS)
+    size: str = setting("paper", *_ALL_NETS)  # backend width: ci | smoke | paper | standard
 
 
 @dataclass(frozen=True)
 class LossConfig:
     """The loss variant (Tab. e2evs2s) and the alpha/beta schedule of L_r (Eq. 6)."""
 
-    name: str = "Lr+Lbce"
-    alpha_beta_switch_epoch: int = 100
-    alpha_beta_before: tuple[float, float] = (0.8, 0.2)
-    alpha_beta_after: tuple[float, float] = (0.2, 0.8)
+    name: str = setting("Lr+Lbce", *_ALL_NETS, views={ED_S: _seg_loss})
+    alpha_beta_switch_epoch: int = setting(100, *_REG_NETS)
+    alpha_beta_before: tuple[float, float] = setting((0.8, 0.2), *_REG_NETS)
+    alpha_beta_after: tuple[float, float] = setting((0.2, 0.8), *_REG_NETS)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Adam with step decay (Sec. 5.2)."""
 
-    epochs: int = 250
-    lr: float = 1e-4
-    lr_decay: float = 0.1
-    lr_step_epochs: int = 50
-    batch_seg: int = 8
-    batch_reg: int = 32
-    samples_per_epoch: int = 0  # 0 -> every training sample once per epoch
-    device: str = "auto"
-    threads: int = 0  # torch intra-op threads; 0 -> os.cpu_count()
-    val_fraction: float = 0.1  # share of the training split held out for validation
+    epochs: int = setting(250, *_ALL_NETS)
+    lr: float = setting(1e-4, *_ALL_NETS)
+    lr_decay: float = setting(0.1, *_ALL_NETS)
+    lr_step_epochs: int = setting(50, *_ALL_NETS)
+    batch_seg: int = setting(8, *_SEG_NETS)
+    batch_reg: int = setting(32, ED_M)
+    samples_per_epoch: int = setting(0, *_ALL_NETS)  # 0 -> every training sample once
+    device: str = setting("auto")
+    threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
+    val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation
+    # What ranks the epochs for ``<network>_best.pt``: mIoU at this threshold (ED_S, ED_SM)
+    # and VCS at this rho in metres (ED_M, ED_SM). Training settings, so that evaluating at
+    # another eval.seg_threshold or voting.rho reuses the trained networks.
+    val_threshold: float = setting(0.5, *_SEG_NETS)
+    val_rho: float = setting(0.005, *_REG_NETS)
 
 
 @dataclass(frozen=True)
 class VotingConfig:
     """Radial voting (DESIGN.md, "Radial voting, precisely")."""
 
-    rho: float = 0.005  # voxel edge, metres
-    shell: str = "default"
-    margin_voxels: int = 2
-    voxel_budget: int = 64_000_000  # refuse accumulators larger than this many voxels
+    rho: float = setting(0.005, EVAL)  # voxel edge, metres
+    shell: str = setting("default", EVAL)
+    margin_voxels: int = setting(2, EVAL)
+    voxel_budget: int = setting(64_000_000, EVAL)  # refuse larger accumulators (voxels)
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     """Inference settings that do not need retraining."""
 
-    seg_threshold: float = 0.5
-    icp: bool = True
-    icp_mode: str = "point_to_plane"
-    icp_max_corr_rel: float = 0.1  # max correspondence distance, fraction of diameter
-    icp_iterations: int = 30
+    seg_threshold: float = setting(0.5, EVAL)
+    icp: bool = setting(True, EVAL)
+    icp_mode: str = setting("point_to_plane", EVAL)
+    icp_max_corr_rel: float = setting(0.1, EVAL)  # max correspondence, fraction of diameter
+    icp_iterations: int = setting(30, EVAL)
 
 
 @dataclass(frozen=True)
 class RecordConfig:
     """What goes into recording.rrd."""
 
-    enabled: bool = True
-    detail_first: int = 10
-    detail_worst: int = 5
-    detail_best: int = 0  # the best frames by the cell's ADD(S) error (a good frame to view)
-    accumulator_fraction: float = 0.5  # voxels above this fraction of the peak are logged
+    enabled: bool = setting(True, RECORD)
+    detail_first: int = setting(10, RECORD)
+    detail_worst: int = setting(5, RECORD)
+    detail_best: int = setting(0, RECORD)  # the best frames by the cell's ADD(S) error
+    accumulator_fraction: float = setting(0.5, RECORD)  # voxels above it of the peak logged
 
 
 @dataclass(frozen=True)
 class Config:
     """Everything one run needs. ``preset`` records which preset the defaults came from."""
 
-    preset: str = "paper"
-    name: str = "run"
-    seed: int = 0
+    preset: str = setting("paper")
+    name: str = setting("run")
+    seed: int = setting(0, DATASET, SAMPLES, *_ALL_NETS, EVAL)
     synth: SynthConfig = field(default_factory=SynthConfig)
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -159,13 +239,43 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)
 
-    def hash(self, *sections: str) -> str:
-        """Stable 12-hex digest of the whole config, or of the named sections only."""
-        d = self.to_dict()
-        if sections:
-            d = {s: d[s] for s in sections}
-        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+def scoped(obj: Any, *scopes: str, prefix: str = "") -> dict[str, Any]:
+    """``{dotted key: value}`` of the fields of ``obj`` (a Config or one of its sections)
+    whose scope meets ``scopes``, each seen through its view for the first scope it has."""
+    out: dict[str, Any] = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if is_dataclass(value):
+            out.update(scoped(value, *scopes, prefix=f"{prefix}{f.name}."))
+            continue
+        hit = [s for s in scopes if s in f.metadata["scope"]]
+        if hit:
+            # A view applies only when every scope asked for sees the field through it.
+            views = {f.metadata["views"].get(s) for s in hit}
+            view = views.pop() if len(views) == 1 else None
+            out[f"{prefix}{f.name}"] = to_dict(view(value) if view else value)
+    return out
+
+
+def digest(obj: Any, *scopes: str, **context: Any) -> str:
+    """The 12-hex id of ``scopes`` of ``obj`` (a Config or a section): the fields whose
+    scope meets them, the scopes' code versions and ``context`` (what the id also depends
+    on that is not a setting: a split, an object, files). Every id of rcvbench is one."""
+    if not scopes or set(scopes) - set(SCOPES):
+        raise ValueError(f"digest: scopes must be among {SCOPES}, got {scopes}")
+    blob = {
+        "scopes": {s: SCOPE_VERSIONS[s] for s in sorted(set(scopes))},
+        "fields": scoped(obj, *scopes),
+        "context": context,
+    }
+    text = json.dumps(blob, sort_keys=True, separators=(",", ":"), default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def networks_of(cfg: Config) -> tuple[str, ...]:
+    """The networks ``cfg``'s architecture trains (``ed_s``, ``ed_m`` or ``ed_sm``)."""
+    return NETWORKS_OF[cfg.model.architecture]
 
 
 def _paper() -> Config:
@@ -208,7 +318,9 @@ def _ci() -> Config:
         data=DataConfig(n_points=1024, n_foreground=128),
         model=ModelConfig(size="ci"),
         loss=LossConfig(alpha_beta_switch_epoch=1),
-        train=TrainConfig(epochs=2, lr=1e-3, lr_step_epochs=1, batch_seg=4, batch_reg=4),
+        train=TrainConfig(
+            epochs=2, lr=1e-3, lr_step_epochs=1, batch_seg=4, batch_reg=4, val_rho=0.01
+        ),
         voting=VotingConfig(rho=0.01),
         eval=EvalConfig(icp_iterations=10),
         record=RecordConfig(detail_first=2, detail_worst=1),
@@ -247,6 +359,7 @@ _POSITIVE = {
     "train.batch_reg",
     "train.lr_step_epochs",
     "voting.rho",
+    "train.val_rho",
     "voting.voxel_budget",
     "synth.n_objects",
     "synth.train_scenes",
@@ -263,6 +376,7 @@ _UNIT_INTERVAL = {
     "data.min_visib_fract",
     "record.accumulator_fraction",
     "train.val_fraction",
+    "train.val_threshold",
 }
 
 
@@ -477,4 +591,21 @@ __all__ = [
     "BACKENDS",
     "ARCHITECTURES",
     "LOSSES",
+    "LOSS_VARIANTS",
+    "setting",
+    "scoped",
+    "digest",
+    "networks_of",
+    "SCOPES",
+    "SCOPE_VERSIONS",
+    "NETWORKS",
+    "NETWORKS_OF",
+    "DATASET",
+    "SAMPLES",
+    "ED_S",
+    "ED_M",
+    "ED_SM",
+    "OBJECTS",
+    "EVAL",
+    "RECORD",
 ]

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from rcvbench import export, metrics, pose, voting
-from rcvbench.config import Config, atomic_write_bytes, atomic_write_text
+from rcvbench.config import SCOPES, Config, atomic_write_bytes, atomic_write_text, digest
 from rcvbench.errors import InputError
 
 STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
@@ -421,7 +421,7 @@ def evaluate(
             detailed.add(index)
             recorder.log_frame_detail(index, _frame_detail(result, obj, sample, cfg))
     summary = summarise(rows)
-    summary.update(oracle=oracle, run_dir=str(run_dir), config_hash=cfg.hash())
+    summary.update(oracle=oracle, run_dir=str(run_dir), config_id=digest(cfg, *SCOPES))
     write_results(Path(out_dir) if out_dir else run_dir, rows, summary)
     return summary
 

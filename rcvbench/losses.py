@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from rcvbench.config import LossConfig
+from rcvbench.config import LOSS_VARIANTS, LossConfig
 from rcvbench.errors import ConfigError
 
 
@@ -213,10 +213,10 @@ class LossVariant:
         return residual_loss(radii_pred, radii_gt, valid)
 
 
+_SEG_LOSSES: dict[str, SegLoss] = {"bce": bce, "smooth_l1": seg_smooth_l1}
 VARIANTS: dict[str, LossVariant] = {
-    "Lr+Lbce": LossVariant("Lr+Lbce", seg=bce, pair=True),
-    "Leps+Lbce": LossVariant("Leps+Lbce", seg=bce, pair=False),
-    "Ls": LossVariant("Ls", seg=seg_smooth_l1, pair=False),
+    name: LossVariant(name, seg=_SEG_LOSSES[seg], pair=pair)
+    for name, (seg, pair) in LOSS_VARIANTS.items()
 }
 
 

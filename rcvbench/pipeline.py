@@ -15,11 +15,11 @@ from rcvbench.config import Config
 
 
 def run_id(cfg: Config) -> str:
-    """The recording id of a run: its name and the hash of what shaped its weights, so a
+    """The recording id of a run: its name and the id of what shaped its weights, so a
     re-evaluation with other settings (ICP, threshold) appends to the same recording."""
-    from rcvbench.train import training_hash
+    from rcvbench.train import training_id
 
-    return f"{cfg.name}-{training_hash(cfg)}"
+    return f"{cfg.name}-{training_id(cfg)}"
 
 
 def run(

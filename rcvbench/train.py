@@ -16,7 +16,7 @@ Decisions where the paper is silent:
 - Validation: a held-out share (``train.val_fraction``, at least one sample, drawn with the
   run seed) of the *training* split's frames; the test split stays untouched until
   ``rcvbench eval``. Every epoch gives the validation loss and mIoU (ED_S, thresholded at
-  ``eval.seg_threshold``) or VCS (ED_M, on the GT foreground, rho = ``voting.rho``, metres);
+  ``train.val_threshold``) or VCS (ED_M, on the GT foreground, rho = ``train.val_rho``, metres);
   ED_SM gets both and is ranked by their mean. ``<network>_best.pt`` is the epoch with the
   best score (ties: the lower validation loss, then the earlier epoch). With a single
   training sample the validation set is that sample.
@@ -37,7 +37,7 @@ Files (every one written to a temporary name and renamed)::
 
 A checkpoint holds the network, optimiser, scheduler, epoch, RNG states (torch, CUDA,
 numpy, python; stored as tensors/lists so ``torch.load(weights_only=True)`` reads it), the
-history so far, the best score and the training-config hash (:func:`training_hash`).
+history so far, the best score and the network's id (:func:`network_id`).
 Resuming restores all of it; each network also starts from its own derived seed and each
 epoch's shuffling from a per-epoch generator, so an interrupted-then-resumed training ends
 with the same weights as an uninterrupted one (bit for bit on CPU).
@@ -64,7 +64,14 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
 from tqdm import tqdm
 
 from rcvbench import losses
-from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, save, to_dict
+from rcvbench.config import (
+    Config,
+    atomic_write_bytes,
+    atomic_write_text,
+    digest,
+    networks_of,
+    save,
+)
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
 from rcvbench.models import Cascade, Parallel, build_model, gather_points
@@ -118,7 +125,7 @@ def train(
     # Refuse a foreign run before writing anything into it.
     if resume:
         for path in sorted((run_dir / "checkpoints").glob("*/*_last.pt")):
-            load_checkpoint(path, cfg, device)
+            load_checkpoint(path, cfg, path.name.removesuffix("_last.pt"), device)
         # A process killed while writing a checkpoint leaves its temporary file (a checkpoint's
         # size each); the renamed ones are whole, so the leftovers are only litter.
         for tmp in (run_dir / "checkpoints").glob("*/.*.pt.*.tmp"):
@@ -202,7 +209,7 @@ def fit(
     start = 0
     last_path = checkpoint_path(run_dir, obj_id, network, "last")
     if resume and last_path.exists():
-        state = load_checkpoint(last_path, cfg, device)
+        state = load_checkpoint(last_path, cfg, network, device)
         module.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
@@ -269,7 +276,7 @@ def fit(
             "rng": get_rng_state(),
             "history": rows,
             "best": best,
-            "config_hash": training_hash(cfg),
+            "network_id": network_id(cfg, network),
             # ED_M's unit of length comes from the object, not the config: keep it with it.
             "voter_scale": getattr(model, "voter_scale", None),
         }
@@ -392,7 +399,7 @@ def validate(
         total, count = total + loss.item() * len(batch["points"]), count + len(batch["points"])
         if network in ("ed_s", "ed_sm"):
             probs = torch.sigmoid(model.segment(batch["points"]))
-            pred = (probs >= cfg.eval.seg_threshold).cpu().numpy()
+            pred = (probs >= cfg.train.val_threshold).cpu().numpy()
             gt = (batch["labels"] > 0.5).cpu().numpy()
             valid = batch["point_valid"].bool().cpu().numpy()
             mious += [
@@ -408,7 +415,7 @@ def validate(
                             metrics.vcs(
                                 batch["radii"][b].cpu(),
                                 radii_m[b].cpu(),
-                                cfg.voting.rho,
+                                cfg.train.val_rho,
                                 mask.cpu(),
                             )
                         )
@@ -481,19 +488,15 @@ def sample_source(
 
 def open_dataset(cfg: Config, run_dir: Path, progress: bool = True):
     """``cfg.data.root`` as a BopDataset; empty root -> ``run_dir/dataset``, generated from
-    ``cfg.synth`` and ``cfg.seed`` unless a dataset of that seed and config is there."""
+    ``cfg.synth`` and ``cfg.seed`` unless that dataset is already there (synth.ensure)."""
     from rcvbench.data.bop import BopDataset
 
     if cfg.data.root:
         return BopDataset(cfg.data.root)
-    root = run_dir / "dataset"
-    want = {"seed": cfg.seed, "synth": to_dict(cfg.synth)}
-    info = root / "synth_info.json"  # written last by synth.generate
-    have = json.loads(info.read_text()) if info.exists() else {}
-    if {k: have.get(k) for k in want} != want:
-        from rcvbench.data import synth
+    from rcvbench.data import synth
 
-        synth.generate(root, cfg.synth, seed=cfg.seed, progress=progress)
+    root = run_dir / "dataset"
+    synth.ensure(root, cfg.synth, seed=cfg.seed, progress=progress)
     return BopDataset(root)
 
 
@@ -537,8 +540,8 @@ def resolve_device(name: str) -> torch.device:
 
 def derive_seed(*parts: Any) -> int:
     """A 63-bit seed from the run seed and names (object, network, epoch)."""
-    digest = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
-    return int.from_bytes(digest[:8], "little") >> 1
+    h = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
 
 
 def seed_everything(seed: int) -> None:
@@ -580,35 +583,15 @@ def set_rng_state(state: dict[str, Any]) -> None:
 # --- checkpoints ---------------------------------------------------------------------------
 
 
-# Part of every training hash: bump it when the code changes what trained weights mean, so
-# that older checkpoints are refused instead of silently misread (2: ED_M in object radii,
-# pointnet2's finest skip carries xyz).
-TRAINING_VERSION = 2
+def network_id(cfg: Config, network: str) -> str:
+    """12-hex id of what shapes ``network``'s weights: ``config.digest`` of its scope. Every
+    checkpoint carries it; equal ids may share one trained network (:func:`adopt_network`)."""
+    return digest(cfg, network)
 
 
-def training_hash(cfg: Config) -> str:
-    """12-hex digest of everything that shapes training: seed, synth, data, model, loss,
-    train, minus what does not: run name, preset label, train.device, train.threads,
-    data.test_split, data.objects (each object's checkpoints live in their own folder, so
-    objects can be added to a run), and the eval, voting and record sections (voting.rho
-    only enters through the VCS that ranks epochs for ``_best.pt``)."""
-    blob = json.dumps(_training_dict(cfg), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
-
-
-def _training_dict(cfg: Config) -> dict[str, Any]:
-    d = to_dict(cfg)
-    d = {k: d[k] for k in ("seed", "synth", "data", "model", "loss", "train")}
-    d["train"] = {k: v for k, v in d["train"].items() if k not in ("device", "threads")}
-    d["data"] = {k: v for k, v in d["data"].items() if k not in ("test_split", "objects")}
-    d["version"] = TRAINING_VERSION
-    return d
-
-
-# The synthetic test split's size: its scenes are seeded by (seed, split, scene), so it does
-# not change the training split. training_hash keeps it (checkpoints carry that hash, and
-# changing it would orphan every stored one); network_hash leaves it out.
-_TEST_SPLIT_SYNTH = ("test_scenes", "test_frames_per_scene")
+def training_id(cfg: Config) -> str:
+    """12-hex id of what shapes any of the networks ``cfg``'s architecture trains."""
+    return digest(cfg, *networks_of(cfg))
 
 
 def checkpoint_path(run_dir: Path, obj_id: int, network: str, which: str) -> Path:
@@ -622,8 +605,10 @@ def save_checkpoint(state: dict[str, Any], path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_checkpoint(path: Path, cfg: Config, device: torch.device | str = "cpu") -> dict[str, Any]:
-    """A checkpoint written by :func:`fit` for this config (weights_only loading).
+def load_checkpoint(
+    path: Path, cfg: Config, network: str, device: torch.device | str = "cpu"
+) -> dict[str, Any]:
+    """A checkpoint of ``network`` written by :func:`fit` for this config (weights_only).
 
     Raises CheckpointError if it is missing, unreadable, or from another config.
     """
@@ -634,13 +619,13 @@ def load_checkpoint(path: Path, cfg: Config, device: torch.device | str = "cpu")
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # torch raises many types for a truncated or foreign file
         raise CheckpointError(f"{path}: not a readable rcvbench checkpoint ({e})") from None
-    if not isinstance(state, dict) or "config_hash" not in state:
-        raise CheckpointError(f"{path}: not an rcvbench checkpoint (no config hash)")
-    want = training_hash(cfg)
-    if state["config_hash"] != want:
+    if not isinstance(state, dict) or "network_id" not in state:
+        raise CheckpointError(f"{path}: not an rcvbench checkpoint (no network id)")
+    want = network_id(cfg, network)
+    if state["network_id"] != want:
         raise CheckpointError(
             f"{path}: checkpoint belongs to another config or an older rcvbench (its "
-            f"training-config hash is {state['config_hash']}, this config's is {want}); use "
+            f"{network} id is {state['network_id']}, this config's is {want}); use "
             "a new run directory or --no-resume to start over"
         )
     return state
@@ -658,7 +643,8 @@ def load_trained(
     device = resolve_device(cfg.train.device) if device is None else torch.device(device)
     model = build_model(cfg)
     for network, module in model.networks().items():
-        state = load_checkpoint(checkpoint_path(Path(run_dir), obj_id, network, which), cfg, device)
+        path = checkpoint_path(Path(run_dir), obj_id, network, which)
+        state = load_checkpoint(path, cfg, network, device)
         module.load_state_dict(state["model"])
         if network == "ed_m" and state.get("voter_scale") is not None:
             model.voter_scale = float(state["voter_scale"])
@@ -666,47 +652,6 @@ def load_trained(
 
 
 # --- one network's weights, shared between runs (rcvbench.ablation) --------------------------
-
-
-def network_hash(cfg: Config, network: str) -> str:
-    """12-hex digest of what shapes ``network``'s weights alone (:func:`fit` read closely).
-
-    ED_S (cascade only) sees the N scene points and labels: not M (the voters are drawn
-    after the scene points, from the same generator), not the keypoints (placed from the
-    model alone, they only shape the radii), not the regression loss or train.batch_reg; its
-    best epoch is ranked by mIoU at eval.seg_threshold, which is therefore in. Other
-    networks: what training_hash digests plus the ranking settings (eval.seg_threshold,
-    voting.rho): shared only by equal trainings. Neither sees the synthetic test split's
-    size (``_TEST_SPLIT_SYNTH``).
-    """
-    d = to_dict(cfg)
-    ranking = {"seg_threshold": cfg.eval.seg_threshold}
-    synth = {k: v for k, v in d["synth"].items() if k not in _TEST_SPLIT_SYNTH}
-    if network != "ed_s" or cfg.model.architecture != "cascade":
-        ranking["rho"] = cfg.voting.rho
-        training = {**_training_dict(cfg), "synth": synth}
-        return _digest({"network": network, "training": training, **ranking})
-    skip_data = ("test_split", "objects", "n_foreground")
-    skip_data += ("n_keypoints", "keypoint_strategy", "keypoint_scale")
-    blob = {
-        "network": network,
-        "version": TRAINING_VERSION,
-        "seed": d["seed"],
-        "synth": synth,
-        "data": {k: v for k, v in d["data"].items() if k not in skip_data},
-        "model": d["model"],
-        "seg_loss": losses.loss_variant(cfg.loss.name).seg.__name__,
-        "train": {
-            k: v for k, v in d["train"].items() if k not in ("device", "threads", "batch_reg")
-        },
-        **ranking,
-    }
-    return _digest(blob)
-
-
-def _digest(obj: Any) -> str:
-    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
 def adopt_network(
@@ -719,21 +664,21 @@ def adopt_network(
 ) -> bool:
     """Copy ``network``'s finished checkpoints of ``obj_id`` from ``src_dir`` to ``dst_dir``.
 
-    Only when :func:`network_hash` agrees and the source trained all ``train.epochs``; the
-    copies carry ``dst_cfg``'s training hash, so :func:`train` into ``dst_dir`` resumes past
-    the network's last epoch (no training) and its history. Returns whether it copied.
+    Only when the two configs give the network the same :func:`network_id` and the source
+    trained all ``train.epochs``; :func:`train` into ``dst_dir`` then resumes past the
+    network's last epoch (no training), history included. Returns whether it copied.
     """
-    if network_hash(src_cfg, network) != network_hash(dst_cfg, network):
+    if network_id(src_cfg, network) != network_id(dst_cfg, network):
         return False
     src_last = checkpoint_path(Path(src_dir), obj_id, network, "last")
     if not src_last.exists() or checkpoint_path(Path(dst_dir), obj_id, network, "last").exists():
         return False
-    last = load_checkpoint(src_last, src_cfg)
-    if last["epoch"] + 1 < src_cfg.train.epochs:
+    if load_checkpoint(src_last, src_cfg, network)["epoch"] + 1 < src_cfg.train.epochs:
         return False
     for which in ("best", "last"):
-        state = load_checkpoint(checkpoint_path(Path(src_dir), obj_id, network, which), src_cfg)
-        state["config_hash"] = training_hash(dst_cfg)
+        state = load_checkpoint(
+            checkpoint_path(Path(src_dir), obj_id, network, which), src_cfg, network
+        )
         save_checkpoint(state, checkpoint_path(Path(dst_dir), obj_id, network, which))
     return True
 
@@ -771,11 +716,11 @@ __all__ = [
     "seed_everything",
     "get_rng_state",
     "set_rng_state",
-    "training_hash",
+    "network_id",
+    "training_id",
     "checkpoint_path",
     "save_checkpoint",
     "load_checkpoint",
     "load_trained",
-    "network_hash",
     "adopt_network",
 ]

@@ -752,15 +752,16 @@ def test_the_eta_counts_only_jobs_that_trained():
     assert ablation.eta_text(100.0, 3, 0) == "0 jobs left"
 
 
-def test_a_setting_added_later_keeps_earlier_cell_ids_at_its_earlier_value():
-    # the demo's cell ids as computed before record.detail_best existed (its runs/demo store)
+def test_cell_ids_are_the_same_on_every_machine_until_the_scheme_changes():
+    # Pinned: a change of these ids orphans every run store, so it must be deliberate
+    # (a new scope, a code version bumped in config.SCOPE_VERSIONS).
     demo = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "demo.toml")
     cells = ablation.expand(demo)
     assert [c.cell_id for c in cells] == [
-        "ba904c99f255",
-        "85527374d9fd",
-        "a83fd15dc4ac",
-        "70dcc7ba7bf9",
+        "d4323196c13b",
+        "406efe6f33ba",
+        "622c202df485",
+        "37c180e28ce2",
     ]
     more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
     assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from rcvbench import config
@@ -28,7 +30,7 @@ def test_presets_are_valid_and_round_trip_through_toml(name, tmp_path):
     path = tmp_path / "c.toml"
     config.save(cfg, path)
     assert config.load(path) == cfg
-    assert config.load(path).hash() == cfg.hash()
+    assert config.digest(config.load(path), *config.SCOPES) == config.digest(cfg, *config.SCOPES)
 
 
 def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
@@ -71,11 +73,34 @@ def test_missing_config_file_is_a_config_error(tmp_path):
         config.load(tmp_path / "absent.toml")
 
 
-def test_hash_changes_with_any_field_and_sections_select():
+def test_a_digest_follows_its_scopes_only():
     a = config.preset("ci")
-    b = config.from_dict({"train": {"epochs": 3}}, base=a)
-    assert a.hash() != b.hash()
-    assert a.hash("data") == b.hash("data")
+    b = config.from_dict({"train": {"batch_reg": 3}}, base=a)
+    assert config.digest(a, config.ED_M) != config.digest(b, config.ED_M)
+    assert config.digest(a, config.ED_S) == config.digest(b, config.ED_S)
+    assert config.digest(a, config.ED_S) != config.digest(a, config.ED_M)  # scopes differ
+
+
+def test_a_digest_moves_with_its_scopes_code_version(monkeypatch):
+    cfg = config.preset("ci")
+    before = config.digest(cfg, config.ED_M)
+    monkeypatch.setitem(config.SCOPE_VERSIONS, config.ED_M, config.SCOPE_VERSIONS["ed_m"] + 1)
+    assert config.digest(cfg, config.ED_M) != before
+    assert config.digest(cfg, config.ED_S) == config.digest(config.preset("ci"), config.ED_S)
+
+
+def test_every_field_declares_a_known_scope():
+    def walk(obj, prefix=""):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                yield from walk(value, f"{prefix}{f.name}.")
+            else:
+                yield f"{prefix}{f.name}", f.metadata.get("scope")
+
+    for key, scope in walk(config.preset("paper")):
+        assert scope is not None, f"{key} declares no scope (use config.setting)"
+        assert scope <= set(config.SCOPES), key
 
 
 def test_atomic_write_leaves_no_temporary_files(tmp_path):
@@ -84,3 +109,122 @@ def test_atomic_write_leaves_no_temporary_files(tmp_path):
     config.atomic_write_text(target, "world")
     assert target.read_text() == "world"
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
+
+
+# --- run identity: which ids a change of each field moves -----------------------------------
+
+NETS = {"ed_s", "ed_m", "ed_sm", "training", "group", "cell"}
+TRAINING = NETS  # a change that shapes every network moves every id downstream of them
+REG = {"ed_m", "ed_sm", "training", "group", "cell"}
+SEG = {"ed_s", "ed_sm", "training", "group", "cell"}
+# field -> (a new value, the ids that must move); what is not listed must stay.
+MOVES = {
+    "preset": ("smoke", set()),
+    "name": ("other", set()),
+    "seed": (7, {"dataset", "samples"} | TRAINING),
+    "synth.n_objects": (7, {"dataset"} | TRAINING),
+    "synth.train_scenes": (3, {"dataset"} | TRAINING),
+    "synth.train_frames_per_scene": (4, {"dataset"} | TRAINING),
+    "synth.test_scenes": (3, {"dataset", "cell"}),
+    "synth.test_frames_per_scene": (4, {"dataset", "cell"}),
+    "synth.objects_per_scene": (3, {"dataset"} | TRAINING),
+    "synth.distractors_per_scene": (1, {"dataset"} | TRAINING),
+    "synth.noise": (False, {"dataset"} | TRAINING),
+    # in an ablation the dataset enters cell and group ids by its label, not its path
+    "data.root": ("/data/lmo", {"ed_s", "ed_m", "ed_sm", "training"}),
+    "data.train_split": ("train_pbr", TRAINING),
+    "data.test_split": ("val", {"cell"}),
+    "data.objects": ((1, 2), {"group", "cell"}),
+    "data.n_points": (512, {"samples"} | TRAINING),
+    "data.n_foreground": (64, {"samples"} | REG),
+    "data.n_keypoints": (4, {"samples"} | REG),
+    "data.keypoint_strategy": ("fps", {"samples"} | REG),
+    "data.keypoint_scale": (1.0, {"samples"} | REG),
+    "data.min_visib_fract": (0.1, {"samples"} | TRAINING),
+    "data.max_frames": (5, TRAINING),
+    "model.architecture": ("parallel", TRAINING),
+    "model.backend": ("dgcnn", TRAINING),
+    "model.size": ("smoke", TRAINING),
+    "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
+    "loss.alpha_beta_switch_epoch": (2, REG),
+    "loss.alpha_beta_before": ((0.5, 0.5), REG),
+    "loss.alpha_beta_after": ((0.5, 0.5), REG),
+    "train.epochs": (3, TRAINING),
+    "train.lr": (1e-2, TRAINING),
+    "train.lr_decay": (0.5, TRAINING),
+    "train.lr_step_epochs": (2, TRAINING),
+    "train.batch_seg": (2, SEG),
+    "train.batch_reg": (2, {"ed_m", "training", "group", "cell"}),  # ED_SM takes batch_seg
+    "train.samples_per_epoch": (4, TRAINING),
+    "train.device": ("cpu", set()),
+    "train.threads": (1, set()),
+    "train.val_fraction": (0.2, TRAINING),
+    "train.val_threshold": (0.4, SEG),  # it ranks ED_S's epochs by mIoU
+    "train.val_rho": (0.02, REG),  # it ranks ED_M's epochs by VCS
+    "voting.rho": (0.02, {"cell"}),
+    "voting.shell": ("reference", {"cell"}),
+    "voting.margin_voxels": (3, {"cell"}),
+    "voting.voxel_budget": (1000, {"cell"}),
+    "eval.seg_threshold": (0.4, {"cell"}),
+    "eval.icp": (False, {"cell"}),
+    "eval.icp_mode": ("point_to_point", {"cell"}),
+    "eval.icp_max_corr_rel": (0.2, {"cell"}),
+    "eval.icp_iterations": (5, {"cell"}),
+    "record.enabled": (False, {"cell"}),
+    "record.detail_first": (1, {"cell"}),
+    "record.detail_worst": (2, {"cell"}),
+    "record.detail_best": (3, {"cell"}),
+    "record.accumulator_fraction": (0.9, {"cell"}),
+}
+
+
+class _OneFrame:
+    """The least of a BopDataset that ObjectSamples needs to compute its cache key."""
+
+    def __init__(self, root):
+        from test_samples import sphere_model
+
+        self.root, self._model = root, sphere_model(1)
+
+    def model(self, obj_id):
+        return self._model
+
+    def frame_keys(self, split, objects, min_visib, targets_only=False):
+        return [(0, 0)]
+
+
+def _ids(cfg, tmp_path) -> dict[str, str]:
+    from rcvbench import ablation, train
+    from rcvbench.data import synth
+    from rcvbench.data.samples import ObjectSamples
+
+    samples = ObjectSamples(_OneFrame(tmp_path), "train", 1, cfg.data, seed=cfg.seed)
+    return {
+        "dataset": synth.dataset_id(cfg.synth, cfg.seed),
+        "samples": samples.cache_key,
+        **{n: train.network_id(cfg, n) for n in config.NETWORKS},
+        "training": train.training_id(cfg),
+        "group": ablation.group_id(cfg, "synthetic"),
+        "cell": ablation.cell_id(cfg, "synthetic"),
+    }
+
+
+def test_changing_each_field_moves_exactly_its_ids(tmp_path):
+    base = config.preset("ci")
+    flat = config.flatten(config.to_dict(base))
+    assert set(MOVES) == set(flat), "every config field needs a row in MOVES"
+    before = _ids(base, tmp_path)
+    for key, (value, expected) in MOVES.items():
+        assert flat[key] != config.to_dict(value), key
+        section, _, name = key.rpartition(".")
+        value = config.to_dict(value)  # as TOML gives it: lists, not tuples
+        changed = config.from_dict({section: {name: value}} if section else {key: value}, base=base)
+        after = _ids(changed, tmp_path)
+        moved = {k for k in before if after[k] != before[k]}
+        assert moved == expected, f"{key}: moved {sorted(moved)}, expected {sorted(expected)}"
+
+
+def test_a_segmentation_loss_change_moves_ed_s_too(tmp_path):
+    base = config.preset("ci")
+    other = config.from_dict({"loss": {"name": "Ls"}}, base=base)
+    assert _ids(other, tmp_path)["ed_s"] != _ids(base, tmp_path)["ed_s"]

@@ -348,6 +348,7 @@ def test_interrupted_synth_leaves_no_complete_dataset(tmp_path, monkeypatch):
     assert not synth.is_current(out, small, seed=0)
     assert not synth.is_current(out, replace(small, noise=True), seed=1)
     assert not synth.is_current(tmp_path / "nowhere", small, seed=1)
+    assert synth.ensure(out, small, seed=1, progress=False) is None  # current: left alone
 
 
 def test_refuses_to_overwrite_a_folder_it_did_not_write(tmp_path):

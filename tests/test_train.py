@@ -244,7 +244,7 @@ def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):
         assert [(r["alpha"], r["beta"]) for r in rows] == [(0.8, 0.2), (0.2, 0.8), (0.2, 0.8)]
         assert all(np.isfinite(r["train_loss"]) and np.isfinite(r["val_loss"]) for r in rows)
         state = torch.load(train.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
-        assert state["config_hash"] == train.training_hash(cfg)
+        assert state["network_id"] == train.network_id(cfg, network)
         assert set(state) >= {"model", "optimizer", "scheduler", "epoch", "rng"}
     assert all(0 <= r["val_miou"] <= 1 for r in history["ed_s"])
     assert all(0 <= r["val_vcs"] <= 1 for r in history["ed_m"])
@@ -318,7 +318,9 @@ def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
         train.train(other, tmp_path, dataset=fake_source(), progress=False)
     message = str(err.value)
     assert "_last.pt" in message
-    assert train.training_hash(cfg) in message and train.training_hash(other) in message
+    named = [n for n in ("ed_s", "ed_m") if f"{n}_last.pt" in message]
+    assert [n for n in named if train.network_id(cfg, n) in message] == named
+    assert [n for n in named if train.network_id(other, n) in message] == named
     # nothing of the refused run was written
     assert config.load(tmp_path / "config.toml") == cfg
     # the device, thread count, run name and object list are not part of the training config
@@ -328,7 +330,7 @@ def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
         name="again",
         data=replace(cfg.data, objects=(1, 2)),
     )
-    assert train.training_hash(same) == train.training_hash(cfg)
+    assert train.training_id(same) == train.training_id(cfg)
     train.train(same, tmp_path, dataset=fake_source(), progress=False)
     # --no-resume starts over instead
     train.train(other, tmp_path, dataset=fake_source(), progress=False, resume=False)
@@ -352,7 +354,7 @@ def test_a_corrupt_checkpoint_is_a_checkpoint_error(tmp_path):
     path = tmp_path / "ed_s_last.pt"
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="ed_s_last.pt"):
-        train.load_checkpoint(path, config.preset("ci"))
+        train.load_checkpoint(path, config.preset("ci"), "ed_s")
 
 
 def test_parallel_trains_one_network_scored_by_miou_and_vcs(mlp_backend, tmp_path):
@@ -397,7 +399,7 @@ def test_load_trained_restores_the_object_scale_ed_m_was_trained_at(mlp_backend,
 
 def test_a_checkpoint_from_an_older_training_version_is_refused(mlp_backend, tmp_path, monkeypatch):
     cfg = small_cfg(epochs=1)
-    monkeypatch.setattr(train, "TRAINING_VERSION", train.TRAINING_VERSION - 1)
+    monkeypatch.setitem(config.SCOPE_VERSIONS, "ed_s", config.SCOPE_VERSIONS["ed_s"] - 1)
     train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
     monkeypatch.undo()
     with pytest.raises(CheckpointError, match="older rcvbench"):

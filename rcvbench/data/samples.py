@@ -27,20 +27,17 @@ Where the paper is silent we decide:
 
 from __future__ import annotations
 
-import hashlib
 import io
-import json
 import zipfile
 import zlib
 from collections import Counter
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from rcvbench.config import DataConfig, atomic_write_bytes
+from rcvbench.config import SAMPLES, DataConfig, atomic_write_bytes, digest
 from rcvbench.data.cloud import (
     Normalisation,
     backproject_pixels,
@@ -52,10 +49,6 @@ from rcvbench.data.cloud import (
 from rcvbench.data.keypoints import select_keypoints
 from rcvbench.data.types import Frame, Instance
 from rcvbench.errors import DatasetError
-
-CACHE_VERSION = 1  # bump when build_sample's output changes; old caches are then ignored
-# DataConfig fields that do not change a sample of a given (root, split, obj_id).
-_CACHE_IRRELEVANT = ("root", "train_split", "test_split", "objects", "max_frames")
 
 # Array fields of a sample, their dtype, and (for the cache check) their shape in terms of
 # N points, M voters and K keypoints.
@@ -329,22 +322,17 @@ class ObjectSamples(Dataset):
     # --- cache
 
     def _cache_key(self) -> str:
-        """Hash of the dataset files' identity, split, object, data config, seed, version."""
-        cfg = {k: v for k, v in asdict(self.cfg).items() if k not in _CACHE_IRRELEVANT}
-        blob = json.dumps(
-            {
-                "root": str(Path(self.dataset.root).resolve()),
-                "split": self.split,
-                "obj_id": self.obj_id,
-                "data": cfg,
-                "seed": self.seed,
-                "version": CACHE_VERSION,
-                "files": self._fingerprint(),
-            },
-            sort_keys=True,
-            default=list,
+        """``config.digest`` of the samples scope, with the dataset files' identity, split,
+        object and seed (a built sample depends on nothing else)."""
+        return digest(
+            self.cfg,
+            SAMPLES,
+            root=str(Path(self.dataset.root).resolve()),
+            split=self.split,
+            obj_id=self.obj_id,
+            seed=self.seed,
+            files=self._fingerprint(),
         )
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def _fingerprint(self) -> list[tuple[str, int, int]]:
         """(name, size, mtime_ns) of the annotation files, so a regenerated dataset in the
@@ -390,5 +378,4 @@ __all__ = [
     "normalisation_of",
     "sample_generator",
     "SAMPLE_FIELDS",
-    "CACHE_VERSION",
 ]

@@ -71,7 +71,7 @@ import open3d as o3d
 from matplotlib.path import Path as _Path
 from scipy.spatial import ConvexHull
 
-from rcvbench.config import SynthConfig
+from rcvbench.config import DATASET, SynthConfig, digest
 from rcvbench.errors import ConfigError, DatasetError
 
 # --- camera and storage --------------------------------------------------------------------
@@ -81,7 +81,6 @@ FX, FY, CX, CY = 572.4114, 573.57043, 325.2611, 242.04899
 K_LINEMOD = np.array([[FX, 0.0, CX], [0.0, FY, CY], [0.0, 0.0, 1.0]])
 DEPTH_SCALE = 0.1  # millimetres per stored depth unit
 TARGET_MIN_VISIB = 0.1  # BOP'19 targets: instances at least 10 % visible
-FORMAT_VERSION = 1
 _INCOMPLETE = ".rcvbench_synth_incomplete"
 _MARKER = "synth_info.json"
 
@@ -878,17 +877,30 @@ def _finish(tmp: Path, out: Path) -> None:
         os.replace(tmp, out)
 
 
+def dataset_id(cfg: SynthConfig, seed: int) -> str:
+    """12-hex id of the dataset ``(cfg, seed)`` generates (``config.digest`` of its scope)."""
+    return digest(cfg, DATASET, seed=seed)
+
+
 def is_current(out: str | Path, cfg: SynthConfig, seed: int) -> bool:
     """Whether ``out`` is a complete synthetic dataset written with this config and seed."""
     try:
         info = json.loads((Path(out) / _MARKER).read_text())
     except (OSError, ValueError):
         return False
-    return (
-        info.get("format_version") == FORMAT_VERSION
-        and info.get("seed") == seed
-        and info.get("synth") == asdict(cfg)
-    )
+    return isinstance(info, dict) and info.get("dataset_id") == dataset_id(cfg, seed)
+
+
+def ensure(
+    out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
+) -> SynthReport | None:
+    """Generate the dataset into ``out`` unless it is already there; the report if it ran.
+
+    The one way every stage (training, ablation stores, the demo) gets its synthetic data.
+    """
+    if is_current(out, cfg, seed):
+        return None
+    return generate(out, cfg, seed, progress=progress)
 
 
 def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True) -> SynthReport:
@@ -970,7 +982,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
     ]
     info = {
         "generator": "rcvbench.data.synth",
-        "format_version": FORMAT_VERSION,
+        "dataset_id": dataset_id(cfg, seed),
         "seed": seed,
         "synth": asdict(cfg),
         "objects": report_objects,
@@ -1124,6 +1136,8 @@ def format_report(report: SynthReport) -> str:
 __all__ = [
     "generate",
     "is_current",
+    "ensure",
+    "dataset_id",
     "format_report",
     "SynthReport",
     "make_object",

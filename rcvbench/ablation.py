@@ -52,12 +52,14 @@ The run store, ``runs/<matrix>/``::
 
     matrix.toml            the spec this store was run with (copied)
     cells.json             the manifest: every cell's id, axis values, group, config
-    dataset/               the synthetic dataset (dataset = "synthetic"), generated once
     train/<group>/         one training run per group (train.train's layout) + trained.json
                            (+ adopted.json: networks copied in, written as they are adopted)
     cells/<cell_id>/       evaluate()'s files + cell.json, and ``done`` written last
     results.parquet        every done cell: one row per (cell, object)
     .lock                  host and pid of the driver running the store (one at a time)
+
+Synthetic datasets live beside the stores, ``runs/datasets/<dataset id>/``: each is
+generated once and used by every store under ``runs`` whose cells ask for it.
 
 A cell counts as finished only when its ``done`` marker exists (written atomically after its
 results), so an interrupted run resumes where it stopped: finished cells are skipped,
@@ -120,8 +122,9 @@ SPEC_KEYS = (
     "resources",
 )
 BENCHMARKS = ("lmo", "ycbv")
-# Keys a cell may not vary: the dataset is shared by the matrix, the rest is not a setting.
-FIXED_PREFIXES = ("synth.", "data.root", "name", "preset", "train.device", "train.threads")
+# Keys a cell may not vary: the dataset root is the matrix's, the rest is not a setting.
+# (synth.* may vary: each synthetic dataset a cell needs is generated once, by its id.)
+FIXED_PREFIXES = ("data.root", "name", "preset", "train.device", "train.threads")
 EXECUTORS = ("local", "ray")
 FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots")
 # Columns of results.parquet a matrix may list under ``metrics`` (the report's cells table).
@@ -322,7 +325,7 @@ def _check_axes(m: Matrix) -> None:
             raise AblationError(f"{m.path}: axes: unknown config key {key!r}")
         if key.startswith(FIXED_PREFIXES):
             raise AblationError(
-                f"{m.path}: axes: {key!r} cannot vary per cell (the dataset, "
+                f"{m.path}: axes: {key!r} cannot vary per cell (the dataset root, "
                 "preset, name, device and threads are the matrix's)"
             )
         if not isinstance(values, tuple) or not values:
@@ -469,8 +472,9 @@ def _stale_lock(path: Path, host: str) -> bool:
 
 def prepare_store(
     m: Matrix, cells: list[Cell], runs: str | os.PathLike[str] = "runs", progress: bool = True
-) -> tuple[Store, str]:
-    """Create ``runs/<matrix>/`` (spec copy, cells.json, dataset); returns (store, dataset root)."""
+) -> tuple[Store, dict[str, str]]:
+    """Create ``runs/<matrix>/`` (spec copy, cells.json) and the cells' datasets; returns the
+    store and {group: dataset root} (:func:`dataset_roots`)."""
     store = Store(Path(runs) / m.name)
     store.root.mkdir(parents=True, exist_ok=True)
     if Path(m.path).exists():
@@ -480,34 +484,42 @@ def prepare_store(
         for c in cells
     ]
     atomic_write_text(store.root / "cells.json", json.dumps(manifest, indent=1))
-    return store, str(_dataset_root(m, store, progress))
+    return store, dataset_roots(m, cells, Path(runs), progress)
 
 
-def _dataset_root(m: Matrix, store: Store, progress: bool) -> Path:
-    """The matrix's BOP root; the synthetic one is generated once under the store."""
+def dataset_roots(m: Matrix, cells: list[Cell], runs: Path, progress: bool) -> dict[str, str]:
+    """{group: dataset root} of the cells: the matrix's BOP root, or for the synthetic
+    dataset ``runs/datasets/<dataset id>/``, one per ``synth`` config among the cells (a
+    ``synth.*`` axis gives several), generated once and shared by every store under ``runs``
+    (so a matrix that asks for thousands of frames reuses another's)."""
     if m.dataset != "synthetic":
-        return _bop_root(m)
+        return {c.group: str(_bop_root(m)) for c in cells}
     from rcvbench.data import synth
 
-    cfg = m.base_config()
-    root = store.root / "dataset"
-    synth.ensure(root, cfg.synth, seed=cfg.seed, progress=progress)
-    return root
+    roots: dict[str, str] = {}
+    for c in cells:
+        root = runs / "datasets" / synth.dataset_id(c.config.synth, c.config.seed)
+        if str(root) not in roots.values():
+            synth.ensure(root, c.config.synth, seed=c.config.seed, progress=progress)
+        roots[c.group] = str(root)
+    return roots
 
 
-def check_objects_present(m: Matrix, cells: list[Cell], dataset_root: str | Path) -> None:
+def check_objects_present(m: Matrix, cells: list[Cell], roots: dict[str, str]) -> None:
     """AblationError, before anything trains, if a cell's object has no visible instance
     in its train or test split (each object trains for minutes before its test split is
-    read); it names the matrix file, the object and the split."""
+    read); it names the matrix file, the object, the split and the dataset."""
     from rcvbench.data.bop import BopDataset
 
-    dataset = BopDataset(dataset_root)
-    seen: set[tuple[str, int, float]] = set()
+    datasets: dict[str, Any] = {}
+    seen: set[tuple[str, str, int, float]] = set()
     for cell in cells:
+        root = roots[cell.group]
+        dataset = datasets.setdefault(root, BopDataset(root))
         data = cell.config.data
         for split in (data.train_split, data.test_split):
             for obj_id in data.objects:
-                key = (split, obj_id, data.min_visib_fract)
+                key = (root, split, obj_id, data.min_visib_fract)
                 if key in seen:
                     continue
                 seen.add(key)
@@ -516,7 +528,7 @@ def check_objects_present(m: Matrix, cells: list[Cell], dataset_root: str | Path
                     hint = f" (raise synth.{knob})" if m.dataset == "synthetic" else ""
                     raise AblationError(
                         f"{m.path}: object {obj_id} has no visible instance in split "
-                        f"{split!r} of {dataset_root}{hint}"
+                        f"{split!r} of {root}{hint}"
                     )
 
 
@@ -655,12 +667,11 @@ def _adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:
 def _other_trainings(store: Store, dataset_label: str) -> list[tuple[Path, Config]]:
     """(train dir, config) of the other stores' groups under ``store``'s runs root.
 
-    Only groups trained on ``dataset_label`` (their folder name is their group id; for the
-    synthetic dataset, the donor store's dataset must be current too) and only stores whose
-    lock is free: a running driver may be between a network's last and best checkpoint.
+    Only groups trained on ``dataset_label`` (their folder name is their group id; a
+    synthetic dataset is named by its id, which the networks' ids include) and only stores
+    whose lock is free: a running driver may be between a network's last and best checkpoint.
     """
     from rcvbench.config import load
-    from rcvbench.data import synth
 
     out = []
     for root in sorted(store.root.parent.iterdir()):
@@ -673,10 +684,6 @@ def _other_trainings(store: Store, dataset_label: str) -> list[tuple[Path, Confi
                 continue
             if group_id(cfg, dataset_label) != train_dir.name:
                 continue  # another dataset, or not a group of an ablation store
-            if dataset_label == "synthetic" and not synth.is_current(
-                root / "dataset", cfg.synth, cfg.seed
-            ):
-                continue
             out.append((train_dir, cfg))
     return out
 
@@ -899,7 +906,7 @@ def _first(d: dict[str, float], *keys: str) -> float:
 
 def make_jobs(
     store: Store,
-    dataset_root: str,
+    dataset_roots: dict[str, str],
     cells: list[Cell],
     threads: int = 1,
     record: bool = False,
@@ -945,7 +952,7 @@ def make_jobs(
         cell_specs = tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs)
         job = Job(
             str(store.root),
-            dataset_root,
+            dataset_roots.get(g, ""),
             g,
             cell_specs,
             threads=threads,
@@ -1092,12 +1099,12 @@ def _run_locked(
 ) -> RunReport:
     from tqdm import tqdm
 
-    store, dataset_root = prepare_store(m, cells, runs, progress)
-    check_objects_present(m, cells, dataset_root)
+    store, roots = prepare_store(m, cells, runs, progress)
+    check_objects_present(m, cells, roots)
     skipped = sum(store.is_done(c.cell_id) for c in cells)
     jobs = make_jobs(
         store,
-        dataset_root,
+        roots,
         cells,
         threads=threads,
         record=m.record,

@@ -35,6 +35,7 @@ def command(name: str, help: str, add_args: Callable[[argparse.ArgumentParser], 
 def _args_synth(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset root to write")
     p.add_argument("--preset", default="smoke", help="size preset: ci | smoke | paper")
+    p.add_argument("--level", help="easy | medium | lmo (default: the preset's synth.level)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same files)")
     p.add_argument("--no-noise", action="store_true", help="exact ray-cast depth, no sensor model")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -48,6 +49,8 @@ def _run_synth(args: argparse.Namespace) -> int:
     from rcvbench.data import synth
 
     cfg = preset(args.preset).synth
+    if args.level:
+        cfg = replace(cfg, level=synth.level(args.level).name)
     if args.no_noise:
         cfg = replace(cfg, noise=False)
     report = synth.generate(args.out, cfg, seed=args.seed, progress=not args.quiet)

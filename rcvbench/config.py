@@ -46,6 +46,7 @@ KEYPOINT_STRATEGIES = ("disperse", "fps", "bbox")
 SHELLS = ("default", "reference")
 ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
+LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
 
 
 # --- scopes: what a setting can change -----------------------------------------------------
@@ -124,6 +125,8 @@ class SynthConfig:
     objects_per_scene: int = setting(5, DATASET, *_ALL_NETS)  # target objects per scene
     distractors_per_scene: int = setting(4, DATASET, *_ALL_NETS)
     noise: bool = setting(True, DATASET, *_ALL_NETS)  # sensor model; off: exact depth
+    # Difficulty (data.synth.LEVELS): easy | medium | lmo, how scenes are laid out and seen.
+    level: str = setting("lmo", DATASET, *_ALL_NETS)
 
 
 @dataclass(frozen=True)
@@ -177,7 +180,15 @@ class TrainConfig:
     lr_step_epochs: int = setting(50, *_ALL_NETS)
     batch_seg: int = setting(8, *_SEG_NETS)
     batch_reg: int = setting(32, ED_M)
-    samples_per_epoch: int = setting(0, *_ALL_NETS)  # 0 -> every training sample once
+    # Budgets in optimizer steps (0: `epochs` passes over the training frames, the paper's).
+    # With steps, an epoch is a 1/epochs share of them: lr steps, the alpha/beta switch,
+    # validation and checkpoints keep their places in epochs (train.Budget).
+    seg_steps: int = setting(0, *_SEG_NETS)  # ED_S (ED_SM)
+    reg_steps: int = setting(0, ED_M)
+    # Training frames each network draws from, evenly spaced (0: every training frame).
+    seg_frames: int = setting(0, *_SEG_NETS)
+    reg_frames: int = setting(0, ED_M)
+    val_samples: int = setting(0, *_ALL_NETS)  # fixed seeded validation subset (0: all)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation
@@ -297,7 +308,13 @@ def _smoke() -> Config:
         model=ModelConfig(size="smoke"),
         loss=LossConfig(alpha_beta_switch_epoch=12),
         train=TrainConfig(
-            epochs=30, lr=1e-3, lr_step_epochs=12, batch_seg=8, batch_reg=16, samples_per_epoch=128
+            epochs=30,
+            lr=1e-3,
+            lr_step_epochs=12,
+            batch_seg=8,
+            batch_reg=16,
+            seg_steps=480,
+            reg_steps=240,
         ),
         voting=VotingConfig(rho=0.005),
     )
@@ -349,6 +366,7 @@ _CHOICES = {
     "voting.shell": SHELLS,
     "eval.icp_mode": ICP_MODES,
     "train.device": DEVICES,
+    "synth.level": LEVELS,
 }
 _POSITIVE = {
     "data.n_points",
@@ -402,6 +420,16 @@ def validate(cfg: Config, source: str = "config") -> Config:
             f"{source}: data.n_foreground = {cfg.data.n_foreground} exceeds "
             f"data.n_points = {cfg.data.n_points}"
         )
+    for key in ("seg_steps", "reg_steps"):
+        steps = getattr(cfg.train, key)
+        if steps and steps < cfg.train.epochs:
+            raise ConfigError(
+                f"{source}: train.{key} = {steps} is below train.epochs = {cfg.train.epochs} "
+                "(an epoch is a 1/epochs share of the steps; 0 means epochs passes)"
+            )
+    for key in ("seg_steps", "reg_steps", "seg_frames", "reg_frames", "val_samples"):
+        if getattr(cfg.train, key) < 0:
+            raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
     if not cfg.data.objects:
         raise ConfigError(f"{source}: data.objects is empty (expected at least one obj_id)")
     if cfg.synth.objects_per_scene > cfg.synth.n_objects:

@@ -196,7 +196,11 @@ def fit(
     module = model.networks()[network]
     variant = losses.loss_variant(cfg.loss.name)
     step_loss = STEP_LOSSES[network]
-    batch_size = cfg.train.batch_reg if network == "ed_m" else cfg.train.batch_seg
+    budget = Budget.of(cfg, network)
+    train_set = budget.training_frames(train_set)
+    val_set = budget.validation_subset(val_set, cfg.seed, obj_id)
+    batch_size = budget.batch
+    plan = budget.epoch_samples(len(train_set))  # samples drawn in each epoch
     label = f"obj_{obj_id:06d}/{network}"
 
     optimizer = torch.optim.Adam(module.parameters(), lr=cfg.train.lr)
@@ -218,15 +222,15 @@ def fit(
     if on_epoch is not None:
         on_epoch(rows)
 
-    n_batches = math.ceil(_epoch_size(train_set, cfg) / batch_size)
+    n_steps = [math.ceil(n / batch_size) for n in plan]
     bar = tqdm(
-        total=(cfg.train.epochs - start) * n_batches,
+        total=sum(n_steps[start:]),
         desc=label,
         disable=not progress,
         dynamic_ncols=True,
         leave=True,
     )
-    step = start * n_batches
+    step = sum(n_steps[:start])
     for epoch in range(start, cfg.train.epochs):
         t0 = time.perf_counter()
         alpha, beta = losses.alpha_beta(epoch, cfg.loss)
@@ -235,7 +239,7 @@ def fit(
         # one epoch of steps
         module.train()
         total, count = 0.0, 0
-        for batch in _loader(train_set, batch_size, cfg, obj_id, network, epoch):
+        for batch in _loader(train_set, batch_size, plan[epoch], cfg, obj_id, network, epoch):
             batch = to_device(batch, device)
             loss, parts = step_loss(model, batch, variant, alpha, beta)
             optimizer.zero_grad(set_to_none=True)
@@ -255,6 +259,7 @@ def fit(
         val = validate(model, network, val_set, cfg, device, variant, alpha, beta, batch_size)
         row = {
             "epoch": epoch,
+            "step": step,
             "train_loss": total / max(count, 1),
             **val,
             "lr": lr,
@@ -292,25 +297,79 @@ def fit(
             epoch=epoch, loss=f"{row['train_loss']:.4f}", val=f"{val['score']:.3f}", lr=f"{lr:.1e}"
         )
         if recorder is not None:
-            recorder.log_epoch(epoch, label, **{k: v for k, v in row.items() if k != "epoch"})
+            recorder.log_epoch(
+                epoch, label, **{k: v for k, v in row.items() if k not in ("epoch", "step")}
+            )
     bar.close()
     return rows
 
 
 def _loader(
-    dataset: Dataset, batch_size: int, cfg: Config, obj_id: int, network: str, epoch: int
+    dataset: Dataset,
+    batch_size: int,
+    n_samples: int,
+    cfg: Config,
+    obj_id: int,
+    network: str,
+    epoch: int,
 ) -> DataLoader:
-    """This epoch's batches: shuffled by a generator seeded from (seed, obj, network, epoch),
-    so the order does not depend on whether the run was resumed."""
+    """This epoch's ``n_samples`` draws (whole permutations of ``dataset`` as long as they
+    last), shuffled by a generator seeded from (seed, obj, network, epoch), so the order does
+    not depend on whether the run was resumed."""
     gen = torch.Generator().manual_seed(derive_seed(cfg.seed, obj_id, network, epoch))
-    sampler = RandomSampler(dataset, num_samples=_epoch_size(dataset, cfg), generator=gen)
+    sampler = RandomSampler(dataset, num_samples=n_samples, generator=gen)
     return DataLoader(
         dataset, batch_size=batch_size, sampler=sampler, collate_fn=collate, num_workers=0
     )
 
 
-def _epoch_size(dataset: Dataset, cfg: Config) -> int:
-    return cfg.train.samples_per_epoch or len(dataset)
+@dataclass(frozen=True)
+class Budget:
+    """What one network trains on and for how long (``train.*`` for ED_S/ED_SM or ED_M).
+
+    steps: optimizer steps in all, or 0: ``train.epochs`` passes over the training frames
+        (the paper's budget). With steps, an epoch is a ``1/train.epochs`` share of them:
+        the learning-rate steps, the alpha/beta switch, validation and checkpoints keep
+        their places in epochs, so a budget of steps keeps the paper's proportions.
+    batch: samples per step.  frames: training frames drawn from (0: all of them).
+    val_samples: the fixed validation subset (0: the whole held-out share).
+    """
+
+    steps: int
+    batch: int
+    frames: int
+    val_samples: int
+    epochs: int
+
+    @classmethod
+    def of(cls, cfg: Config, network: str) -> Budget:
+        t = cfg.train
+        if network == "ed_m":
+            return cls(t.reg_steps, t.batch_reg, t.reg_frames, t.val_samples, t.epochs)
+        return cls(t.seg_steps, t.batch_seg, t.seg_frames, t.val_samples, t.epochs)
+
+    def epoch_samples(self, n_frames: int) -> list[int]:
+        """Samples drawn in each epoch (each epoch's steps x batch, or one pass)."""
+        if self.steps == 0:
+            return [n_frames] * self.epochs
+        ends = [e * self.steps // self.epochs for e in range(self.epochs + 1)]
+        return [(b - a) * self.batch for a, b in zip(ends[:-1], ends[1:])]
+
+    def training_frames(self, train_set: Dataset) -> Dataset:
+        """``frames`` of the training samples, evenly spaced (all of them when 0)."""
+        n = len(train_set)
+        if self.frames <= 0 or self.frames >= n:
+            return train_set
+        keep = np.unique(np.linspace(0, n - 1, self.frames).round().astype(int))
+        return Subset(train_set, keep.tolist())
+
+    def validation_subset(self, val_set: Dataset, seed: int, obj_id: int) -> Dataset:
+        """``val_samples`` of the validation samples, drawn once from (seed, object)."""
+        n = len(val_set)
+        if self.val_samples <= 0 or self.val_samples >= n:
+            return val_set
+        pick = np.random.default_rng([seed, obj_id, 1]).choice(n, self.val_samples, False)
+        return Subset(val_set, sorted(pick.tolist()))
 
 
 # --- losses of one step, per network ------------------------------------------------------
@@ -382,7 +441,8 @@ def validate(
     """Validation loss and score of one network on ``val_set`` (in eval mode).
 
     Returns ``val_loss`` and ``score``, plus ``val_miou`` (ED_S, ED_SM; mean over samples)
-    and/or ``val_vcs`` (ED_M, ED_SM; mean over samples with voters, rho in metres).
+    and/or :func:`radius_scores` (ED_M, ED_SM: ``val_vcs``, the mean over samples with voters
+    at ``train.val_rho`` metres, the median radius error and two baselines).
     """
     from rcvbench import metrics
 
@@ -392,7 +452,8 @@ def validate(
     loader = DataLoader(
         val_set, batch_size=batch_size, shuffle=False, collate_fn=collate, num_workers=0
     )
-    total, count, mious, vcss = 0.0, 0, [], []
+    total, count, mious = 0.0, 0, []
+    pairs: list[tuple[torch.Tensor, torch.Tensor]] = []  # ED_M: (GT, predicted) radii per sample
     for batch in loader:
         batch = to_device(batch, device)
         loss, _ = step_loss(model, batch, variant, alpha, beta)
@@ -408,18 +469,9 @@ def validate(
         if network in ("ed_m", "ed_sm"):
             radii_m = _predicted_gt_voter_radii(model, network, batch)
             for b in range(len(radii_m)):
-                mask = batch["fg_valid"][b].bool()
+                mask = batch["fg_valid"][b].bool().cpu()
                 if bool(mask.any()):
-                    vcss.append(
-                        float(
-                            metrics.vcs(
-                                batch["radii"][b].cpu(),
-                                radii_m[b].cpu(),
-                                cfg.train.val_rho,
-                                mask.cpu(),
-                            )
-                        )
-                    )
+                    pairs.append((batch["radii"][b].cpu()[mask], radii_m[b].cpu()[mask]))
     module.train()
     out = {"val_loss": total / max(count, 1)}
     scores = []
@@ -427,10 +479,38 @@ def validate(
         out["val_miou"] = _nanmean(mious)
         scores.append(out["val_miou"])
     if network in ("ed_m", "ed_sm"):
-        out["val_vcs"] = _nanmean(vcss)
+        out.update(radius_scores(pairs, cfg.train.val_rho))
         scores.append(out["val_vcs"])
     out["score"] = _nanmean(scores)
     return out
+
+
+def radius_scores(pairs: list[tuple[torch.Tensor, torch.Tensor]], rho: float) -> dict[str, float]:
+    """ED_M's validation numbers from per-sample (GT, predicted) radii, each (M_b, K) metres.
+
+    val_vcs: mean over samples of the VCS at ``rho``. val_radius_err_mm: median |error| over
+    every (voter, keypoint). Two baselines that learn no shape, so an ED_M at or below them
+    has learned nothing but distance: val_vcs_const, one constant radius per keypoint (the
+    mean over the validation voters: the best such constant, a little optimistic), and
+    val_vcs_frame_mean, each frame's own mean GT radius per keypoint (knowing how far the
+    object is, exactly). NaN without a voter.
+    """
+    from rcvbench import metrics
+
+    if not pairs:
+        keys = ("val_vcs", "val_radius_err_mm", "val_vcs_const", "val_vcs_frame_mean")
+        return dict.fromkeys(keys, math.nan)
+    const = torch.cat([gt for gt, _ in pairs]).double().mean(dim=0)
+    err = torch.cat([(gt - pred).abs().flatten() for gt, pred in pairs])
+    vcs = [metrics.vcs(gt, pred, rho) for gt, pred in pairs]
+    base_const = [metrics.vcs(gt, const.expand_as(gt), rho) for gt, _ in pairs]
+    base_frame = [metrics.vcs(gt, gt.double().mean(0).expand_as(gt), rho) for gt, _ in pairs]
+    return {
+        "val_vcs": _nanmean(vcs),
+        "val_radius_err_mm": float(err.median()) * 1000.0,
+        "val_vcs_const": _nanmean(base_const),
+        "val_vcs_frame_mean": _nanmean(base_frame),
+    }
 
 
 def _predicted_gt_voter_radii(model: Cascade | Parallel, network: str, batch: Batch):

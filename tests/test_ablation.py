@@ -19,16 +19,25 @@ from rcvbench import ablation
 from rcvbench.config import preset, to_dict
 from rcvbench.errors import AblationError
 
-# Everything that shapes the tiny runs: ci sizes, one epoch, one object; a threshold of 0
-# keeps every point a voter so an untrained ED_S still hands voters to ED_M.
-TINY_BASE = """
+
+def tiny_base(epochs: int = 1) -> str:
+    """Everything that shapes the tiny runs: ci sizes, one object, one step of two samples
+    per epoch for each network; a threshold of 0 keeps every point a voter so an untrained
+    ED_S still hands voters to ED_M."""
+    return f"""
 [base]
 data.objects = [1]
-train.epochs = 1
-train.samples_per_epoch = 2
+train.epochs = {epochs}
+train.seg_steps = {epochs}
+train.reg_steps = {epochs}
+train.batch_seg = 2
+train.batch_reg = 2
 eval.seg_threshold = 0.0
 eval.icp = false
 """
+
+
+TINY_BASE = tiny_base()
 
 
 def write_matrix(path: Path, body: str, name: str = "m", dataset: str = "synthetic") -> Path:
@@ -173,7 +182,7 @@ train.epochs = 3
             '[axes]\n"eval.icp" = [true]\n[[exclude]]\n"loss.name" = "Ls"\n',
             r"exclude\[0\]: 'loss\.name' is not an axis",
         ),
-        ('[axes]\n"synth.noise" = [true, false]\n', r"'synth\.noise' cannot vary per cell"),
+        ('[axes]\n"data.root" = ["a", "b"]\n', r"'data\.root' cannot vary per cell"),
         ('tables = ["tab9"]\n[axes]\n"eval.icp" = [true]\n', r"unknown paper table 'tab9'"),
         (
             '[base]\nmodel.backend = "nope"\n[axes]\n"eval.icp" = [true]\n',
@@ -281,7 +290,7 @@ def _pid_alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
 def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
-    body = TINY_BASE.replace("train.epochs = 1", "train.epochs = 500")  # trains for minutes
+    body = tiny_base(epochs=500)  # trains for minutes
     body += '[axes]\n"model.architecture" = ["cascade"]\n'
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
     cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
@@ -385,7 +394,7 @@ def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path
 
 # --- sharing finished trainings across the matrices of one runs root ----------------------------
 
-SHARE_BASE = TINY_BASE.replace("train.epochs = 1", "train.epochs = 2")  # room to stop halfway
+SHARE_BASE = tiny_base(epochs=2)  # room to stop halfway
 
 
 @pytest.fixture(scope="module")
@@ -443,6 +452,31 @@ def test_a_larger_synthetic_test_split_adopts_the_trained_networks(
     assert set(_facts(run.store, run.cells[0].group)["adopted"]["1"]) == {"ed_s", "ed_m"}
 
 
+def test_a_synth_axis_gives_each_cell_its_dataset_once_for_every_store(tmp_path, epochs):
+    tiny = "".join(
+        f"synth.{k} = {v}\n"
+        for k, v in dict(
+            n_objects=2,
+            objects_per_scene=2,
+            distractors_per_scene=0,
+            train_scenes=1,
+            train_frames_per_scene=2,
+            test_scenes=1,
+            test_frames_per_scene=1,
+        ).items()
+    )
+    body = TINY_BASE + tiny + '[axes]\n"synth.level" = ["easy", "lmo"]\n'
+    m = ablation.load_matrix(write_matrix(tmp_path / "m.toml", body))
+    cells = ablation.expand(m)
+    roots = ablation.dataset_roots(m, cells, tmp_path / "runs", progress=False)
+    assert len(set(roots.values())) == 2
+    assert {Path(r).parent for r in roots.values()} == {tmp_path / "runs" / "datasets"}
+    stamp = {r: (Path(r) / "synth_info.json").stat().st_mtime_ns for r in roots.values()}
+    again = ablation.dataset_roots(m, cells, tmp_path / "runs", progress=False)
+    assert again == roots
+    assert stamp == {r: (Path(r) / "synth_info.json").stat().st_mtime_ns for r in roots.values()}
+
+
 def test_an_object_missing_from_the_test_split_is_refused_before_training(tmp_path, epochs):
     # seed 0 rests objects 2 and 3 in the two training scenes, only 2 in the test scene
     synth = "".join(
@@ -463,9 +497,10 @@ def test_an_object_missing_from_the_test_split_is_refused_before_training(tmp_pa
         ablation.run_matrix(
             ablation.load_matrix(path), runs=tmp_path / "runs", workers=0, progress=False
         )
+    (root,) = (tmp_path / "runs" / "datasets").iterdir()
     assert str(e.value) == (
-        f"{path}: object 3 has no visible instance in split 'test' of "
-        f"{tmp_path / 'runs' / 'm' / 'dataset'} (raise synth.test_scenes)"
+        f"{path}: object 3 has no visible instance in split 'test' of {root} "
+        "(raise synth.test_scenes)"
     )
     assert epochs == []
     assert not list((tmp_path / "runs" / "m").glob("train/*/checkpoints"))
@@ -603,7 +638,7 @@ def test_trainings_of_other_objects_run_side_by_side_and_adopt_nothing(tmp_path)
     )
     cells = ablation.expand(ablation.load_matrix(path))
     store = ablation.Store(tmp_path / "runs" / "m")
-    first, second = ablation.make_jobs(store, "unused", cells)
+    first, second = ablation.make_jobs(store, {}, cells)
     labels = {
         j.group: (j.cells[0][1]["data.objects"], j.cells[0][1]["data.keypoint_scale"])
         for j in first + second
@@ -758,10 +793,10 @@ def test_cell_ids_are_the_same_on_every_machine_until_the_scheme_changes():
     demo = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "demo.toml")
     cells = ablation.expand(demo)
     assert [c.cell_id for c in cells] == [
-        "d4323196c13b",
-        "406efe6f33ba",
-        "622c202df485",
-        "37c180e28ce2",
+        "544b0b55c9ae",
+        "bf5597adfd2b",
+        "10b9ec668a90",
+        "a62524ae791e",
     ]
     more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
     assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id

@@ -130,6 +130,7 @@ MOVES = {
     "synth.objects_per_scene": (3, {"dataset"} | TRAINING),
     "synth.distractors_per_scene": (1, {"dataset"} | TRAINING),
     "synth.noise": (False, {"dataset"} | TRAINING),
+    "synth.level": ("easy", {"dataset"} | TRAINING),
     # in an ablation the dataset enters cell and group ids by its label, not its path
     "data.root": ("/data/lmo", {"ed_s", "ed_m", "ed_sm", "training"}),
     "data.train_split": ("train_pbr", TRAINING),
@@ -155,7 +156,11 @@ MOVES = {
     "train.lr_step_epochs": (2, TRAINING),
     "train.batch_seg": (2, SEG),
     "train.batch_reg": (2, {"ed_m", "training", "group", "cell"}),  # ED_SM takes batch_seg
-    "train.samples_per_epoch": (4, TRAINING),
+    "train.seg_steps": (4, SEG),
+    "train.reg_steps": (4, {"ed_m", "training", "group", "cell"}),
+    "train.seg_frames": (4, SEG),
+    "train.reg_frames": (4, {"ed_m", "training", "group", "cell"}),
+    "train.val_samples": (4, TRAINING),
     "train.device": ("cpu", set()),
     "train.threads": (1, set()),
     "train.val_fraction": (0.2, TRAINING),

@@ -380,3 +380,63 @@ def test_cli_synth_ci_preset_then_info(tmp_path, capsys):
     assert main(["info", str(out)]) == 0
     table = capsys.readouterr().out
     assert "train" in table and "test" in table and "continuous" in table
+
+
+# --- difficulty levels --------------------------------------------------------------------
+
+
+def test_the_config_knows_every_level():
+    from rcvbench import config
+
+    assert tuple(synth.LEVELS) == config.LEVELS
+    with pytest.raises(ConfigError, match="synth.level"):
+        synth.level("hard")
+
+
+@pytest.fixture(scope="module", params=list(synth.LEVELS))
+def levelled(request, tmp_path_factory) -> tuple[synth.Level, Path]:
+    cfg = replace(
+        CFG,
+        level=request.param,
+        train_scenes=2,
+        train_frames_per_scene=3,
+        test_scenes=1,
+        test_frames_per_scene=3,
+        objects_per_scene=3,
+        distractors_per_scene=1,
+        noise=True,
+    )
+    out = tmp_path_factory.mktemp("levels") / request.param
+    synth.generate(out, cfg, seed=0, progress=False)
+    return synth.level(request.param), out
+
+
+def _views(root: Path, split: str):
+    """(camera R_w2c, [(model-to-world R, visib_fract)]) of every frame of a split."""
+    for scene in sorted((root / split).iterdir()):
+        cams = json.loads((scene / "scene_camera.json").read_text())
+        gts = json.loads((scene / "scene_gt.json").read_text())
+        infos = json.loads((scene / "scene_gt_info.json").read_text())
+        for im, cam in cams.items():
+            R_w2c = np.array(cam["cam_R_w2c"]).reshape(3, 3)
+            insts = [
+                (R_w2c.T @ np.array(g["cam_R_m2c"]).reshape(3, 3), i["visib_fract"])
+                for g, i in zip(gts[im], infos[im])
+            ]
+            yield R_w2c, insts
+
+
+def test_each_level_reads_back_and_keeps_what_it_promises(levelled):
+    lvl, root = levelled
+    ds = BopDataset(root)
+    for split, style in (("train", lvl.train), ("test", lvl.test)):
+        assert ds.frame_keys(split), split
+        frame = ds.frame(split, *ds.frame_keys(split)[0])
+        assert frame.depth.shape == (synth.HEIGHT, synth.WIDTH) and frame.instances
+        for R_w2c, insts in _views(root, split):
+            assert min(v for _, v in insts) >= style.min_visib
+            if style.occlude == 0.0:  # the camera looks at the aim point from its elevation
+                elevation = np.degrees(np.arcsin(-R_w2c[2, 2]))
+                assert style.elevation[0] - 1e-6 <= elevation <= style.elevation[1] + 1e-6
+            if style.upright == 1.0:  # the model's z axis is the world's
+                assert all(np.allclose(R[:, 2], [0, 0, 1], atol=1e-6) for R, _ in insts)

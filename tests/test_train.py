@@ -19,7 +19,7 @@ from torch.utils.data import Dataset
 from rcvbench import config, models, train
 from rcvbench.data.cloud import normalise
 from rcvbench.data.samples import collate
-from rcvbench.errors import CheckpointError, DatasetError
+from rcvbench.errors import CheckpointError, ConfigError, DatasetError
 
 N, M, K = 96, 24, 3
 
@@ -229,6 +229,50 @@ def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
     drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
     straight = json.loads((tmp_path / "straight" / "history.json").read_text())
     assert drop(result.history[1]["ed_m"]) == drop(straight["obj_000001"]["ed_m"])
+
+
+def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_path):
+    cfg = small_cfg(epochs=3, seg_steps=7, reg_steps=4, batch_reg=2, reg_frames=5, val_samples=2)
+    rec = Recorder()
+    result = train.train(
+        cfg, tmp_path / "straight", dataset=fake_source(), progress=False, recorder=rec
+    )
+    steps = {
+        n: [s for s, name, _ in rec.steps if name == f"obj_000001/{n}"] for n in ("ed_s", "ed_m")
+    }
+    assert steps["ed_s"] == list(range(1, 8)) and steps["ed_m"] == list(range(1, 5))
+    # an epoch is a third of the budget: 7 steps -> 2, 2, 3 and 4 -> 1, 1, 2
+    assert [r["step"] for r in result.history[1]["ed_s"]] == [2, 4, 7]
+    assert [r["step"] for r in result.history[1]["ed_m"]] == [1, 2, 4]
+    # interrupted in ED_M's last epoch, resumed: same weights, same history
+    with pytest.raises(Interrupt):
+        train.train(
+            cfg,
+            tmp_path / "resumed",
+            dataset=fake_source(),
+            progress=False,
+            recorder=Recorder(stop_at=("obj_000001/ed_m", 3)),
+        )
+    resumed = train.train(cfg, tmp_path / "resumed", dataset=fake_source(), progress=False)
+    a = _last_weights(tmp_path / "straight", ("ed_s", "ed_m"))
+    b = _last_weights(tmp_path / "resumed", ("ed_s", "ed_m"))
+    assert all(torch.equal(a[n][k], b[n][k]) for n in a for k in a[n])
+    assert [r["step"] for r in resumed.history[1]["ed_m"]] == [1, 2, 4]
+
+
+def test_a_budget_draws_its_frames_and_validation_subset_once():
+    cfg = small_cfg(epochs=2, reg_steps=4, reg_frames=3, val_samples=2)
+    budget = train.Budget.of(cfg, "ed_m")
+    frames = budget.training_frames(list(range(9)))
+    assert list(frames) == [0, 4, 8]
+    val = budget.validation_subset(list(range(10, 20)), cfg.seed, 1)
+    assert len(val) == 2 and list(val) == list(
+        budget.validation_subset(list(range(10, 20)), cfg.seed, 1)
+    )
+    assert budget.epoch_samples(3) == [2 * cfg.train.batch_reg] * 2
+    assert train.Budget.of(cfg, "ed_s").epoch_samples(9) == [9, 9]  # no steps: passes
+    with pytest.raises(ConfigError, match="train.reg_steps"):
+        config.from_dict({"train": {"reg_steps": 1}}, base=cfg)
 
 
 def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):

@@ -62,7 +62,7 @@ import struct
 import time
 import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -95,9 +95,53 @@ class SplitStyle:
     elevation: tuple[float, float]  # camera elevation above the table plane
     distance: tuple[float, float]  # camera distance to the look-at point
     upright: float  # probability an object stands in its natural pose (else on a side)
-    occlude: bool  # aim each view so that some target hides behind another object
+    occlude: float  # probability a view is aimed so that some target hides behind another
+    roll: tuple[float, float] = (-15.0, 15.0)  # camera roll about its optical axis
+    # Every target of a frame at least this visible (visib_fract, truncation included): a
+    # view that misses it is drawn again (up to VIEW_TRIES times, then the scene is refused).
+    min_visib: float = 0.0
 
 
+@dataclass(frozen=True)
+class Level:
+    """A difficulty level of the built-in dataset: how its train and test splits look."""
+
+    name: str
+    train: SplitStyle
+    test: SplitStyle
+    purpose: str
+
+
+# easy: does the pipeline learn at all (minutes on a CPU). Upright targets (yaw free), seen
+# from 20-60 deg at 0.5-1.0 m, spread apart, no aimed occlusion, every target >= 70 %
+# visible; the test split is drawn from the training distribution.
+_EASY = SplitStyle(
+    "train",
+    spread=0.12,
+    gap=0.06,
+    elevation=(20, 60),
+    distance=(0.5, 1.0),
+    upright=1.0,
+    occlude=0.0,
+    roll=(-5.0, 5.0),
+    min_visib=0.7,
+)
+# medium: CPU ablations. Between the two: mostly upright, tighter layout, views wider in
+# elevation and distance, half of them aimed so that a target hides behind a neighbour,
+# every target >= 40 % visible; test drawn from the training distribution.
+_MEDIUM = SplitStyle(
+    "train",
+    spread=0.08,
+    gap=0.02,
+    elevation=(15, 70),
+    distance=(0.55, 1.15),
+    upright=0.8,
+    occlude=0.5,
+    min_visib=0.4,
+)
+# lmo: LM-O-like. Training views spread out, from 10-80 deg (every viewpoint the test split
+# uses); test views packed together, low, behind a target's tall neighbour (visible
+# fractions down to ~0.3 and below).
 TRAIN = SplitStyle(
     "train",
     spread=0.20,
@@ -105,7 +149,7 @@ TRAIN = SplitStyle(
     elevation=(10, 80),
     distance=(0.6, 1.1),
     upright=0.6,
-    occlude=False,
+    occlude=0.0,
 )
 TEST = SplitStyle(
     "test",
@@ -114,8 +158,29 @@ TEST = SplitStyle(
     elevation=(10, 35),
     distance=(0.65, 1.2),
     upright=0.7,
-    occlude=True,
+    occlude=1.0,
 )
+LEVELS = {
+    "easy": Level(
+        "easy", _EASY, replace(_EASY, name="test"), "does the pipeline learn (CPU, minutes)"
+    ),
+    "medium": Level(
+        "medium", _MEDIUM, replace(_MEDIUM, name="test"), "CPU ablations that separate by ADD(S)"
+    ),
+    "lmo": Level("lmo", TRAIN, TEST, "LM-O-like occlusion and clutter (GPU budgets)"),
+}
+VIEW_TRIES = 40
+
+
+def level(name: str) -> Level:
+    """The named difficulty level (``synth.level``); ConfigError for an unknown one."""
+    if name not in LEVELS:
+        raise ConfigError(
+            f"synth.level: unknown level {name!r} (expected one of {', '.join(LEVELS)})"
+        )
+    return LEVELS[name]
+
+
 OBJ_DISTANCE = (0.4, 1.5)  # every target's centre lies this far from the camera
 
 
@@ -489,6 +554,11 @@ def _in_disc(rng: np.random.Generator, radius: float, n: int) -> np.ndarray:
     return np.stack([r * np.cos(a), r * np.sin(a)], 1)
 
 
+def _chance(rng: np.random.Generator, p: float) -> bool:
+    """True with probability ``p``; 0 and 1 draw nothing, so those styles keep the stream."""
+    return p >= 1.0 or (p > 0.0 and bool(rng.random() < p))
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, roll_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """World-to-camera (R (3,3), t (3,)) of an OpenCV camera at ``eye`` looking at ``target``.
 
@@ -510,9 +580,10 @@ def sample_camera(
 ) -> tuple[np.ndarray, np.ndarray]:
     """A viewpoint keeping every target's centre in the image, 0.4-1.5 m away.
 
-    With ``style.occlude`` the camera sits on the line from a random target over its nearest
-    neighbour at least 0.6 times as tall (object or distractor), give or take 12 deg, so
-    the target hides behind it as LM-O objects do; otherwise the azimuth is uniform.
+    An occluding view (with probability ``style.occlude``) puts the camera on the line from
+    a random target over its nearest neighbour at least 0.6 times as tall (object or
+    distractor), give or take 12 deg, so the target hides behind it as LM-O objects do;
+    otherwise the azimuth is uniform.
     """
     centre = np.mean([p.t for p in targets], 0)
     for _ in range(200):
@@ -520,7 +591,7 @@ def sample_camera(
         el, az = math.radians(rng.uniform(*style.elevation)), rng.uniform(0, 2 * math.pi)
         dist = rng.uniform(*style.distance)
         origin = aim
-        if style.occlude:  # the camera on the line from the hidden target over its neighbour
+        if _chance(rng, style.occlude):  # on the line from the hidden target over its neighbour
             hidden = targets[rng.integers(len(targets))]
             top = float(hidden.vertices_world[:, 2].max())
             pool = [p for p in targets + others if p is not hidden]
@@ -532,7 +603,7 @@ def sample_camera(
         eye = origin + dist * np.array(
             [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
         )
-        R, t = look_at(eye, aim, rng.uniform(-15, 15))
+        R, t = look_at(eye, aim, rng.uniform(*style.roll))
         cam = np.array([R @ p.t + t for p in targets])
         u = FX * cam[:, 0] / cam[:, 2] + CX
         v = FY * cam[:, 1] / cam[:, 2] + CY
@@ -932,9 +1003,10 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
     }
     (tmp / "camera.json").write_text(json.dumps(camera, indent=2, sort_keys=True) + "\n")
 
+    lvl = level(cfg.level)
     plan = [
-        (TRAIN, cfg.train_scenes, cfg.train_frames_per_scene),
-        (TEST, cfg.test_scenes, cfg.test_frames_per_scene),
+        (lvl.train, cfg.train_scenes, cfg.train_frames_per_scene),
+        (lvl.test, cfg.test_scenes, cfg.test_frames_per_scene),
     ]
     n_total = sum(s * f for _, s, f in plan)
     stats: dict[str, dict[str, Any]] = {}
@@ -956,7 +1028,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
                 )
                 for im_id, obj_id, vf in found:
                     fracs.append(vf)
-                    if style is TEST and vf >= TARGET_MIN_VISIB:
+                    if style is lvl.test and vf >= TARGET_MIN_VISIB:
                         targets.append(
                             {
                                 "im_id": im_id,
@@ -1036,7 +1108,6 @@ def _write_scene(
     placed = layout_scene(objects, cfg, style, rng)
     renderer = SceneRenderer(placed)
     targets = [k for k, p in enumerate(placed) if p.obj_id > 0]
-    distractors = [p for p in placed if p.obj_id == 0]
     for sub in ("depth", "mask", "mask_visib"):
         (d / sub).mkdir(parents=True, exist_ok=True)
     scene_camera, scene_gt, scene_gt_info = {}, {}, {}
@@ -1044,8 +1115,7 @@ def _write_scene(
     pending: list[Future] = []
     for im_id in range(n_frames):
         frame_rng = np.random.default_rng([*key, im_id])
-        R_w2c, t_w2c = sample_camera([placed[k] for k in targets], distractors, style, frame_rng)
-        r = renderer.render(R_w2c, t_w2c, incidence=cfg.noise)
+        R_w2c, t_w2c, r, silhouettes = _view(renderer, targets, style, cfg.noise, frame_rng, d)
         depth = sensor_depth(r, cfg.noise, frame_rng)
         pending.append(pool.submit(_write_png, d / f"depth/{im_id:06d}.png", depth))
         scene_camera[im_id] = {
@@ -1056,7 +1126,7 @@ def _write_scene(
         }
         scene_gt[im_id], scene_gt_info[im_id] = [], []
         for gt_id, k in enumerate(targets):
-            gt, info, mask, visib = _annotate(renderer, k, R_w2c, t_w2c, r, depth)
+            gt, info, mask, visib = _annotate(renderer, k, R_w2c, t_w2c, r, depth, silhouettes[k])
             scene_gt[im_id].append(gt)
             scene_gt_info[im_id].append(info)
             found.append((im_id, gt["obj_id"], info["visib_fract"]))
@@ -1072,15 +1142,53 @@ def _write_scene(
     return found
 
 
-def _annotate(renderer: SceneRenderer, k: int, R_w2c, t_w2c, r: Render, depth: np.ndarray):
+def _view(
+    renderer: SceneRenderer,
+    targets: list[int],
+    style: SplitStyle,
+    incidence: bool,
+    rng: np.random.Generator,
+    where: Path,
+):
+    """A viewpoint of the scene that shows every target at least ``style.min_visib``.
+
+    Returns R_w2c, t_w2c, the render and {target: silhouette} (see
+    :meth:`SceneRenderer.silhouette`). Views are drawn from ``rng`` until one passes (one
+    draw when ``min_visib`` is 0); ConfigError after VIEW_TRIES.
+    """
+    others = [p for p in renderer.placed if p.obj_id == 0]
+    for _ in range(VIEW_TRIES):
+        R_w2c, t_w2c = sample_camera([renderer.placed[k] for k in targets], others, style, rng)
+        r = renderer.render(R_w2c, t_w2c, incidence=incidence)
+        sil = {k: renderer.silhouette(k, R_w2c, t_w2c, r) for k in targets}
+        if style.min_visib <= 0 or all(
+            _visib_fract(r, k, sil[k][1]) >= style.min_visib for k in targets
+        ):
+            return R_w2c, t_w2c, r, sil
+    raise ConfigError(
+        f"synth: {where}: no view in {VIEW_TRIES} shows every target at least "
+        f"{style.min_visib:.0%} visible; lower synth.objects_per_scene or "
+        "synth.distractors_per_scene"
+    )
+
+
+def _visib_fract(r: Render, k: int, px_all: int) -> float:
+    """BOP's visib_fract of item k: visible pixels over its whole silhouette's."""
+    return int(np.count_nonzero(r.inst == k)) / px_all if px_all else 0.0
+
+
+def _annotate(
+    renderer: SceneRenderer, k: int, R_w2c, t_w2c, r: Render, depth: np.ndarray, silhouette
+):
     """scene_gt and scene_gt_info entries of placed item k, and its mask and mask_visib.
 
+    silhouette: (mask, px_count_all, bbox_obj) of k alone (SceneRenderer.silhouette).
     Masks are (H, W) uint8 0/255 as BOP stores them.
     """
     p = renderer.placed[k]
     R, t = R_w2c @ p.R, R_w2c @ p.t + t_w2c  # model to camera
     gt = {"cam_R_m2c": _floats(R, 10), "cam_t_m2c": _floats(t * 1000, 6), "obj_id": p.obj_id}
-    mask, px_all, bbox_obj = renderer.silhouette(k, R_w2c, t_w2c, r)
+    mask, px_all, bbox_obj = silhouette
     visib = r.inst == k
     n_visib = int(np.count_nonzero(visib))
     info = {

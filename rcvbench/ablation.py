@@ -59,7 +59,9 @@ The run store, ``runs/<matrix>/``::
     .lock                  host and pid of the driver running the store (one at a time)
 
 Synthetic datasets live beside the stores, ``runs/datasets/<dataset id>/``: each is
-generated once and used by every store under ``runs`` whose cells ask for it.
+generated once and used by every store under ``runs`` whose cells ask for it; so does the
+samples cache, ``runs/samples/`` (a cached sample's key names its dataset files, split,
+object and sample settings, so any group may read what another built).
 
 A cell counts as finished only when its ``done`` marker exists (written atomically after its
 results), so an interrupted run resumes where it stopped: finished cells are skipped,
@@ -418,6 +420,11 @@ class Store:
     def results(self) -> Path:
         return self.root / "results.parquet"
 
+    @property
+    def samples(self) -> Path:
+        """The sample cache shared by every store under the runs root (keys name content)."""
+        return self.root.parent / "samples"
+
 
 @contextlib.contextmanager
 def store_lock(root: Path):
@@ -580,7 +587,8 @@ def run_job(job: Job) -> list[str]:
     adopted = _adopt_segmentation(store, job, configs[0][2])
     if job.share:
         _adopt_from_other_matrices(store, job, configs[0][2])
-    trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress, adopted)
+    cache = store.samples  # one sample cache for every store and group on the runs root
+    trained = _ensure_trained(configs[0][2], train_dir, dataset, job.progress, adopted, cache)
     finished = []
     for cid, values, cfg in configs:
         if store.is_done(cid):
@@ -597,6 +605,7 @@ def run_job(job: Job) -> list[str]:
                 out_dir=cell_dir,
                 recorder=recorder,
                 progress=job.progress,
+                cache_dir=cache,
             )
         finally:
             if recorder is not None:
@@ -719,7 +728,12 @@ def _recorder(cfg: Config, cell_dir: Path, cid: str) -> Any:
 
 
 def _ensure_trained(
-    cfg: Config, train_dir: Path, dataset: Any, progress: bool, adopted: dict[str, str]
+    cfg: Config,
+    train_dir: Path,
+    dataset: Any,
+    progress: bool,
+    adopted: dict[str, str],
+    cache_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Train into ``train_dir`` unless ``trained.json`` says it is done; returns its facts.
 
@@ -740,7 +754,9 @@ def _ensure_trained(
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     t0 = time.perf_counter()
-    train.train(cfg, train_dir, dataset=dataset, resume=True, progress=progress)
+    train.train(
+        cfg, train_dir, dataset=dataset, resume=True, progress=progress, cache_dir=cache_dir
+    )
     seconds = time.perf_counter() - t0
     if cuda:
         memory, memory_kind = torch.cuda.max_memory_allocated() / 2**20, "cuda_max_allocated"

@@ -310,6 +310,12 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="GT foreground and GT radii into voting + fit (no network)",
     )
+    p.add_argument(
+        "--oracle-noise-mm",
+        type=float,
+        default=0.0,
+        help="with --oracle: Gaussian noise (sigma, mm) on the GT radii",
+    )
     p.add_argument("--no-icp", action="store_true", help="skip the ICP refinement")
     p.add_argument(
         "--no-record", action="store_true", help="do not add the evaluated frames to recording.rrd"
@@ -341,7 +347,12 @@ def _run_eval(args: argparse.Namespace) -> int:
     )
     with rec:
         summary = evaluate.evaluate(
-            args.run, cfg, oracle=args.oracle, recorder=rec, progress=not args.quiet
+            args.run,
+            cfg,
+            oracle=args.oracle,
+            recorder=rec,
+            progress=not args.quiet,
+            oracle_noise=args.oracle_noise_mm / 1000.0,
         )
     print(evaluate.format_summary(summary))
     print(f"results -> {args.run}/results.parquet, summary.json, bop_results.csv")

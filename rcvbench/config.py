@@ -39,7 +39,7 @@ from typing import Any
 
 from rcvbench.errors import ConfigError
 
-PRESETS = ("ci", "smoke", "paper")
+PRESETS = ("ci", "easy", "smoke", "paper")
 ARCHITECTURES = ("cascade", "parallel")
 BACKENDS = ("pointnet2", "point_transformer", "dgcnn", "subdivnet", "lppf", "lfpfh")
 KEYPOINT_STRATEGIES = ("disperse", "fps", "bbox")
@@ -158,6 +158,10 @@ class ModelConfig:
     architecture: str = setting("cascade", *_ALL_NETS)
     backend: str = setting("pointnet2", *_ALL_NETS)
     size: str = setting("paper", *_ALL_NETS)  # backend width: ci | smoke | paper | standard
+    # Neighbourhood radii x this (backends.RADIUS_BACKENDS; the widths assume a unit scene):
+    # for ED_S / ED_SM on the normalised scene and for ED_M on the voters in object radii.
+    seg_radius_scale: float = setting(1.0, *_SEG_NETS)
+    reg_radius_scale: float = setting(1.0, ED_M)
 
 
 @dataclass(frozen=True)
@@ -320,6 +324,28 @@ def _smoke() -> Config:
     )
 
 
+def _easy() -> Config:
+    # The easy level on a 2-core CPU: does the pipeline learn (minutes). Sizes under study.
+    base = _smoke()
+    return replace(
+        base,
+        preset="easy",
+        synth=SynthConfig(
+            level="easy",
+            train_scenes=100,
+            train_frames_per_scene=12,
+            test_scenes=4,
+            test_frames_per_scene=20,
+            objects_per_scene=3,
+            distractors_per_scene=2,
+        ),
+        loss=LossConfig(alpha_beta_switch_epoch=8),
+        train=replace(
+            base.train, epochs=20, lr_step_epochs=8, seg_steps=200, reg_steps=1500, val_samples=48
+        ),
+    )
+
+
 def _ci() -> Config:
     # Seconds on 2 cores: enough to exercise every stage, not to learn much.
     return Config(
@@ -344,7 +370,7 @@ def _ci() -> Config:
     )
 
 
-_PRESET_FACTORIES = {"ci": _ci, "smoke": _smoke, "paper": _paper}
+_PRESET_FACTORIES = {"ci": _ci, "easy": _easy, "smoke": _smoke, "paper": _paper}
 
 
 def preset(name: str) -> Config:
@@ -388,6 +414,8 @@ _POSITIVE = {
     "eval.icp_max_corr_rel",
     "eval.icp_iterations",
     "data.keypoint_scale",
+    "model.seg_radius_scale",
+    "model.reg_radius_scale",
 }
 _UNIT_INTERVAL = {
     "eval.seg_threshold",

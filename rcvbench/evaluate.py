@@ -118,14 +118,20 @@ def refine_icp(
     return _np(icp.R), _np(icp.t), float(icp.fitness), float(icp.rmse)
 
 
-def _predict(sample, model, generator, oracle, timings):
+def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0):
     """Voters (M, 3), radii (M, K), validity (M,) and probabilities (N,) of one sample:
-    the networks', or the GT ones in oracle mode."""
+    the networks', or the GT ones in oracle mode (radii + N(0, oracle_noise^2) metres,
+    clamped at 0, drawn from a generator of the frame's ids)."""
     if oracle:
         probs = (_np(sample["labels"]) > 0.5).astype(np.float32)
+        radii = torch.as_tensor(sample["radii"], dtype=torch.float32)
+        if oracle_noise > 0:
+            ids = [int(sample[k]) for k in ("scene_id", "im_id", "obj_id")]
+            noise = np.random.default_rng([*ids, 17]).normal(0.0, oracle_noise, radii.shape)
+            radii = (radii + torch.as_tensor(noise, dtype=torch.float32)).clamp_min(0.0)
         return (
             torch.as_tensor(sample["fg_points"], dtype=torch.float32),
-            torch.as_tensor(sample["radii"], dtype=torch.float32),
+            radii,
             torch.as_tensor(sample["fg_valid"], dtype=torch.bool),
             probs,
         )
@@ -157,6 +163,7 @@ def evaluate_sample(
     generator: torch.Generator | None,
     oracle: bool = False,
     want_detail: bool = False,
+    oracle_noise: float = 0.0,
 ) -> FrameResult:
     """Run the whole inference for one sample (see module docstring) and score it."""
     timings = dict.fromkeys(STAGES, 0.0)
@@ -177,11 +184,14 @@ def evaluate_sample(
         "icp": bool(cfg.eval.icp),
     }
 
-    voters, radii, voter_valid, probs = _predict(sample, model, generator, oracle, timings)
+    voters, radii, voter_valid, probs = _predict(
+        sample, model, generator, oracle, timings, oracle_noise
+    )
     pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid
     row["miou"] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
     row["n_voters"] = int(voter_valid.sum())
-    row["vcs"] = 1.0 if oracle else _voter_vcs(sample, voters, radii, voter_valid, cfg)
+    exact = oracle and oracle_noise == 0
+    row["vcs"] = 1.0 if exact else _voter_vcs(sample, voters, radii, voter_valid, cfg)
     row.update(_failed_row_metrics(cfg.eval.icp))
 
     vote = kp_est = pose_est = pose_icp = None
@@ -361,13 +371,18 @@ def evaluate(
     recorder: Any = None,
     progress: bool = True,
     out_dir: str | Path | None = None,
+    cache_dir: str | Path | None = None,
+    oracle_noise: float = 0.0,
 ) -> dict[str, Any]:
     """Evaluate the trained networks of ``run_dir`` on ``cfg.data.test_split``.
 
     cfg: defaults to ``run_dir/config.toml``. dataset: as for :func:`rcvbench.train.train`.
     out_dir: where the result files go (default ``run_dir``), so that evaluation settings
-    (ICP, thresholds) can be varied over one trained run.
-    oracle: GT foreground and GT radii instead of the networks (no checkpoint needed).
+    (ICP, thresholds) can be varied over one trained run. cache_dir: built samples (default
+    ``run_dir/cache``).
+    oracle: GT foreground and GT radii instead of the networks (no checkpoint needed);
+    oracle_noise: Gaussian noise (sigma, metres) on those radii, to measure how precise
+    radii must be for voting, the fit and ICP to give correct poses.
     recorder: a ``recording`` recorder (or None): a summary of every frame, full detail for
     the first ``record.detail_first`` frames and, among the others, the
     ``record.detail_worst`` worst by ADD and the ``record.detail_best`` best by ADD(S) error
@@ -383,7 +398,7 @@ def evaluate(
     cfg = cfg or config_mod.load(run_dir / "config.toml")
     device = train_mod.resolve_device(cfg.train.device)
     torch.set_num_threads(cfg.train.threads or torch.get_num_threads())
-    source = train_mod.sample_source(cfg, run_dir, dataset, progress)
+    source = train_mod.sample_source(cfg, run_dir, dataset, progress, cache_dir)
     record_detail = recorder is not None and getattr(recorder, "enabled", False)
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
     best = BestFrames(cfg.record.detail_best)
@@ -403,7 +418,14 @@ def evaluate(
         for i in bar:
             index = len(rows)
             result = evaluate_sample(
-                samples[i], model, obj, cfg, gen, oracle=oracle, want_detail=record_detail
+                samples[i],
+                model,
+                obj,
+                cfg,
+                gen,
+                oracle=oracle,
+                want_detail=record_detail,
+                oracle_noise=oracle_noise,
             )
             rows.append(result.row)
             if record_detail:
@@ -422,6 +444,8 @@ def evaluate(
             recorder.log_frame_detail(index, _frame_detail(result, obj, sample, cfg))
     summary = summarise(rows)
     summary.update(oracle=oracle, run_dir=str(run_dir), config_id=digest(cfg, *SCOPES))
+    if oracle:
+        summary["oracle_noise"] = oracle_noise
     write_results(Path(out_dir) if out_dir else run_dir, rows, summary)
     return summary
 

@@ -359,11 +359,11 @@ def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | 
     m, d = cfg.model, cfg.data
     k = d.n_keypoints
     if m.architecture == "cascade":
-        seg_net = build_backend(m.backend, 0, 1, m.size)
-        reg_net = build_backend(m.backend, 0, k, m.size)
+        seg_net = build_backend(m.backend, 0, 1, m.size, m.seg_radius_scale)
+        reg_net = build_backend(m.backend, 0, k, m.size, m.reg_radius_scale)
         scale = DEFAULT_VOTER_SCALE if object_diameter is None else object_diameter / 2
         return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale)
-    net = build_backend(m.backend, 0, 1 + k, m.size)
+    net = build_backend(m.backend, 0, 1 + k, m.size, m.seg_radius_scale)
     return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
 
 

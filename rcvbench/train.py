@@ -105,6 +105,7 @@ def train(
     resume: bool = True,
     progress: bool = True,
     recorder: Any = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> TrainResult:
     """Train every network of every target object of ``cfg`` into ``run_dir``.
 
@@ -113,6 +114,8 @@ def train(
         set, else the synthetic dataset generated into ``run_dir/dataset``.
     resume: continue from ``*_last.pt`` checkpoints (refused with CheckpointError if they
         belong to another config); False deletes this run's checkpoints and starts over.
+    cache_dir: where built samples are cached (default ``run_dir/cache``; runs on the same
+        dataset may share one, an ablation store's groups do).
     recorder: optional object with ``log_step(step, network, **scalars)`` and
         ``log_epoch(epoch, network, **scalars)``; ``network`` is ``"obj_<id>/<ed_s|...>"``.
     Raises DatasetError for an object absent from the training split.
@@ -136,7 +139,7 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     save(cfg, run_dir / "config.toml")
 
-    source = sample_source(cfg, run_dir, dataset, progress)
+    source = sample_source(cfg, run_dir, dataset, progress, cache_dir)
     result = TrainResult(run_dir=run_dir)
     for obj_id in cfg.data.objects:
         samples = source(cfg.data.train_split, obj_id)
@@ -549,19 +552,24 @@ def _finite_or(x: float, default: float) -> float:
 
 
 def sample_source(
-    cfg: Config, run_dir: Path, dataset: Any = None, progress: bool = True
+    cfg: Config,
+    run_dir: Path,
+    dataset: Any = None,
+    progress: bool = True,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> SampleSource:
-    """(split, obj_id) -> samples, from ``dataset`` (see :func:`train`) or the config."""
+    """(split, obj_id) -> samples, from ``dataset`` (see :func:`train`) or the config, cached
+    in ``cache_dir`` (default ``run_dir/cache``)."""
     if callable(dataset) and not hasattr(dataset, "frame_keys"):
         return dataset
     if dataset is None:
         dataset = open_dataset(cfg, run_dir, progress)
     from rcvbench.data.samples import ObjectSamples
 
+    cache = Path(run_dir) / "cache" if cache_dir is None else Path(cache_dir)
+
     def source(split: str, obj_id: int) -> Dataset:
-        return ObjectSamples(
-            dataset, split, obj_id, cfg.data, seed=cfg.seed, cache_dir=run_dir / "cache"
-        )
+        return ObjectSamples(dataset, split, obj_id, cfg.data, seed=cfg.seed, cache_dir=cache)
 
     return source
 

@@ -146,6 +146,8 @@ MOVES = {
     "model.architecture": ("parallel", TRAINING),
     "model.backend": ("dgcnn", TRAINING),
     "model.size": ("smoke", TRAINING),
+    "model.seg_radius_scale": (2.0, SEG),
+    "model.reg_radius_scale": (2.0, {"ed_m", "training", "group", "cell"}),
     "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
     "loss.alpha_beta_switch_epoch": (2, REG),
     "loss.alpha_beta_before": ((0.5, 0.5), REG),

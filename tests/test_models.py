@@ -211,3 +211,16 @@ def test_build_model_with_every_backend(architecture, backend):
     if architecture == "cascade":
         assert model.segment(batch["points"]).shape == (2, 256)
         assert model.regress(batch["points"][:, :64]).shape == (2, 64, 3)
+
+
+def test_each_network_gets_its_own_neighbourhood_radius_scale():
+    from rcvbench.backends.pointnet2 import CONFIGS
+
+    cfg = preset("ci")
+    cfg = replace(cfg, model=replace(cfg.model, seg_radius_scale=1.5, reg_radius_scale=3.0))
+    model = models.build_model(cfg)
+    base = [layer.radii for layer in CONFIGS["ci"].sa]
+    seg = [layer.radii for layer in model.seg_net.sa]
+    reg = [layer.radii for layer in model.reg_net.sa]
+    assert seg == [tuple(1.5 * r for r in radii) for radii in base]
+    assert reg == [tuple(3.0 * r for r in radii) for radii in base]

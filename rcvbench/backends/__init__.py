@@ -39,8 +39,19 @@ PAPER_PARAMS: dict[str, float] = {
 }
 
 
-def build_backend(name: str, in_channels: int, out_channels: int, size: str = "paper") -> nn.Module:
-    """The backend ``name`` mapping (B, N, 3) [+ (B, N, in_channels)] to (B, N, out_channels)."""
+# Backends whose neighbourhoods have a radius in the input's units (ball query); the others
+# find neighbours by k nearest or by triangulation, which no scale of the input changes.
+RADIUS_BACKENDS = ("pointnet2",)
+
+
+def build_backend(
+    name: str, in_channels: int, out_channels: int, size: str = "paper", radius_scale: float = 1.0
+) -> nn.Module:
+    """The backend ``name`` mapping (B, N, 3) [+ (B, N, in_channels)] to (B, N, out_channels).
+
+    radius_scale: neighbourhood radii x this, for a cloud normalised otherwise than the
+    backend's widths assume (:data:`RADIUS_BACKENDS`; the others are scale-free).
+    """
     if name not in REGISTRY:
         raise ConfigError(
             f"model.backend: unknown backend {name!r} (expected one of {', '.join(REGISTRY)})"
@@ -48,6 +59,8 @@ def build_backend(name: str, in_channels: int, out_channels: int, size: str = "p
     module = importlib.import_module(f"rcvbench.backends.{REGISTRY[name]}")
     if name in ("lppf", "lfpfh"):
         return module.build(in_channels, out_channels, size, descriptor=name[1:])
+    if name in RADIUS_BACKENDS:
+        return module.build(in_channels, out_channels, size, radius_scale=radius_scale)
     return module.build(in_channels, out_channels, size)
 
 

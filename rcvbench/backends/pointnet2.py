@@ -33,7 +33,7 @@ permuting the input permutes the output exactly the same way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
@@ -250,8 +250,17 @@ class PointNet2(nn.Module):
         return gather(out, inverse)
 
 
-def build(in_channels: int, out_channels: int, size: str) -> PointNet2:
-    """PointNet++ MSG at ``size`` ("ci", "smoke" or "paper"): (B, N, 3) -> (B, N, out)."""
+def scaled(config: PointNet2Config, radius_scale: float) -> PointNet2Config:
+    """``config`` with every ball-query radius x ``radius_scale``."""
+    sa = tuple(
+        replace(layer, radii=tuple(r * radius_scale for r in layer.radii)) for layer in config.sa
+    )
+    return replace(config, sa=sa)
+
+
+def build(in_channels: int, out_channels: int, size: str, radius_scale: float = 1.0) -> PointNet2:
+    """PointNet++ MSG at ``size`` ("ci", "smoke" or "paper"): (B, N, 3) -> (B, N, out);
+    ``radius_scale`` multiplies the ball radii (the widths assume a unit scene)."""
     if size not in CONFIGS:
         raise ConfigError(f"model.size: {size!r} is not a pointnet2 size ({', '.join(CONFIGS)})")
-    return PointNet2(in_channels, out_channels, CONFIGS[size])
+    return PointNet2(in_channels, out_channels, scaled(CONFIGS[size], radius_scale))

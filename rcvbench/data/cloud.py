@@ -41,10 +41,25 @@ def valid_pixels(depth: np.ndarray) -> np.ndarray:
     depth: (H, W) metres.
     """
     depth = np.asarray(depth)
+    return pixels_of(valid_flat(depth), depth.shape[1])
+
+
+def valid_flat(depth: np.ndarray) -> np.ndarray:
+    """(P,) int64 row-major flat indices of the pixels with a depth reading (> 0, finite).
+
+    depth: (H, W) metres. Cheaper than :func:`valid_pixels` when only some are needed.
+    """
+    depth = np.asarray(depth)
     if depth.ndim != 2:
         raise InputError(f"backproject: depth must be (H, W), got shape {depth.shape}")
-    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-    return np.stack([u, v], axis=1).astype(np.int32)
+    return np.flatnonzero(np.isfinite(depth) & (depth > 0))
+
+
+def pixels_of(flat: np.ndarray, width: int) -> np.ndarray:
+    """(P, 2) int32 ``(u, v)`` of row-major flat pixel indices (P,) in an image ``width`` wide."""
+    out = np.empty((len(flat), 2), np.int32)
+    out[:, 1], out[:, 0] = np.divmod(flat, width)
+    return out
 
 
 def backproject_pixels(depth: np.ndarray, K: np.ndarray, pixels: np.ndarray) -> np.ndarray:

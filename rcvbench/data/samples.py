@@ -43,8 +43,9 @@ from rcvbench.data.cloud import (
     backproject_pixels,
     labels_from_mask,
     normalise,
+    pixels_of,
     sample_indices,
-    valid_pixels,
+    valid_flat,
 )
 from rcvbench.data.keypoints import select_keypoints
 from rcvbench.data.types import Frame, Instance
@@ -106,7 +107,7 @@ def build_sample(
     (0 padding), keypoints_cam/keypoints_model (K, 3), R (3, 3), t (3,), K (3, 3), ids.
     """
     where = f"{frame.split} scene {frame.scene_id} image {frame.im_id}"
-    all_pixels = valid_pixels(frame.depth)
+    all_pixels = valid_flat(frame.depth)  # flat indices; only the N sampled become (u, v)
     if len(all_pixels) == 0:
         raise DatasetError(f"{where}: no valid depth pixel (expected depth > 0 somewhere)")
     if mask.shape != frame.depth.shape:
@@ -122,7 +123,7 @@ def build_sample(
     pixels = np.full((n_points, 2), -1, np.int32)
     valid = np.zeros(n_points, bool)
     labels = np.zeros(n_points, np.float32)
-    pixels[:n], valid[:n] = all_pixels[idx], True
+    pixels[:n], valid[:n] = pixels_of(all_pixels[idx], frame.depth.shape[1]), True
     points_cam[:n] = backproject_pixels(frame.depth, frame.K, pixels[:n])
     labels[:n] = labels_from_mask(pixels[:n], labels_mask)
     points_n, norm = normalise(points_cam, valid)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
+import secrets
 import tomllib
 import types
 import typing
@@ -433,10 +433,28 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place.
+
+    The file gets the permissions a plain ``open(path, "wb")`` would (0666 minus the umask;
+    ``tempfile.mkstemp`` would make every output 0600). A ``path`` that is a directory is
+    refused with an InputError naming it.
+    """
+    from rcvbench.errors import InputError
+
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory (expected a file path to write)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):  # a random name beside the target, created exclusively
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, flags, 0o666)  # the umask applies, as for any new file
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"{path.parent}: no free temporary name for {path.name}")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

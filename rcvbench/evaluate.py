@@ -37,6 +37,7 @@ import torch
 from rcvbench import export, metrics, pose, voting
 from rcvbench.config import Config, atomic_write_bytes, atomic_write_text
 from rcvbench.errors import InputError
+from rcvbench.progress import progress_bar
 
 STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
 
@@ -303,6 +304,15 @@ def write_results(run_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
 
 
 def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The BOP CSV's estimates: one per posed row (after ICP when it ran).
+
+    BOP's ``time`` is per image, the same on every estimate of that image (bop_toolkit
+    refuses a file where it differs): the total time of all of the image's rows (its
+    failed rows included: their time was spent on the image too)."""
+    image_time: dict[tuple[int, int], float] = {}
+    for r in rows:
+        key = (int(r["scene_id"]), int(r["im_id"]))
+        image_time[key] = image_time.get(key, 0.0) + float(r["t_total"])
     out = []
     for r in rows:
         if r["failed"]:
@@ -310,6 +320,7 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         suffix = "_icp" if "R_est_icp" in r else ""
         R = np.asarray(r[f"R_est{suffix}"]).reshape(3, 3)
         t = np.asarray(r[f"t_est{suffix}"])
+        seconds = image_time[(int(r["scene_id"]), int(r["im_id"]))]
         out.append(
             {
                 "scene_id": r["scene_id"],
@@ -318,7 +329,7 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "score": 1.0,
                 "R": R,
                 "t": t,
-                "time": r["t_total"],
+                "time": seconds if math.isfinite(seconds) else -1.0,
             }
         )
     return out
@@ -374,8 +385,6 @@ def evaluate(
     (after ICP when it runs): :func:`rcvbench.recording.select_detail_frames`.
     Writes results.parquet, summary.json and bop_results.csv; returns the summary.
     """
-    from tqdm import tqdm
-
     from rcvbench import config as config_mod
     from rcvbench import train as train_mod
 
@@ -397,10 +406,10 @@ def evaluate(
         gen = torch.Generator(device=device).manual_seed(
             train_mod.derive_seed(cfg.seed, obj_id, "eval") % 2**63
         )
-        bar = tqdm(
-            range(len(samples)), desc=f"eval obj {obj_id}", disable=not progress, leave=False
+        bar = progress_bar(
+            len(samples), f"eval obj {obj_id}", enabled=progress, unit="frame", leave=False
         )
-        for i in bar:
+        for i in range(len(samples)):
             index = len(rows)
             result = evaluate_sample(
                 samples[i], model, obj, cfg, gen, oracle=oracle, want_detail=record_detail
@@ -415,6 +424,8 @@ def evaluate(
                     best.offer(index, result.row[score], (result, obj, samples[i]))
             key = "correct_icp" if cfg.eval.icp else "correct"
             bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
+            bar.update(1)
+        bar.close()
     detailed = set()
     for index, (result, obj, sample) in [*worst.items(), *best.items()]:
         if index not in detailed:  # a frame can be both when frames are few

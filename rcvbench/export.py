@@ -2,7 +2,9 @@
 
 One header line ``scene_id,im_id,obj_id,score,R,t,time``, then one line per estimate:
 R as 9 space-separated values in row-major order, t as 3 space-separated values in
-millimetres (BOP's unit; rcvbench works in metres), time in seconds (-1 if unknown).
+millimetres (BOP's unit; rcvbench works in metres), time in seconds (-1 if unknown). BOP's
+time is per image: every estimate of one (scene_id, im_id) must carry the same time (the
+image's total), and :func:`write_bop_csv` refuses rows that do not.
 Numbers are written as Python's shortest round-trip ``repr`` of float64, as bop_toolkit's
 ``save_bop_results`` does.
 """
@@ -71,9 +73,27 @@ def write_bop_csv(rows: Iterable[Any], path: str | os.PathLike[str]) -> None:
 
     rows: dicts or objects with scene_id, im_id, obj_id (int), score (float),
         R (3, 3) model-to-camera, t (3,) metres, time (seconds; optional, -1 if absent).
+        time is the image's: the same on every row of one (scene_id, im_id).
+    Raises InputError for a malformed row or an image whose rows differ in time.
     """
+    rows = list(rows)
     lines = [HEADER] + [_line(row, n) for n, row in enumerate(rows)]
+    check_image_times(rows)
     atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def check_image_times(rows: Iterable[Any]) -> None:
+    """InputError unless every image's rows carry one time (BOP: the image's total)."""
+    seen: dict[tuple[int, int], tuple[int, float]] = {}
+    for n, row in enumerate(rows):
+        key = (int(_get(row, "scene_id", n)), int(_get(row, "im_id", n)))
+        time = float(_get(row, "time", n))
+        first = seen.setdefault(key, (n, time))
+        if first[1] != time:
+            raise InputError(
+                f"rows[{n}]: time {time!r} differs from rows[{first[0]}]'s {first[1]!r} for "
+                f"scene {key[0]} image {key[1]} (BOP expects one time per image: its total)"
+            )
 
 
 def read_bop_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
@@ -112,4 +132,4 @@ def read_bop_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return out
 
 
-__all__ = ["write_bop_csv", "read_bop_csv", "HEADER"]
+__all__ = ["write_bop_csv", "read_bop_csv", "check_image_times", "HEADER"]

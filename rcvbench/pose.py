@@ -139,7 +139,7 @@ def icp(
     scene points with a model point within the max distance; rmse their RMS distance. A
     run that finds no correspondence at all returns the initial pose unchanged.
     """
-    import open3d as o3d  # heavy import, only where ICP is used
+    from rcvbench._open3d import open3d as o3d  # heavy import, only where ICP is used
 
     src, dst = as_float64(src_points, "src_points"), as_float64(dst_points, "dst_points")
     _check_points(src, "src_points")

@@ -61,13 +61,13 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
-from tqdm import tqdm
 
 from rcvbench import losses
 from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, save, to_dict
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
 from rcvbench.models import Cascade, Parallel, build_model, gather_points
+from rcvbench.progress import progress_bar
 
 # A source of samples: (split, obj_id) -> torch Dataset of sample dicts (data.samples).
 SampleSource = Callable[[str, int], Dataset]
@@ -212,12 +212,8 @@ def fit(
         on_epoch(rows)
 
     n_batches = math.ceil(_epoch_size(train_set, cfg) / batch_size)
-    bar = tqdm(
-        total=(cfg.train.epochs - start) * n_batches,
-        desc=label,
-        disable=not progress,
-        dynamic_ncols=True,
-        leave=True,
+    bar = progress_bar(  # off a terminal: a line per epoch, not per step
+        (cfg.train.epochs - start) * n_batches, label, enabled=progress, every=n_batches
     )
     step = start * n_batches
     for epoch in range(start, cfg.train.epochs):

@@ -89,6 +89,8 @@ def test_the_bop_csv_holds_one_pose_per_posed_row_in_millimetres(ci_run):
             row["obj_id"],
         )
         assert np.allclose(pose["t"], np.asarray(row["t_est_icp"]), atol=1e-6)
+        image = rows[(rows["scene_id"] == row["scene_id"]) & (rows["im_id"] == row["im_id"])]
+        assert pose["time"] == pytest.approx(image["t_total"].sum())  # the image's total
 
 
 def test_the_recording_holds_training_curves_and_frames(ci_run):
@@ -197,3 +199,19 @@ def test_the_recording_details_the_first_worst_and_best_frames(clean_dataset, tm
     assert {int(frame) for frame, _ in gt} == want
     # the worst by ADD and the best by the cell's ADD(S) error: two frames
     assert want == {int(rows["add"].idxmax()), int(score.idxmin())} and len(want) == 2
+
+
+def test_every_estimate_of_an_image_carries_the_images_total_time(tmp_path):
+    """BOP's time is per image: two objects in scene 1 image 0 (one failed) share 0.5 s."""
+
+    def row(im_id, obj_id, seconds, failed=False):
+        pose = {} if failed else {"R_est": np.eye(3).ravel().tolist(), "t_est": [0, 0, 0.5]}
+        return {"scene_id": 1, "im_id": im_id, "obj_id": obj_id, "failed": failed,
+                "t_total": seconds, **pose}  # fmt: skip
+
+    rows = [row(0, 1, 0.2), row(0, 2, 0.1), row(0, 3, 0.2, failed=True), row(1, 1, 0.25)]
+    path = tmp_path / "bop_results.csv"
+    export.write_bop_csv(evaluate._bop_rows(rows), path)
+    back = export.read_bop_csv(path)
+    assert [(r["im_id"], r["obj_id"]) for r in back] == [(0, 1), (0, 2), (1, 1)]
+    assert [r["time"] for r in back] == [pytest.approx(0.5), pytest.approx(0.5), 0.25]

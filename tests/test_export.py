@@ -110,3 +110,34 @@ def test_bad_rows_and_files_raise(tmp_path):
         export.read_bop_csv(bad)
     with pytest.raises(InputError, match="no such"):
         export.read_bop_csv(tmp_path / "missing.csv")
+
+
+def test_rows_of_one_image_must_share_its_time(tmp_path):
+    est = dict(scene_id=1, im_id=4, score=1.0, R=np.eye(3), t=np.zeros(3))
+    same = [{**est, "obj_id": 1, "time": 0.3}, {**est, "obj_id": 2, "time": 0.3}]
+    export.write_bop_csv([*same, {**est, "im_id": 5, "obj_id": 1, "time": 0.1}], tmp_path / "a")
+    assert [r["time"] for r in export.read_bop_csv(tmp_path / "a")] == [0.3, 0.3, 0.1]
+    differ = [{**est, "obj_id": 1, "time": 0.3}, {**est, "obj_id": 2, "time": 0.2}]
+    with pytest.raises(InputError, match=r"rows\[1\].*scene 1 image 4.*one time per image"):
+        export.write_bop_csv(differ, tmp_path / "b")
+    assert not (tmp_path / "b").exists()
+
+
+def test_written_files_honour_the_umask(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        export.write_bop_csv([], tmp_path / "shared.csv")
+        os.umask(0o077)
+        export.write_bop_csv([], tmp_path / "private.csv")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "shared.csv").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "private.csv").stat().st_mode & 0o777 == 0o600
+
+
+def test_writing_onto_a_directory_names_it(tmp_path):
+    with pytest.raises(InputError, match=f"{tmp_path}: is a directory"):
+        export.write_bop_csv([], tmp_path)
+    assert not list(tmp_path.iterdir())

@@ -67,12 +67,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 from matplotlib.path import Path as _Path
 from scipy.spatial import ConvexHull
 
+from rcvbench._open3d import open3d as o3d
 from rcvbench.config import SynthConfig
 from rcvbench.errors import ConfigError, DatasetError
+from rcvbench.progress import progress_bar
 
 # --- camera and storage --------------------------------------------------------------------
 
@@ -893,8 +894,6 @@ def is_current(out: str | Path, cfg: SynthConfig, seed: int) -> bool:
 
 def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True) -> SynthReport:
     """Write the synthetic BOP dataset to ``out`` and report what was written and how fast."""
-    from tqdm import tqdm
-
     out = Path(out)
     if cfg.objects_per_scene > cfg.n_objects or cfg.n_objects < 1:
         raise ConfigError(
@@ -927,7 +926,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
     n_total = sum(s * f for _, s, f in plan)
     stats: dict[str, dict[str, Any]] = {}
     targets: list[dict[str, int]] = []
-    bar = tqdm(total=n_total, desc="synth", unit="frame", disable=not progress)
+    bar = progress_bar(n_total, "synth", enabled=progress, unit="frame")  # a log: 10 % lines
     with ThreadPoolExecutor(max_workers=2) as pool:
         for split_index, (style, n_scenes, n_frames) in enumerate(plan):
             fracs: list[float] = []

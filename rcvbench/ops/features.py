@@ -40,7 +40,7 @@ def _resolve(op: str, impl: str, device: torch.device) -> str:
 
 
 def _open3d_cloud(xyz: torch.Tensor, normals: torch.Tensor | None = None):
-    import open3d as o3d  # imported on first use: it takes seconds
+    from rcvbench._open3d import open3d as o3d  # imported on first use: it takes seconds
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.detach().cpu().double().numpy()))
     if normals is not None:

@@ -9,7 +9,7 @@ to vary, excluded combinations, the metrics and the paper tables it regenerates:
     benchmark = "lmo"                       # lmo | ycbv: which paper columns ours sit beside
     preset = "smoke"
     tables = ["e2evs2s_combined", "e2evs2s_occLINEMOD"]
-    metrics = ["miou", "vcs", "add_s_acc"]
+    metrics = ["miou", "vcs", "score_acc_add_or_adds"]
     figures = ["per_object", "training_curves", "runtime"]
     record = false                          # a recording.rrd per cell (for snapshots)
 
@@ -90,6 +90,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns
 from rcvbench.config import (
     Config,
     atomic_write_bytes,
@@ -122,12 +123,7 @@ EXECUTORS = ("local", "ray")
 FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots")
 # Columns of results.parquet a matrix may list under ``metrics`` (the report's cells table).
 METRICS = (
-    "add_s_acc",
-    "add_s_acc_icp",
-    "adds_auc",
-    "add_s_auc",
-    "adds_auc_icp",
-    "add_s_auc_icp",
+    *columns.SUMMARY_ACCURACY,  # acc_add_or_adds, auc_adds, auc_add_or_adds (+ _icp)
     "miou",
     "vcs",
     "kp_err_mm",
@@ -139,9 +135,7 @@ METRICS = (
     "t_vote_ms",
     "t_fit_ms",
     "t_icp_ms",
-    "score_add_s",
-    "score_add_s_auc",
-    "score_adds_auc",
+    *columns.SCORES,  # the same with the cell's ICP setting: score_acc_add_or_adds, ...
     "train_miou",
     "train_vcs",
     "train_seconds",
@@ -252,6 +246,11 @@ def parse_matrix(
         ("figures", want("figures", list, []), FIGURES),
     ):
         for n in names:
+            if key == "metrics" and columns.renamed(n):
+                raise AblationError(
+                    f"{source}: metrics: {n!r} is now called {columns.renamed(n)!r} "
+                    "(ADD(S) is spelled add_or_adds, ADD-S adds: see rcvbench.columns)"
+                )
             if n not in known:
                 raise AblationError(
                     f"{source}: {key}: unknown name {n!r} (expected one of {', '.join(known)})"
@@ -324,10 +323,10 @@ def _check_axes(m: Matrix) -> None:
         if not isinstance(values, tuple) or not values:
             raise AblationError(f"{m.path}: axes.{key} must be a non-empty list of values")
         for v in values:
-            try:
-                from_dict(_nest({key: v}), f"{m.path} axes", base=base)
+            try:  # the ConfigError names the key and value itself: say where, not twice
+                from_dict(_nest({key: v}), f"{m.path}: axes", base=base)
             except ConfigError as e:
-                raise AblationError(f"{m.path}: axes.{key} = {v!r}: {e}") from None
+                raise AblationError(str(e)) from None
     for i, ex in enumerate(m.excludes):
         if not isinstance(ex, dict) or not ex:
             raise AblationError(f"{m.path}: exclude[{i}] must be a table of axis = value")
@@ -399,9 +398,9 @@ def expand(m: Matrix) -> list[Cell]:
         if any(all(values[k] == v for k, v in ex.items()) for ex in m.excludes):
             continue
         try:
-            cfg = from_dict(_nest(values), f"{m.path} axes", base=base)
+            cfg = from_dict(_nest(values), f"{m.path}: cell {values}", base=base)
         except ConfigError as e:
-            raise AblationError(f"{m.path}: cell {values}: {e}") from None
+            raise AblationError(str(e)) from None
         cid = cell_id(cfg, m.dataset_label)
         if cid in seen:
             raise AblationError(
@@ -889,7 +888,8 @@ def _symmetric_flags(cell_dir: Path) -> dict[int, bool]:
 
 def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float]):
     icp = cell.config.eval.icp
-    sfx = "_icp" if icp else ""
+    sfx = columns.ICP if icp else ""
+    metrics = columns.upgrade(metrics)  # a cell evaluated by an older rcvbench
     hist = meta.get("history", {}).get(str(obj_id), {})
     values = {
         k: (json.dumps(v) if isinstance(v, list | tuple) else v) for k, v in cell.values.items()
@@ -902,9 +902,7 @@ def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float
         "icp": icp,
         "obj_id": obj_id,
         **metrics,
-        "score_add_s": metrics[f"add_s_acc{sfx}"],
-        "score_add_s_auc": metrics[f"add_s_auc{sfx}"],
-        "score_adds_auc": metrics[f"adds_auc{sfx}"],
+        **{columns.score(k): metrics[k + sfx] for k in columns.ACCURACY},
         "train_miou": _first(hist, "train_miou_ed_s", "train_miou_ed_sm"),
         "train_vcs": _first(hist, "train_vcs_ed_m", "train_vcs_ed_sm"),
         "train_seconds": hist.get("train_seconds", math.nan),

@@ -146,7 +146,7 @@ RESULTS_MEAN = _table(
     "results_mean-rev2",
     "tab:resultscombined",
     "LMO and YCB average accuracy results.",
-    ("ycb_add_s_auc", "ycb_adds_auc", "lmo_add_s"),
+    ("ycb_auc_add_or_adds", "ycb_auc_adds", "lmo_acc_add_or_adds"),
     {
         ("Oberweger", False): "72.8 - 27.1",
         ("Hu et al.", False): "- - 30.4",
@@ -197,7 +197,7 @@ E2E_VS_S2S_LMO = _table(
     "tab:e2evs2s",
     "Pose estimation accuracy (ADD(s)) for parallel vs. cascade architectures and varying "
     "losses, on LMO",
-    ("add_s", "memory_gb", "params_m", "fps"),
+    ("acc_add_or_adds", "memory_gb", "params_m", "fps"),
     {
         ("parallel_4sa", "Ls", False): "49.9 20.4 1.88 16",
         ("parallel_4sa", "Ls", True): "50.3 20.4 1.88 16",
@@ -217,7 +217,7 @@ DESCRIPTORS_COMBINED = _table(
     "desciptors_combined",
     "tab:descriptors_combined",
     "Average accuracies of varied 3D descriptors",
-    ("lmo_add_s", "ycb_adds_auc", "ycb_add_s_auc"),
+    ("lmo_acc_add_or_adds", "ycb_auc_adds", "ycb_auc_add_or_adds"),
     {
         ("pointnet2", False): "73.7 96.3 95.7",
         ("pointnet2", True): "*74.5 *96.6 *96.0",
@@ -237,12 +237,12 @@ DESCRIPTORS_COMBINED = _table(
 # --- tabs/geoLoss: radial pair loss L_P vs L_eps, two learning rates ---------------------------
 
 # Row key (loss, initial lr). The paper prints the transpose (metrics as rows).
-# convergence_h in hours, vcs in %, add_s in %.
+# convergence_h in hours, vcs in %, acc_add_or_adds (ADD(S)) in %.
 GEO_LOSS = _table(
     "geoLoss",
     "tab:geoloss",
     "Impact of Radial Pair Loss L_P on radii regression",
-    ("convergence_h", "vcs", "add_s"),
+    ("convergence_h", "vcs", "acc_add_or_adds"),
     {
         ("Leps+Lbce", 1e-3): "5 45 47.5",
         ("Leps+Lbce", 1e-4): "8 87 68.2",
@@ -330,7 +330,7 @@ OCC_LINEMOD_DESCRIPTORS = _table(
 
 # --- tabs/YCB: YCB-V per object ------------------------------------------------------------------
 
-# Row key (refine, metric, method); metric adds_auc (ADD-S AUC) | add_s_auc (ADD(S) AUC).
+# Row key (refine, metric, method); metric auc_adds (ADD-S AUC) | auc_add_or_adds (ADD(S) AUC).
 # Under refine=True the rows "RCVPose3D" are RCVPose3D + ICP.
 YCB_COLUMNS = (*YCB_OBJECTS, "mean")
 # fmt: off
@@ -340,76 +340,76 @@ YCB = _table(
     "YCB accuracy results: ADD-S AUC and ADD(S) AUC",
     YCB_COLUMNS,
     {
-        (False, "adds_auc", "PoseCNN"):
+        (False, "auc_adds", "PoseCNN"):
             "83.9 76.9 84.2 81.0 90.4 88.0 79.1 87.2 78.5 86.0 77.0 "
             "71.6 69.6 78.2 72.7 64.3 56.9 71.7 50.2 44.1 88.0 75.8",
-        (False, "adds_auc", "BaseNet"):
+        (False, "auc_adds", "BaseNet"):
             "95.4 93 98.5 96.5 97.7 97.7 97.3 *99 95.7 97.7 _97.9 "
             "97.4 *97.7 97.8 *97.7 *94.9 91.3 98 77.4 66.4 *98 94.4",
-        (False, "adds_auc", "DF(per-pixel)"):
+        (False, "auc_adds", "DF(per-pixel)"):
             "95.3 92.5 95.1 93.8 95.8 95.7 94.3 97.2 89.3 90.0 93.6 "
             "94.4 86.0 95.3 92.1 89.5 90.1 95.1 71.5 70.2 92.2 91.2",
-        (False, "adds_auc", "PVN3D"):
+        (False, "auc_adds", "PVN3D"):
             "_96.0 96.1 _97.4 96.2 97.5 96 _97.1 97.7 93.3 96.6 97.4 "
             "96.0 90.2 97.6 96.7 90.4 _96.7 *96.7 93.6 88.4 96.8 95.5",
-        (False, "adds_auc", "FFB6D"):
+        (False, "auc_adds", "FFB6D"):
             "*96.3 96.3 *97.6 95.6 _97.8 _96.8 _97.1 _98.1 94.7 97.2 97.6 "
             "96.8 _96.3 97.3 _97.2 92.6 *97.7 _96.6 *96.8 *96.0 *97.3 *96.6",
-        (False, "adds_auc", "RCVPose"):
+        (False, "auc_adds", "RCVPose"):
             "95.7 *97.2 *97.6 *98.2 *97.9 *98.2 *97.7 97.7 _97.9 _97.9 96.2 "
             "*99.2 95.2 _98.4 96.2 89.1 96.2 95.9 _95.2 _94.7 95.7 *96.6",
-        (False, "adds_auc", "RCVPose3D"):
+        (False, "auc_adds", "RCVPose3D"):
             "92.1 _96.9 _97.4 _96.9 97.6 96.7 *97.7 97.8 *98.7 *98.2 *98.4 "
             "_98.6 92.2 *98.6 97.1 _93.2 *97.7 *96.7 92 93.4 95 _96.3",
-        (False, "add_s_auc", "PoseCNN"):
+        (False, "auc_add_or_adds", "PoseCNN"):
             "50.2 53.1 68.4 66.2 81.0 70.7 62.7 75.2 59.5 72.3 53.3 "
             "50.3 69.6 58.5 55.3 64.3 35.8 58.3 50.2 44.1 88.0 59.9",
-        (False, "add_s_auc", "DF(per-pixel)"):
+        (False, "auc_add_or_adds", "DF(per-pixel)"):
             "70.7 86.9 90.8 84.7 90.9 79.6 89.3 95.8 79.6 76.7 87.1 "
             "87.5 86.0 83.8 83.7 89.5 77.4 89.1 71.5 70.2 92.2 82.9",
-        (False, "add_s_auc", "PVN3D"):
+        (False, "auc_add_or_adds", "PVN3D"):
             "80.5 94.8 96.3 88.5 96.2 89.3 95.7 96.1 88.6 93.7 96.5 "
             "93.2 90.2 95.4 95.1 90.4 92.7 91.8 93.6 88.4 _96.8 91.8",
-        (False, "add_s_auc", "FFB6D"):
+        (False, "auc_add_or_adds", "FFB6D"):
             "80.6 94.6 96.6 89.6 _97 88.9 94.6 96.9 88.1 94.9 _96.9 "
             "94.8 _96.3 94.2 _95.9 _92.6 _95.7 89.1 *96.8 *96.0 *97.3 92.7",
-        (False, "add_s_auc", "BaseNet"):
+        (False, "auc_add_or_adds", "BaseNet"):
             "46.9 76.7 *97.5 72.7 79.2 72 94.4 *98.6 _90.6 95.1 96.1 "
             "95.4 83.9 93.9 94.9 90 75.8 92.2 68.5 25.3 92.9 82.5",
-        (False, "add_s_auc", "RCVPose"):
+        (False, "auc_add_or_adds", "RCVPose"):
             "*93.6 _95.7 _97.2 *94.7 *97.2 *96.4 *97.1 96.5 90.2 _96.7 95.7 "
             "_97.8 *95.2 _96.3 95.4 89.1 _94.7 _92.4 *95.2 94.7 95.7 _95.2",
-        (False, "add_s_auc", "RCVPose3D"):
+        (False, "auc_add_or_adds", "RCVPose3D"):
             "_91.7 *96.2 95.4 _94.3 95.6 _96.2 _96.7 _97 *98.2 *97.9 *97.7 "
             "*98.2 92.2 *98.6 *96.7 *93.2 *97.2 *96.4 92 93.4 95 *95.7",
-        (True, "adds_auc", "PoseCNN+ICP"):
+        (True, "auc_adds", "PoseCNN+ICP"):
             "_95.8 92.7 98.2 94.5 *98.6 _97.1 97.9 *98.8 92.7 97.1 _97.8 "
             "96.9 81.0 94.9 *98.2 87.6 91.7 97.2 75.2 64.4 _97.2 93.0",
-        (True, "adds_auc", "DF(iterative)"):
+        (True, "auc_adds", "DF(iterative)"):
             "96.4 95.8 97.6 94.5 97.3 _97.1 96.0 98.0 90.7 96.2 97.5 "
             "95.9 89.5 96.7 96.0 _92.8 92.0 _97.6 72.5 69.9 92.0 93.2",
-        (True, "adds_auc", "PVN3D+ICP"):
+        (True, "auc_adds", "PVN3D+ICP"):
             "95.2 94.4 *97.9 95.9 _98.3 96.7 *98.2 *98.8 93.8 98.2 97.6 "
             "97.2 _92.8 97.7 97.1 91.1 95.0 *98.1 _95.6 90.5 *98.2 96.1",
-        (True, "adds_auc", "RCVPose+ICP"):
+        (True, "auc_adds", "RCVPose+ICP"):
             "*96.2 *97.9 *97.9 *99 98.2 *98.6 _98.1 _98.4 _98.4 _98.3 97.2 "
             "*99.6 *96.9 *98.7 96.4 90.7 _96.4 96.6 *96.2 *95.1 96.6 *97.2",
-        (True, "adds_auc", "RCVPose3D"):
+        (True, "auc_adds", "RCVPose3D"):
             "92.4 _97.2 _97.7 _97.2 97.9 97 98 98 *99 *98.5 *98.7 "
             "_98.8 92.4 _98.6 _97.4 *93.7 *97.9 97 92.3 _93.7 95.2 _96.6",
-        (True, "add_s_auc", "PoseCNN+ICP"):
+        (True, "auc_add_or_adds", "PoseCNN+ICP"):
             "68.1 83.4 97.1 81.8 98.0 83.9 96.6 _98.1 83.5 91.9 _96.9 "
             "92.5 81.0 81.1 97.7 87.6 78.4 85.3 75.2 64.4 _97.2 85.4",
-        (True, "add_s_auc", "DF(iterative)"):
+        (True, "auc_add_or_adds", "DF(iterative)"):
             "73.2 94.1 96.5 85.5 94.7 81.9 93.3 96.7 83.6 83.3 _96.9 "
             "89.9 89.5 88.9 92.7 _92.8 77.9 93.0 72.5 69.9 92.0 86.1",
-        (True, "add_s_auc", "PVN3D+ICP"):
+        (True, "auc_add_or_adds", "PVN3D+ICP"):
             "79.3 91.5 _96.9 89.0 *97.9 90.7 _97.1 *98.3 87.9 96.0 _96.9 "
             "_95.9 _92.8 96.0 95.7 91.1 87.2 91.6 _95.6 90.5 *98.2 92.3",
-        (True, "add_s_auc", "RCVPose+ICP"):
+        (True, "auc_add_or_adds", "RCVPose+ICP"):
             "*94.7 _96.4 *97.6 *95.4 _97.7 *96.7 *97.4 97.9 _92.6 _97.2 96.7 "
             "*98.4 *95.3 _97.1 _96.9 90.7 _94.9 _93.2 *96.2 *95.1 96.6 _95.9",
-        (True, "add_s_auc", "RCVPose3D"):
+        (True, "auc_add_or_adds", "RCVPose3D"):
             "_92 *96.8 95.6 _94.6 95.9 _96.4 97 97.3 *98.4 *98.2 *98 "
             "*98.4 92.5 *98.8 *97 *93.7 *97.2 *96.7 92.3 _93.7 95.2 *96.0",
     },
@@ -426,64 +426,64 @@ YCB_DESCRIPTORS = _table(
     "YCB ADD-S AUC and ADD(S) AUC results with different descriptors",
     YCB_COLUMNS,
     {
-        (False, "adds_auc", "pointnet2"):
+        (False, "auc_adds", "pointnet2"):
             "_92.1 *96.9 _97.4 *96.9 _97.6 *96.7 *97.7 *97.8 *98.7 *98.2 *98.4 "
             "*98.6 *92.2 *98.6 *97.1 _93.2 *97.7 _96.7 _92 *93.4 *95 *96.3",
-        (False, "adds_auc", "lppf"):
+        (False, "auc_adds", "lppf"):
             "*92.3 _96.2 *97.6 93.2 *97.7 93.2 _97.6 96.9 _97.9 _97.4 _97.7 "
             "_98.2 *92.2 _97.7 _96.9 _93.2 _96.7 _93.2 *92.3 _93.2 _94.7 _95.5",
-        (False, "adds_auc", "lfpfh"):
+        (False, "auc_adds", "lfpfh"):
             "90.2 95.6 95.1 91.7 94.9 94.3 95.7 _97.2 96.2 97.1 96.2 "
             "97.7 87.9 97.3 96.1 *93.5 96 *96.9 91.2 92.2 93.4 94.6",
-        (False, "adds_auc", "dgcnn"):
+        (False, "auc_adds", "dgcnn"):
             "87.2 94.7 95.2 _93.7 90.4 _94.5 93.2 96.7 93.2 96 95.1 "
             "93.2 84.3 94.2 95.4 91.2 95.1 94.2 89.6 90.9 91.1 92.8",
-        (False, "adds_auc", "subdivnet"):
+        (False, "auc_adds", "subdivnet"):
             "89.1 92.6 93.3 90.2 91.2 92.1 94.1 95.9 93.6 96.3 92.4 "
             "91.7 83.8 94.4 93.7 91.4 93.4 91.7 90 88.7 91.4 92.0",
-        (False, "add_s_auc", "pointnet2"):
+        (False, "auc_add_or_adds", "pointnet2"):
             "*91.7 *96.2 *95.4 *94.3 *95.6 *96.2 *96.7 *97 *98.2 *97.9 *97.7 "
             "*98.2 *92.2 *98.6 *96.7 _93.2 *97.2 *96.4 _92 *93.4 *95 *95.7",
-        (False, "add_s_auc", "lppf"):
+        (False, "auc_add_or_adds", "lppf"):
             "*91.7 _95.9 _93.4 _92.8 _94.3 _95.1 _95.3 95.4 _97.1 _96.4 _96.2 "
             "_97.4 *92.2 *98.6 _96.1 _93.2 _97 _95.7 *92.3 _93.2 _94.7 _95.0",
-        (False, "add_s_auc", "lfpfh"):
+        (False, "auc_add_or_adds", "lfpfh"):
             "88.7 94.8 _93.7 89.6 93.2 92.3 94.3 _95.6 94.4 95.1 93.6 "
             "96.1 _87.9 _95.7 93.1 *93.5 94.3 95.2 91.2 92.2 93.4 93.2",
-        (False, "add_s_auc", "dgcnn"):
+        (False, "auc_add_or_adds", "dgcnn"):
             "86.9 93.2 91.7 90.2 88.6 94.2 91.7 93.3 90.1 94.2 91.5 "
             "90.7 80.2 92.7 92.6 88.7 92.3 93.7 89.6 90.9 91.1 90.9",
-        (False, "add_s_auc", "subdivnet"):
+        (False, "auc_add_or_adds", "subdivnet"):
             "_88.8 91.4 90 89.4 90.2 91.3 92.4 94.1 91.2 93.9 91.1 "
             "88.6 80 93.1 91.5 89.2 91.7 90.9 90 88.7 91.4 90.4",
-        (True, "adds_auc", "pointnet2"):
+        (True, "auc_adds", "pointnet2"):
             "_92.4 *97.2 _97.7 *97.2 _97.9 *97 *98 *98 *99 *98.5 *98.7 "
             "*98.8 *92.4 *98.6 *97.4 *93.7 *97.9 _97 _92.3 _93.7 *95.2 *96.6",
-        (True, "adds_auc", "lppf"):
+        (True, "auc_adds", "lppf"):
             "*92.6 _96.4 *98.2 _93.9 *98 93.9 _97.9 97.1 _98.2 _97.6 _97.9 "
             "_98.6 *92.4 _97.9 _97.2 93.5 _97 93.4 *92.6 _93.5 _95 _95.8",
-        (True, "adds_auc", "lfpfh"):
+        (True, "auc_adds", "lfpfh"):
             "90.5 96 95.6 92 95.2 _94.7 95.9 _97.4 96.5 97.3 96.5 "
             "97.9 _87.9 97.5 96.4 *93.9 96.4 *97.1 91.4 _93.5 93.7 94.9",
-        (True, "adds_auc", "dgcnn"):
+        (True, "auc_adds", "dgcnn"):
             "87.5 95 95.4 94 90.6 _94.7 93.5 96.9 93.4 96.3 95.4 "
             "93.5 84.3 94.4 95.7 91.2 95.3 94.4 89.8 91.1 91.3 93.0",
-        (True, "adds_auc", "subdivnet"):
+        (True, "auc_adds", "subdivnet"):
             "89.3 92.9 93.5 90.4 91.5 92.4 94.4 96.1 93.9 96.5 92.6 "
             "92 83.8 94.7 94 91.4 93.6 92 90.2 89 91.6 92.2",
-        (True, "add_s_auc", "pointnet2"):
+        (True, "auc_add_or_adds", "pointnet2"):
             "*92 *96.8 *95.6 *94.6 *95.9 *96.4 *97 *97.3 *98.4 *98.2 *98 "
             "*98.4 *92.5 _98.8 *97 *93.7 *97.2 *96.7 _92.3 *93.7 *95.2 *96.0",
-        (True, "add_s_auc", "lppf"):
+        (True, "auc_add_or_adds", "lppf"):
             "*92 _96.2 93.7 _93.1 _94.5 _95.4 _95.9 95.6 _97.3 _96.6 _96.4 "
             "_97.6 _92.4 *98.9 _96.4 _93.5 _97.1 _96 *92.6 93.5 _95 _95.2",
-        (True, "add_s_auc", "lfpfh"):
+        (True, "auc_add_or_adds", "lfpfh"):
             "_89 95.3 _94.1 90.1 _93.5 92.6 94.7 _95.9 94.7 95.9 93.8 "
             "96.4 87.9 96.1 93.3 _93.9 95 95.5 91.4 93.5 93.7 93.6",
-        (True, "add_s_auc", "dgcnn"):
+        (True, "auc_add_or_adds", "dgcnn"):
             "87.2 93.4 92 90.4 88.9 94.5 92 93.5 90.4 94.4 91.8 "
             "90.9 80.2 92.7 92.9 88.7 92.5 94 89.8 91.1 91.3 91.1",
-        (True, "add_s_auc", "subdivnet"):
+        (True, "auc_add_or_adds", "subdivnet"):
             "89.1 91.6 90.2 89.7 90.4 91.6 92.6 94.4 91.5 94.2 91.4 "
             "88.8 80 93.3 91.8 89.2 91.9 91.1 90.2 89 91.6 90.6",
     },
@@ -502,7 +502,7 @@ class VotesFigure:
     object: str = "ape"  # tested on ape in LMO
     m_values: tuple[int, ...] = (2**7, 2**8, 2**9, 2**10, 2**11)
     best_m: int = 2**10
-    metrics: tuple[str, ...] = ("vcs_train", "vcs_test", "add_s")
+    metrics: tuple[str, ...] = ("vcs_train", "vcs_test", "acc_add_or_adds")
     note: str = (
         "batch 8 -> 4 at M = 2^11 (GPU memory); training VCS consistently high, both "
         "VCS and ADD(S) drop slightly above 2^10"

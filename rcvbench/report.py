@@ -32,10 +32,13 @@ How a table is filled (our decisions where the paper is silent):
   different objects, its means over objects take only the objects they all have (a note
   under the table names them): a mean over other objects would not compare.
 - A column of the other benchmark (YCB columns on an LM-O run) shows ``-`` for ours.
-- "ADD(S)" means our ``score_add_s``: ADD(S) accuracy at 10% of the diameter with the cell's
-  ICP setting; AUC columns likewise. "train" mIoU/VCS are the best epoch's validation on
-  held-out frames of the training split. Memory is the training process's peak (CUDA max
-  allocated on a GPU, else CPU peak RSS), the paper's is GPU memory.
+- "ADD(S)" means our ``score_acc_add_or_adds``: ADD(S) accuracy at 10% of the diameter
+  with the cell's ICP setting; AUC columns likewise (``score_auc_add_or_adds`` ADD(S),
+  ``score_auc_adds`` ADD-S: names from :mod:`rcvbench.columns`). Results of an older
+  rcvbench, under the old names, are read through :func:`read_results`. "train" mIoU/VCS
+  are the best epoch's validation on held-out frames of the training split. Memory is the
+  training process's peak (CUDA max allocated on a GPU, else CPU peak RSS), the paper's is
+  GPU memory.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench import paper
 from rcvbench.config import RecordConfig, atomic_write_bytes, atomic_write_text, to_dict
 from rcvbench.errors import RecordingError
@@ -141,7 +145,7 @@ def _e2e_combined() -> Layout:
 
 def _e2e_lmo() -> Layout:
     cols = (
-        Col("ADD(S)", "add_s", "score_add_s"),
+        Col("ADD(S)", "acc_add_or_adds", C.SCORE_ACC_ADD_OR_ADDS),
         Col(
             "memory",
             "memory_gb",
@@ -188,9 +192,9 @@ def _e2e_lmo() -> Layout:
 
 def _descriptors_combined() -> Layout:
     cols = (
-        Col("LMO ADD(S)", "lmo_add_s", "score_add_s", benchmark="lmo"),
-        Col("YCB ADD-S AUC", "ycb_adds_auc", "score_adds_auc", benchmark="ycbv"),
-        Col("YCB ADD(S) AUC", "ycb_add_s_auc", "score_add_s_auc", benchmark="ycbv"),
+        Col("LMO ADD(S)", "lmo_acc_add_or_adds", C.SCORE_ACC_ADD_OR_ADDS, benchmark="lmo"),
+        Col("YCB ADD-S AUC", "ycb_auc_adds", C.SCORE_AUC_ADDS, benchmark="ycbv"),
+        Col("YCB ADD(S) AUC", "ycb_auc_add_or_adds", C.SCORE_AUC_ADD_OR_ADDS, benchmark="ycbv"),
     )
     rows = tuple(
         Row(
@@ -220,7 +224,7 @@ def _geo_loss() -> Layout:
             paper_suffix="h",
         ),
         Col("VCS", "vcs", "vcs", paper_suffix="%"),
-        Col("ADD(S)", "add_s", "score_add_s"),
+        Col("ADD(S)", "acc_add_or_adds", C.SCORE_ACC_ADD_OR_ADDS),
     )
     rows = tuple(
         Row(
@@ -286,7 +290,7 @@ def _occ_linemod() -> Layout:
             if method.startswith("RCVPose3D")
             else None
         )
-        rows.append(Row((modes[method], method), method, select, "score_add_s"))
+        rows.append(Row((modes[method], method), method, select, C.SCORE_ACC_ADD_OR_ADDS))
     return Layout(
         "occLINEMOD",
         paper.OCC_LINEMOD.caption,
@@ -304,7 +308,7 @@ def _occ_linemod_descriptors() -> Layout:
             (paper.BACKEND_NAMES[b], _icp(icp)),
             (b, icp),
             {**CASCADE, "model.backend": b, "eval.icp": icp},
-            "score_add_s",
+            C.SCORE_ACC_ADD_OR_ADDS,
         )
         for b, icp in paper.OCC_LINEMOD_DESCRIPTORS.rows
     )
@@ -320,8 +324,8 @@ def _occ_linemod_descriptors() -> Layout:
 
 
 YCB_METRICS = {
-    "adds_auc": ("ADD-S AUC", "score_adds_auc"),
-    "add_s_auc": ("ADD(S) AUC", "score_add_s_auc"),
+    "auc_adds": ("ADD-S AUC", C.SCORE_AUC_ADDS),
+    "auc_add_or_adds": ("ADD(S) AUC", C.SCORE_AUC_ADD_OR_ADDS),
 }
 
 
@@ -376,9 +380,9 @@ def _ycb_descriptors() -> Layout:
 def _results_mean() -> Layout:
     modes = {m: mode for mode, ms in paper.RESULTS_MEAN_MODES.items() for m in ms}
     cols = (
-        Col("YCB ADD(S) AUC", "ycb_add_s_auc", "score_add_s_auc", benchmark="ycbv"),
-        Col("YCB ADD-S AUC", "ycb_adds_auc", "score_adds_auc", benchmark="ycbv"),
-        Col("LMO ADD(S)", "lmo_add_s", "score_add_s", benchmark="lmo"),
+        Col("YCB ADD(S) AUC", "ycb_auc_add_or_adds", C.SCORE_AUC_ADD_OR_ADDS, benchmark="ycbv"),
+        Col("YCB ADD-S AUC", "ycb_auc_adds", C.SCORE_AUC_ADDS, benchmark="ycbv"),
+        Col("LMO ADD(S)", "lmo_acc_add_or_adds", C.SCORE_ACC_ADD_OR_ADDS, benchmark="lmo"),
     )
     rows = tuple(
         Row(
@@ -398,7 +402,7 @@ def _num_votes() -> Layout:
     cols = (
         Col("VCS train", None, "train_vcs"),
         Col("VCS test", None, "vcs"),
-        Col("ADD(S)", None, "score_add_s"),
+        Col("ADD(S)", None, C.SCORE_ACC_ADD_OR_ADDS),
     )
     rows = tuple(
         Row((f"2^{int(math.log2(m))} = {m}",), None, {**CASCADE, "data.n_foreground": m})
@@ -437,6 +441,18 @@ def layout(name: str) -> Layout:
 
 
 # --- our numbers ------------------------------------------------------------------------------
+
+
+def read_results(path: str | Path) -> Any:
+    """An ablation's results (the store's ``results.parquet``, or a report's
+    ``<matrix>_results.csv``) as a DataFrame, accuracy columns under their current names
+    (an older rcvbench wrote ``score_add_s_auc`` for ``score_auc_add_or_adds`` and so on:
+    :func:`rcvbench.columns.upgrade_frame`)."""
+    import pandas as pd
+
+    path = Path(path)
+    frame = pd.read_csv(path) if path.suffix == ".csv" else pd.read_parquet(path)
+    return C.upgrade_frame(frame)
 
 
 @dataclass(frozen=True)
@@ -1001,7 +1017,7 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
     table, key = (
         (paper.OCC_LINEMOD, "RCVPose3D+ICP")
         if m.benchmark == "lmo"
-        else (paper.YCB, (True, "add_s_auc", "RCVPose3D"))
+        else (paper.YCB, (True, "auc_add_or_adds", "RCVPose3D"))
     )
     under = dict(zip(column_objects(m, results), table.columns[:-1]))  # our obj -> column
     ref = [table.value(key, under[o]) if o in under else np.nan for o in objects]
@@ -1031,7 +1047,7 @@ def per_object_series(results: Any, axes: list[str]) -> dict[str, dict[int, floa
     series_axes = [a for a in axes if a != "data.objects"]
     labels = [_variant_label(row, series_axes) for _, row in results.iterrows()]
     scores = results.assign(_label=labels).groupby(["_label", "obj_id"], sort=False)
-    means = scores["score_add_s"].mean()
+    means = scores[C.SCORE_ACC_ADD_OR_ADDS].mean()
     out: dict[str, dict[int, float]] = {}
     for (label, obj_id), value in means.items():
         out.setdefault(label, {})[int(obj_id)] = float(value)
@@ -1068,7 +1084,11 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
 
     g = results.groupby("data.n_foreground").mean(numeric_only=True).sort_index()
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    for col, label in (("train_vcs", "VCS train"), ("vcs", "VCS test"), ("score_add_s", "ADD(S)")):
+    for col, label in (
+        ("train_vcs", "VCS train"),
+        ("vcs", "VCS test"),
+        (C.SCORE_ACC_ADD_OR_ADDS, "ADD(S)"),
+    ):
         ax.plot(g.index, g[col], "o-", label=label)
     ax.axvline(paper.NUM_VOTES.best_m, color="k", ls=":", label="paper's best M")
     ax.set_xscale("log", base=2)
@@ -1198,6 +1218,7 @@ def snapshots(store_root: Path, results: Any, out: Path) -> tuple[list[Path], li
 
 
 __all__ = [
+    "read_results",
     "Col",
     "Row",
     "Layout",

@@ -15,18 +15,18 @@ def test_spot_values_match_the_paper():
     assert paper.CONVERGENCE_PARAMS.value("pointnet2", "params_m") == 1.8
     assert paper.CONVERGENCE_PARAMS.value("dgcnn", "time_h") == 70
     assert paper.GEO_LOSS.value(("Lr+Lbce", 1e-4), "vcs") == 94
-    assert paper.GEO_LOSS.value(("Leps+Lbce", 1e-3), "add_s") == 47.5
+    assert paper.GEO_LOSS.value(("Leps+Lbce", 1e-3), "acc_add_or_adds") == 47.5
     assert paper.E2E_VS_S2S_COMBINED.value(("cascade", "Lr+Lbce"), "miou_test") == 91.7
     assert paper.E2E_VS_S2S_LMO.value(("parallel_6sa", "Lr+Lbce", True), "params_m") == 4.31
     assert paper.E2E_VS_S2S_LMO.value(("parallel_4sa", "Ls", False), "memory_gb") == 20.4
-    assert paper.DESCRIPTORS_COMBINED.value(("subdivnet", True), "ycb_add_s_auc") == 90.6
-    assert paper.YCB.value((True, "add_s_auc", "RCVPose3D"), "mean") == 96.0
-    assert paper.YCB.value((False, "adds_auc", "PoseCNN"), "002_master_chef_can") == 83.9
+    assert paper.DESCRIPTORS_COMBINED.value(("subdivnet", True), "ycb_auc_add_or_adds") == 90.6
+    assert paper.YCB.value((True, "auc_add_or_adds", "RCVPose3D"), "mean") == 96.0
+    assert paper.YCB.value((False, "auc_adds", "PoseCNN"), "002_master_chef_can") == 83.9
     # the paper's source prints "97. 1": read as 97.1
-    assert paper.YCB.value((True, "adds_auc", "PVN3D+ICP"), "035_power_drill") == 97.1
-    assert paper.YCB_DESCRIPTORS.value((True, "add_s_auc", "subdivnet"), "mean") == 90.6
-    assert paper.RESULTS_MEAN.value(("PoseCNN", True), "ycb_adds_auc") == 93.0
-    assert paper.RESULTS_MEAN.value(("PoseCNN", True), "lmo_add_s") is None
+    assert paper.YCB.value((True, "auc_adds", "PVN3D+ICP"), "035_power_drill") == 97.1
+    assert paper.YCB_DESCRIPTORS.value((True, "auc_add_or_adds", "subdivnet"), "mean") == 90.6
+    assert paper.RESULTS_MEAN.value(("PoseCNN", True), "ycb_auc_adds") == 93.0
+    assert paper.RESULTS_MEAN.value(("PoseCNN", True), "lmo_acc_add_or_adds") is None
 
 
 def test_marks_are_the_papers_bold_and_underline():
@@ -35,8 +35,8 @@ def test_marks_are_the_papers_bold_and_underline():
     assert paper.OCC_LINEMOD.mark("RCVPose3D", "mean") == ""
     assert paper.GEO_LOSS.mark(("Lr+Lbce", 1e-4), "vcs") == "best"
     assert paper.GEO_LOSS.mark(("Lr+Lbce", 1e-3), "vcs") == "second"
-    assert paper.RESULTS_MEAN.mark(("RCVPose3D", True), "ycb_add_s_auc") == "best"
-    assert paper.RESULTS_MEAN.mark(("RCVPose3D", True), "lmo_add_s") == "second"
+    assert paper.RESULTS_MEAN.mark(("RCVPose3D", True), "ycb_auc_add_or_adds") == "best"
+    assert paper.RESULTS_MEAN.mark(("RCVPose3D", True), "lmo_acc_add_or_adds") == "second"
 
 
 def test_shapes_and_object_sets():
@@ -65,15 +65,15 @@ def test_rcvpose3d_is_the_same_across_tables():
     lmo = paper.OCC_LINEMOD
     for icp, method in ((False, "RCVPose3D"), (True, "RCVPose3D+ICP")):
         mean = lmo.value(method, "mean")
-        assert paper.RESULTS_MEAN.value(("RCVPose3D", icp), "lmo_add_s") == mean
-        assert paper.E2E_VS_S2S_LMO.value(("cascade", "Lr+Lbce", icp), "add_s") == mean
-        assert paper.DESCRIPTORS_COMBINED.value(("pointnet2", icp), "lmo_add_s") == mean
+        assert paper.RESULTS_MEAN.value(("RCVPose3D", icp), "lmo_acc_add_or_adds") == mean
+        assert paper.E2E_VS_S2S_LMO.value(("cascade", "Lr+Lbce", icp), "acc_add_or_adds") == mean
+        assert paper.DESCRIPTORS_COMBINED.value(("pointnet2", icp), "lmo_acc_add_or_adds") == mean
         per_object = [lmo.value(method, o) for o in paper.LMO_OBJECTS]
         assert sum(per_object) / 8 == pytest.approx(mean, abs=0.051)
         assert per_object == [
             paper.OCC_LINEMOD_DESCRIPTORS.value(("pointnet2", icp), o) for o in paper.LMO_OBJECTS
         ]
-        for metric, column in (("adds_auc", "ycb_adds_auc"), ("add_s_auc", "ycb_add_s_auc")):
+        for metric, column in (("auc_adds", "ycb_auc_adds"), ("auc_add_or_adds", "ycb_auc_add_or_adds")):
             ycb = [paper.YCB.value((icp, metric, "RCVPose3D"), o) for o in paper.YCB_COLUMNS]
             assert ycb == [
                 paper.YCB_DESCRIPTORS.value((icp, metric, "pointnet2"), o)
@@ -85,10 +85,10 @@ def test_rcvpose3d_is_the_same_across_tables():
 def test_descriptor_means_agree_between_tables():
     for (backend, icp), row in paper.DESCRIPTORS_COMBINED.rows.items():
         lmo_mean = paper.OCC_LINEMOD_DESCRIPTORS.value((backend, icp), "mean")
-        assert row["lmo_add_s"].value == lmo_mean
+        assert row["lmo_acc_add_or_adds"].value == lmo_mean
         if backend == "point_transformer":
             continue
-        for metric in ("adds_auc", "add_s_auc"):
+        for metric in ("auc_adds", "auc_add_or_adds"):
             ycb_mean = paper.YCB_DESCRIPTORS.value((icp, metric, backend), "mean")
             assert row[f"ycb_{metric}"].value == ycb_mean
 

@@ -69,7 +69,7 @@ def lmo_fixture():
                 "results_mean",
                 "descriptors_combined",
             ],
-            "metrics": ["score_add_s", "miou"],
+            "metrics": ["score_acc_add_or_adds", "miou"],
             "axes": {
                 "model.architecture": ["parallel", "cascade"],
                 "loss.name": ["Ls", "Lr+Lbce"],
@@ -93,7 +93,7 @@ def lmo_fixture():
         key = (cell["model.architecture"], cell["loss.name"])
         score = add_s[key] + 1.5 * cell["eval.icp"] + 2.0 * cell["seed"] - 10.0 * (obj == 3)
         return {
-            "score_add_s": score,
+            "score_acc_add_or_adds": score,
             "miou": miou[key] - 5.0 * (obj == 3) + cell["seed"],
             "train_miou": miou[key] + 8.0,
             "vcs": miou[key] - 20.0,
@@ -136,9 +136,9 @@ def ycb_fixture():
     def value(cell, obj):
         lift = (5.0 if cell["model.backend"] == "pointnet2" else 0.0) + 0.5 * cell["eval.icp"]
         return {
-            "score_adds_auc": 85.0 + lift + obj / 10,
-            "score_add_s_auc": 80.0 + lift + obj / 10,
-            "score_add_s": 60.0 + lift,
+            "score_auc_adds": 85.0 + lift + obj / 10,
+            "score_auc_add_or_adds": 80.0 + lift + obj / 10,
+            "score_acc_add_or_adds": 60.0 + lift,
             "train_seconds": 30.0 + 20 * (lift < 5),
             "params": 44145 if cell["model.backend"] == "pointnet2" else 120000,
             **timing(90.0),
@@ -165,7 +165,7 @@ def geo_fixture():
         return {
             "converge_seconds": 300.0 - 100 * rpl - 50 * (cell["train.lr"] > 5e-4),
             "vcs": 50.0 + 30 * rpl,
-            "score_add_s": 40.0 + 25 * rpl,
+            "score_acc_add_or_adds": 40.0 + 25 * rpl,
             **timing(100.0),
         }
 
@@ -188,7 +188,7 @@ def votes_fixture():
         return {
             "train_vcs": 60 + 4 * k,
             "vcs": 50 + 3 * k + cell["seed"],
-            "score_add_s": 30 + 2 * k - cell["seed"],
+            "score_acc_add_or_adds": 30 + 2 * k - cell["seed"],
             **timing(100.0),
         }
 
@@ -308,7 +308,7 @@ def test_the_report_keeps_the_results_it_was_built_from_as_csv(tmp_path):
     back = pd.read_csv(files.results)
     assert list(back.columns) == list(results.columns)
     assert list(back["cell_id"]) == list(results["cell_id"])
-    for col in ("score_add_s", "converge_seconds", "vcs"):  # unrounded, unlike the tables
+    for col in ("score_acc_add_or_adds", "converge_seconds", "vcs"):  # unrounded, unlike the tables
         assert back[col].tolist() == pytest.approx(results[col].tolist(), rel=1e-12)
 
 
@@ -473,10 +473,10 @@ def test_means_of_a_partial_run_cover_only_the_objects_every_row_has():
 def test_per_object_bars_are_one_series_per_variant_when_objects_are_an_axis():
     rows = [
         {"cell_id": f"{b}{o}{icp}", "data.objects": [o], "model.backend": b, "eval.icp": icp,
-         "obj_id": o, "score_add_s": 10.0 * o + icp}
+         "obj_id": o, "score_acc_add_or_adds": 10.0 * o + icp}
         for b in ("pointnet2", "lppf") for o in (1, 2) for icp in (False, True)
     ]  # fmt: skip
-    rows.append({**rows[0], "cell_id": "seed1", "score_add_s": 20.0})  # a second seed
+    rows.append({**rows[0], "cell_id": "seed1", "score_acc_add_or_adds": 20.0})  # a second seed
     results = pd.DataFrame(rows)
     series = report.per_object_series(results, ["data.objects", "model.backend", "eval.icp"])
     assert list(series) == [

@@ -14,14 +14,16 @@ nox.options.sessions = ["tests"]
 PYTHON = "3.11"
 
 
-def _install(session: nox.Session, extras: str = "dev") -> None:
-    session.install("-e", f".[{extras}]")
+def _install(session: nox.Session, extras: str = "") -> None:
+    """rcvbench (editable) with only the extras this session needs: torch and open3d are
+    gigabytes already, and the demo needs neither pytest, ruff nor ray."""
+    session.install("-e", f".[{extras}]" if extras else ".")
 
 
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
     """The test suite on the `ci` preset (benchmarks are skipped; see `bench`)."""
-    _install(session)
+    _install(session, "test")
     session.run("pytest", "-q", "--benchmark-skip", *session.posargs, env=THREADS_ENV)
 
 
@@ -36,7 +38,7 @@ def lint(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
     """pytest-benchmark over tests/benchmarks; JSON lands in .benchmarks/."""
-    _install(session)
+    _install(session, "test")
     session.run(
         "pytest",
         "tests/benchmarks",
@@ -59,7 +61,7 @@ def demo(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def ablation(session: nox.Session) -> None:
     """An ablation matrix: `nox -s ablation -- ablations/X.toml [--executor ray]`."""
-    _install(session, "dev,ray")
+    _install(session, "ray")
     session.run("rcvbench", "ablate", *(session.posargs or ["ablations/demo.toml"]))
 
 

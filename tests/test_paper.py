@@ -73,7 +73,8 @@ def test_rcvpose3d_is_the_same_across_tables():
         assert per_object == [
             paper.OCC_LINEMOD_DESCRIPTORS.value(("pointnet2", icp), o) for o in paper.LMO_OBJECTS
         ]
-        for metric, column in (("auc_adds", "ycb_auc_adds"), ("auc_add_or_adds", "ycb_auc_add_or_adds")):
+        pairs = (("auc_adds", "ycb_auc_adds"), ("auc_add_or_adds", "ycb_auc_add_or_adds"))
+        for metric, column in pairs:
             ycb = [paper.YCB.value((icp, metric, "RCVPose3D"), o) for o in paper.YCB_COLUMNS]
             assert ycb == [
                 paper.YCB_DESCRIPTORS.value((icp, metric, "pointnet2"), o)

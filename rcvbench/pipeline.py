@@ -3,11 +3,15 @@
 This is what ``rcvbench demo`` and an ablation cell do. The run directory ends up with
 ``config.toml``, ``checkpoints/``, ``history.json``, ``results.parquet``, ``summary.json``,
 ``bop_results.csv`` and (recording on) ``recording.rrd`` holding the training curves and
-the evaluated frames together.
+the evaluated frames together. However often it runs (a finished run again, a resumed one,
+one killed part way), the recording holds every epoch of the run's training: those of
+earlier processes are kept from the previous recording, or else taken from
+``history.json`` (:func:`record_history`), and the latest evaluation only.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +20,30 @@ from rcvbench.config import Config
 
 def run_id(cfg: Config) -> str:
     """The recording id of a run: its name and the hash of what shaped its weights, so a
-    re-evaluation with other settings (ICP, threshold) appends to the same recording."""
+    re-evaluation with other settings (ICP, threshold) keeps the recording's training."""
     from rcvbench.train import training_hash
 
     return f"{cfg.name}-{training_hash(cfg)}"
+
+
+def load_history(run_dir: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """``run_dir/history.json`` ({obj_<id>: {network: [per-epoch rows]}}); {} without one."""
+    path = Path(run_dir) / "history.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def record_history(recorder: Any, history: dict[Any, dict[str, list[dict[str, Any]]]]) -> int:
+    """Give ``recorder`` every epoch of ``history`` it lacks (:meth:`Recorder.log_history`),
+    under the names training logs them (``obj_<id:06d>/<network>``); how many it added.
+
+    history: :attr:`rcvbench.train.TrainResult.history` (int obj ids) or history.json's
+    (``"obj_000001"`` keys)."""
+    added = 0
+    for obj, nets in history.items():
+        obj_id = int(str(obj).rsplit("_", 1)[-1])
+        for network, rows in nets.items():
+            added += recorder.log_history(f"obj_{obj_id:06d}/{network}", rows)
+    return added
 
 
 def run(
@@ -40,7 +64,11 @@ def run(
         run_id(cfg),
         enabled=record and cfg.record.enabled,
         config=cfg.record,
+        keep_training=resume,  # starting over (resume=False) drops the old curves too
     )
     with rec:
-        train.train(cfg, run_dir, dataset=dataset, resume=resume, progress=progress, recorder=rec)
+        result = train.train(
+            cfg, run_dir, dataset=dataset, resume=resume, progress=progress, recorder=rec
+        )
+        record_history(rec, result.history)  # epochs trained before this process
         return evaluate.evaluate(run_dir, cfg, dataset=dataset, recorder=rec, progress=progress)

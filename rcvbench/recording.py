@@ -30,19 +30,26 @@ Where the data goes (entity paths, all declared once in :data:`PATHS`):
 
 - ``world`` is the camera frame (metres, x right, y down, z forward): scene points are
   already there, so no transforms are logged; ``world/camera`` holds the pinhole and depth.
-- scalars per frame under ``metrics/<name>`` on the ``frame`` timeline, one text line per
-  frame at ``log/frames``; training curves under ``train/<network>/<name>`` on the
-  ``epoch`` and ``step`` timelines (switch timeline in the time panel to see them).
+- scalars per frame under ``metrics/<unit>/<name>`` on the ``frame`` timeline, one plot
+  per unit (``mm``, ``ratio``, ``count``, ``seconds``: from the name, see
+  :meth:`EntityPaths.metric`), one text line per frame at ``log/frames``; training curves
+  under ``train/<network>/<name>`` on the ``epoch`` and ``step`` timelines (switch
+  timeline in the time panel to see them). ``legend`` says what each colour means.
 - At a frame without detail the 3D entities are cleared, so scrubbing never shows an
   earlier frame's points as if they belonged to this one.
 
-One file per run, several processes: ``open_recorder(..., append=False)`` (training, or a
-``demo`` that keeps one recorder open throughout) starts a fresh recording; with
-``append=True`` (evaluation in a later process) the new part is merged after the existing
-file on close (``rerun rrd merge``). Appends to one file must not run concurrently. Data is
-streamed to a hidden ``.recording.rrd.<pid>.<random>.part`` beside the target and renamed
-into place only after the footer is written, so an interrupted run never leaves a half
-``recording.rrd``. In a forked worker, open a new recorder with its own path.
+One file per run, several processes, and it always holds the run's whole training and its
+latest evaluation: ``open_recorder(..., keep_training=True)`` (``demo``, ``eval``, a resumed
+training) starts the new recording with the training curves (``train/**``, epochs and
+steps) of the existing file when that holds the same run, and drops its evaluation (the
+new one replaces it); :meth:`Recorder.log_history` then adds every epoch of ``history.json``
+that is in neither (epochs trained by a process that died before its recording was
+written). Without ``keep_training`` a fresh recording replaces the file. Two recorders of
+one file must not run concurrently. Data is streamed to a hidden
+``.recording.rrd.<pid>.<random>.part`` beside the target and renamed into place only after
+the footer is written, so an interrupted run never leaves a half ``recording.rrd``; the
+part files of dead processes (a SIGKILL) are removed when the next recorder of that file
+starts. In a forked worker, open a new recorder with its own path.
 """
 
 from __future__ import annotations
@@ -88,14 +95,21 @@ class EntityPaths:
     object_gt: str = "world/object/gt"  # model points under the GT pose; .../box
     object_est: str = "world/object/est"  # under the estimated (keypoint-fit) pose
     object_icp: str = "world/object/icp"  # under the ICP-refined pose
-    metrics: str = "metrics"  # metrics/<name> on `frame`
+    metrics: str = "metrics"  # metrics/<unit>/<name> on `frame` (see `metric`)
     train: str = "train"  # train/<network>/<name> on `epoch` and `step`
     frame_log: str = "log/frames"  # one TextLog line per frame
+    legend: str = "legend"  # static TextDocument: what the colours mean
 
     def per_frame(self) -> tuple[str, ...]:
         """The subtrees cleared at every frame before its detail (not the camera: a Clear at
         the pinhole's own time breaks the viewer's transform tree in rerun 0.41)."""
         return (self.scene, self.voters, self.accumulator, self.keypoints, self.object)
+
+    def metric(self, name: str) -> str:
+        """Where per-frame scalar ``name`` goes: ``metrics/<unit>/<name>``, the unit from the
+        name (``*_mm`` millimetres, ``*_s`` seconds, ``n_*`` counts, else a ratio in [0, 1]),
+        so that each plot holds one unit and none is a flat line beside a larger one."""
+        return f"{self.metrics}/{metric_unit(name)}/{name}"
 
     def accumulator_kp(self, i: int) -> str:
         return f"{self.accumulator}/kp{i}"
@@ -107,6 +121,26 @@ class EntityPaths:
         return f"{object_path}/box"
 
 
+# Units of the per-frame plots (EntityPaths.metric), with the plot titles.
+METRIC_UNITS = {
+    "mm": "errors (mm)",
+    "ratio": "ratios (0..1)",
+    "count": "counts",
+    "seconds": "time (s)",
+}
+
+
+def metric_unit(name: str) -> str:
+    """The unit group of per-frame scalar ``name`` (see :meth:`EntityPaths.metric`)."""
+    if name.endswith("_mm"):
+        return "mm"
+    if name.endswith("_s"):
+        return "seconds"
+    if name.startswith("n_"):
+        return "count"
+    return "ratio"
+
+
 PATHS = EntityPaths()
 
 # Colours (RGB). GT blue and estimate green as in the paper's figures.
@@ -115,8 +149,47 @@ COLOR_EST = (40, 200, 60)
 COLOR_ICP = (235, 180, 0)
 COLOR_VOTERS = (255, 120, 0)
 COLOR_PEAK = (255, 0, 255)
+PROB_LOW, PROB_HIGH = (70, 70, 70), (255, 40, 20)  # scene points by predicted probability
+ACC_LOW, ACC_HIGH = (30, 30, 160), (255, 255, 0)  # accumulator voxels by vote count
 # GT class ids of scene points: 0 background, 1 target object, other ids get viewer colours.
 CLASS_LABELS = {0: ("background", (110, 110, 110)), 1: ("object", COLOR_GT)}
+
+
+# Words for the colours above, for the legend (a colour added above needs its name here).
+COLOR_NAMES = {
+    COLOR_GT: "blue",
+    COLOR_EST: "green",
+    COLOR_ICP: "amber",
+    COLOR_VOTERS: "orange",
+    COLOR_PEAK: "magenta",
+    PROB_LOW: "dark grey",
+    PROB_HIGH: "red",
+    ACC_LOW: "dark blue",
+    ACC_HIGH: "yellow",
+    CLASS_LABELS[0][1]: "grey",
+}
+
+
+def legend_markdown() -> str:
+    """The viewer's legend (the static ``legend`` entity): what every colour means."""
+    name = COLOR_NAMES.__getitem__
+    classes = ", ".join(f"{label} {name(c)}" for label, c in CLASS_LABELS.values())
+    return "\n".join(
+        [
+            "**3D view** (camera frame, metres)",
+            "",
+            f"- scene points: predicted foreground probability, {name(PROB_LOW)} (0) to "
+            f"{name(PROB_HIGH)} (1); their hidden `gt` copy: GT class ({classes})",
+            f"- voters (the foreground fed to ED_M): {name(COLOR_VOTERS)}",
+            f"- accumulator voxels: votes from {name(ACC_LOW)} (few) to {name(ACC_HIGH)} "
+            f"(the peak); the peak voxel: a {name(COLOR_PEAK)} box",
+            f"- keypoints, object points and box: GT {name(COLOR_GT)}, estimate "
+            f"{name(COLOR_EST)}, after ICP {name(COLOR_ICP)}",
+            "",
+            "Per-frame plots: one per unit. Training curves: pick the `epoch` or `step` timeline.",
+        ]
+    )
+
 
 MAX_MODEL_POINTS = 2048  # model points logged per pose (strided); keeps frames small
 MAX_ACCUMULATOR_VOXELS = 20_000  # per keypoint, the highest counts first
@@ -227,18 +300,18 @@ def open_recorder(
     *,
     enabled: bool = True,
     config: RecordConfig | None = None,
-    append: bool = False,
+    keep_training: bool = False,
 ) -> Recorder | NullRecorder:
     """A :class:`Recorder` writing ``path`` (``run_dir/recording.rrd``), or a :class:`NullRecorder`.
 
     Recording is off (NullRecorder, rerun never imported) when ``enabled`` is false, ``path``
-    is None, or ``config.enabled`` is false. ``append``: merge into an existing file on close
-    instead of replacing it (evaluation after training in another process).
+    is None, or ``config.enabled`` is false. ``keep_training``: start from the training
+    curves of the existing file when it holds the same run (see the module docstring).
     """
     config = config or RecordConfig()
     if not enabled or path is None or not config.enabled:
         return NullRecorder(config)
-    return Recorder(Path(path), run_id, config, append=append)
+    return Recorder(Path(path), run_id, config, keep_training=keep_training)
 
 
 class NullRecorder:
@@ -254,6 +327,9 @@ class NullRecorder:
 
     def log_epoch(self, epoch: int, network: str, **scalars: float) -> None:
         pass
+
+    def log_history(self, network: str, rows: Sequence[Mapping[str, Any]]) -> int:
+        return 0
 
     def log_frame_summary(
         self, frame_index: int, text: str | None = None, **scalars: float
@@ -288,24 +364,30 @@ class Recorder:
 
     enabled = True
 
-    def __init__(self, path: Path, run_id: str, config: RecordConfig, append: bool = False):
+    def __init__(
+        self, path: Path, run_id: str, config: RecordConfig, keep_training: bool = False
+    ) -> None:
         import rerun as rr  # the only rerun import on the recording path
 
         self._rr = rr
         self.path = path
         self.run_id = run_id
         self.config = config
-        self.append = append
         self._detail_frames: set[int] = set()
+        self._epochs: set[tuple[str, int]] = set()  # (network, epoch) logged on `epoch`
         self._closed = False
         path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_parts(path)
         # Unique per recorder, so two recorders (or two processes) never share a part file.
-        self._part = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part")
+        self._part = path.with_name(
+            f"{_part_prefix(path)}{os.getpid()}.{uuid.uuid4().hex[:8]}.part"
+        )
         self._stream = rr.RecordingStream(APPLICATION_ID, recording_id=run_id)
         self._stream.set_log_time_enabled(False)  # deterministic timelines only
         self._stream.save(self._part)
         self._stream.send_blueprint(default_blueprint())
         self._log_static()
+        self.kept_training = keep_training and self._keep_training()
 
     # -- static context
 
@@ -319,6 +401,34 @@ class Recorder:
             ),
             static=True,
         )
+        s.log(
+            PATHS.legend,
+            rr.TextDocument(legend_markdown(), media_type=rr.MediaType.MARKDOWN),
+            static=True,
+        )
+
+    def _keep_training(self) -> bool:
+        """Copy the existing file's ``train/**`` chunks into this stream when that file holds
+        this run; whether it did. Its evaluation is left behind (this recording replaces it)."""
+        if not self.path.is_file():
+            return False
+        try:
+            if recording_ids(self.path) != [self.run_id]:
+                return False  # another run's recording (an older config): replaced on close
+            chunks = [
+                chunk
+                for chunk in _store(self.path).stream()
+                if chunk.entity_path.startswith(f"/{PATHS.train}/")
+            ]
+        except RecordingError:
+            return False  # unreadable: nothing of it can be kept, the new file replaces it
+        for chunk in chunks:
+            if "epoch" in chunk.timeline_names:
+                network = chunk.entity_path[len(PATHS.train) + 2 :].rsplit("/", 1)[0]
+                epochs = chunk.to_record_batch().column("epoch").to_pylist()
+                self._epochs.update((network, int(e)) for e in epochs if e is not None)
+        self._stream.send_chunks(chunks)
+        return True
 
     def _at(self, timeline: str, index: int) -> None:
         # reset first: a row on `epoch` must not also carry the last `frame` or `step`.
@@ -336,23 +446,41 @@ class Recorder:
         """Per-epoch scalars (losses, mIoU, VCS, lr, alpha, beta): train/<network>/<name>."""
         self._at("epoch", epoch)
         self._log_scalars(f"{PATHS.train}/{network}", scalars)
+        self._epochs.add((network, int(epoch)))
 
-    def _log_scalars(self, prefix: str, scalars: Mapping[str, Any]) -> None:
+    def log_history(self, network: str, rows: Sequence[Mapping[str, Any]]) -> int:
+        """Log the epochs of ``rows`` (``history.json`` rows: ``epoch`` and scalars) that this
+        recording does not hold yet, as :meth:`log_epoch` would have; how many it logged.
+
+        Training resumed from a checkpoint logs only the epochs it runs itself; this adds
+        the earlier ones (on the ``epoch`` timeline; their steps are not in the history)."""
+        added = 0
+        for row in rows:
+            epoch = int(row["epoch"])
+            if (network, epoch) not in self._epochs:
+                self.log_epoch(epoch, network, **{k: v for k, v in row.items() if k != "epoch"})
+                added += 1
+        return added
+
+    def _log_scalars(self, prefix: str | None, scalars: Mapping[str, Any]) -> None:
         for name, value in scalars.items():
             if value is not None:
-                self._stream.log(f"{prefix}/{name}", self._rr.Scalars(float(value)))
+                path = PATHS.metric(name) if prefix is None else f"{prefix}/{name}"
+                self._stream.log(path, self._rr.Scalars(float(value)))
 
     # -- evaluation
 
     def log_frame_summary(
         self, frame_index: int, text: str | None = None, **scalars: float
     ) -> None:
-        """Per-frame metrics (metrics/<name>, e.g. add, adds, add_pass, t_vote) and a text line.
+        """Per-frame metrics and a text line. Each scalar goes to ``metrics/<unit>/<name>``,
+        the unit read from its name (:meth:`EntityPaths.metric`: ``add_mm``, ``miou``,
+        ``n_voters``, ``t_total_s``), so give names their unit.
 
         ``text`` defaults to the scalars written out. Call it for every evaluated frame.
         """
         self._at("frame", frame_index)
-        self._log_scalars(PATHS.metrics, scalars)
+        self._log_scalars(None, scalars)
         values = " ".join(f"{k}={float(v):.4g}" for k, v in scalars.items() if v is not None)
         line = f"frame {frame_index}: {text + ' ' if text else ''}{values}".rstrip()
         self._stream.log(PATHS.frame_log, self._rr.TextLog(line, level="INFO"))
@@ -433,7 +561,7 @@ class Recorder:
         colors = (
             None
             if d.probs is None
-            else _ramp(_array(d.probs, np.float32, (n,), "probs"), (70, 70, 70), (255, 40, 20))
+            else _ramp(_array(d.probs, np.float32, (n,), "probs"), PROB_LOW, PROB_HIGH)
         )
         labels = None if d.gt_labels is None else _array(d.gt_labels, np.uint16, (n,), "gt_labels")
         s.log(PATHS.points, rr.Points3D(points, colors=colors, class_ids=labels, radii=[0.0015]))
@@ -466,7 +594,7 @@ class Recorder:
             PATHS.accumulator_kp(i),
             rr.Points3D(
                 centres,
-                colors=_ramp(values / float(peak), (30, 30, 160), (255, 255, 0)),
+                colors=_ramp(values / float(peak), ACC_LOW, ACC_HIGH),
                 radii=[rho / 2],
             ),
         )
@@ -520,38 +648,52 @@ class Recorder:
     # -- finishing
 
     def close(self) -> None:
-        """Write the footer, then move the part into place (merging if ``append``). Idempotent."""
+        """Write the footer, then move the part into place. Idempotent."""
         if self._closed:
             return
         self._closed = True
         self._stream.disconnect()  # flushes and writes the footer
         try:
-            if self.append and self.path.exists():
-                self._merge_into_existing()
-            else:
-                os.replace(self._part, self.path)
+            os.replace(self._part, self.path)
         finally:
             self._part.unlink(missing_ok=True)
-
-    def _merge_into_existing(self) -> None:
-        existing = recording_ids(self.path)
-        if existing and existing != [self.run_id]:
-            raise RecordingError(
-                f"{self.path}: holds recording {existing[0]!r}, not run "
-                f"{self.run_id!r}; cannot append"
-            )
-        merged = self._part.with_suffix(".merged")
-        try:
-            _run_rerun(["rrd", "merge", str(self.path), str(self._part), "-o", str(merged)])
-            os.replace(merged, self.path)
-        finally:
-            merged.unlink(missing_ok=True)
 
     def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()  # also on an exception: what was logged is kept, as a complete file
+
+
+def _part_prefix(path: Path) -> str:
+    return f".{path.name}."
+
+
+def remove_stale_parts(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the part files of ``path`` left by processes that are gone (killed before their
+    recorder closed: a SIGKILL, a power cut); the removed paths. A part whose process still
+    runs on this machine is kept: it is that recorder's."""
+    path = Path(path)
+    removed = []
+    for part in path.parent.glob(f"{_part_prefix(path)}*.part*"):
+        pid = part.name[len(_part_prefix(path)) :].split(".", 1)[0]
+        if pid.isdigit() and _pid_alive(int(pid)):
+            continue
+        part.unlink(missing_ok=True)
+        removed.append(part)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def _ramp(x: np.ndarray, low: tuple[int, int, int], high: tuple[int, int, int]) -> np.ndarray:
@@ -564,12 +706,14 @@ def _ramp(x: np.ndarray, low: tuple[int, int, int], high: tuple[int, int, int]) 
 
 
 def default_blueprint() -> Any:
-    """The viewer layout: the 3D scene (and the depth image) beside the time series.
+    """The viewer layout: the 3D scene beside the per-frame plots and the legend.
 
     The 3D eye starts behind and above the sensor, looking down its axis. The depth image
     and the GT-labelled copy of the points start hidden in 3D (toggle them in the blueprint
-    panel); the depth is shown in its own 2D view. Training curves live on the ``epoch``
-    and ``step`` timelines: pick one in the time panel to see them.
+    panel); the depth is shown in its own 2D view. Per-frame metrics get one plot per unit
+    (:data:`METRIC_UNITS`: millimetre errors, ratios, counts, seconds), so a count beside an
+    error in metres never flattens it. Training curves live on the ``epoch`` and ``step``
+    timelines: pick one in the time panel to see them.
     """
     import rerun.blueprint as rrb
 
@@ -585,13 +729,21 @@ def default_blueprint() -> Any:
         ),
     )
     depth = rrb.Spatial2DView(origin=PATHS.camera, name="depth")
+    plots = [
+        rrb.TimeSeriesView(origin=f"{PATHS.metrics}/{unit}", name=f"per frame: {title}")
+        for unit, title in METRIC_UNITS.items()
+    ]
     right = rrb.Vertical(
-        rrb.TimeSeriesView(origin=PATHS.metrics, name="per-frame metrics (frame)"),
+        plots[0],
+        plots[1],
         rrb.Tabs(
             rrb.TextLogView(origin=PATHS.frame_log, name="frames"),
+            *plots[2:],
             rrb.TimeSeriesView(origin=PATHS.train, name="training (epoch / step)"),
             depth,
         ),
+        rrb.TextDocumentView(origin=PATHS.legend, name="legend"),
+        row_shares=[3, 3, 3, 2],
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, right, column_shares=[3, 2]),
@@ -761,15 +913,20 @@ def resolve_recording(path: str | os.PathLike[str]) -> Path:
     return path
 
 
-def viewer_command(path: str | os.PathLike[str], web: bool = False) -> list[str]:
-    """The command line that opens ``path`` in the Rerun viewer (native, or web with ``web``)."""
-    cmd = [str(rerun_binary()), str(resolve_recording(path))]
+def viewer_command(
+    path: str | os.PathLike[str], web: bool = False, host: str = "127.0.0.1"
+) -> list[str]:
+    """The command line that opens ``path`` in the Rerun viewer (native, or web with ``web``).
+
+    host: the address its servers listen on (rerun's default is every interface, 0.0.0.0);
+    this machine only unless asked."""
+    cmd = [str(rerun_binary()), str(resolve_recording(path)), "--bind", host]
     return cmd + ["--web-viewer"] if web else cmd
 
 
-def view(path: str | os.PathLike[str], web: bool = False) -> int:
+def view(path: str | os.PathLike[str], web: bool = False, host: str = "127.0.0.1") -> int:
     """Open a recording in the Rerun viewer and wait for it to close; its exit status."""
-    cmd = viewer_command(path, web)
+    cmd = viewer_command(path, web, host)
     if (
         sys.platform.startswith("linux")
         and not web
@@ -780,6 +937,70 @@ def view(path: str | os.PathLike[str], web: bool = False) -> int:
             "native viewer; use --web, or `rcvbench snapshot` for a PNG"
         )
     return subprocess.call(cmd, env=_env())
+
+
+# --- Vulkan, for the headless viewer -------------------------------------------------------
+
+
+def vulkan_icd_dirs() -> list[Path]:
+    """Where the Vulkan loader looks for driver manifests (ICD json files) on Linux, in its
+    order: $XDG_CONFIG_DIRS, /etc, $XDG_DATA_HOME, $XDG_DATA_DIRS (each + vulkan/icd.d)."""
+    home = Path.home()
+    config_dirs = os.environ.get("XDG_CONFIG_DIRS") or "/etc/xdg"
+    data_home = os.environ.get("XDG_DATA_HOME") or str(home / ".local" / "share")
+    data_dirs = os.environ.get("XDG_DATA_DIRS") or "/usr/local/share:/usr/share"
+    roots = [*config_dirs.split(":"), "/usr/local/etc", "/etc", data_home, *data_dirs.split(":")]
+    return list(dict.fromkeys(Path(r) / "vulkan" / "icd.d" for r in roots if r))
+
+
+def vulkan_drivers() -> list[Path]:
+    """The Vulkan driver manifests the loader would use whose driver library exists.
+
+    ``VK_DRIVER_FILES`` / ``VK_ICD_FILENAMES`` (files or folders, ``:``-separated) replace
+    the search, as they do for the loader (``VK_ICD_FILENAMES=/nonexistent``: no driver).
+    Empty on a machine without one (on Debian: ``apt install mesa-vulkan-drivers``); the
+    headless snapshot cannot render there.
+    """
+    override = os.environ.get("VK_DRIVER_FILES") or os.environ.get("VK_ICD_FILENAMES")
+    if override is not None:
+        candidates = []
+        for entry in filter(None, override.split(os.pathsep)):
+            p = Path(entry)
+            candidates += sorted(p.glob("*.json")) if p.is_dir() else [p]
+    else:
+        candidates = [j for d in vulkan_icd_dirs() if d.is_dir() for j in sorted(d.glob("*.json"))]
+    return [j for j in candidates if _icd_library_exists(j)]
+
+
+def vulkan_missing() -> str | None:
+    """Why the headless viewer cannot get a Vulkan device here, or None when it should."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libvulkan.so.1" if sys.platform.startswith("linux") else "vulkan-1")
+    except OSError:
+        return "no Vulkan loader (libvulkan.so.1; on Debian: apt install mesa-vulkan-drivers)"
+    if sys.platform.startswith("linux") and not vulkan_drivers():
+        where = os.environ.get("VK_DRIVER_FILES") or os.environ.get("VK_ICD_FILENAMES")
+        looked = where or ", ".join(str(d) for d in vulkan_icd_dirs())
+        return (
+            f"no Vulkan driver (no ICD manifest with its library in {looked}; "
+            "on Debian: apt install mesa-vulkan-drivers)"
+        )
+    return None
+
+
+def _icd_library_exists(manifest: Path) -> bool:
+    import ctypes.util
+    import json
+
+    try:
+        lib = json.loads(manifest.read_text())["ICD"]["library_path"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if "/" in lib:  # absolute, or relative to the manifest
+        return (manifest.parent / lib).is_file()
+    return ctypes.util.find_library(lib.removeprefix("lib").split(".so")[0]) is not None
 
 
 @dataclass(frozen=True)
@@ -818,6 +1039,11 @@ def snapshot(
 
     rrd = resolve_recording(path).resolve()
     out_png = Path(out_png)
+    if out_png.is_dir():
+        raise InputError(
+            f"{out_png}: is a directory (expected the PNG file to write, e.g. "
+            f"{out_png / f'frame_{frame}.png'})"
+        )
     frames = timeline_range(rrd, "frame")
     if frames is None or not frames[0] <= frame <= frames[1]:
         have = "no evaluated frames" if frames is None else f"frames {frames[0]}..{frames[1]}"
@@ -856,9 +1082,10 @@ def snapshot(
         client = None
         while client is None:
             if viewer.poll() is not None:
+                missing = vulkan_missing()
                 raise fail(
-                    f"the headless viewer exited with status {viewer.returncode}; it "
-                    "needs a Vulkan driver (on Debian: apt install mesa-vulkan-drivers)"
+                    f"the headless viewer exited with status {viewer.returncode}; "
+                    + (missing or "it needs a working Vulkan driver")
                 )
             if time.monotonic() > deadline:
                 raise fail(f"the headless viewer did not answer within {timeout:.0f} s")

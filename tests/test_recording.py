@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
 import struct
 import subprocess
 import sys
@@ -87,7 +90,9 @@ def write_run(path, rng, frames=3, detail=(0, 2)) -> dict[int, FrameDetail]:
             rec.log_epoch(epoch, "reg", loss=0.9 - 0.1 * epoch, vcs=0.3)
         rec.log_frame_detail(0, details[0])  # detail before its summary ...
         for i in range(frames):
-            rec.log_frame_summary(i, text=f"frame {i}", add=0.01 * (i + 1), add_pass=1.0)
+            rec.log_frame_summary(
+                i, text=f"frame {i}", add_mm=10.0 * (i + 1), correct=1.0, n_voters=30 + i
+            )
         for i in detail[1:]:
             rec.log_frame_detail(i, details[i])  # ... and after it
     return details
@@ -116,7 +121,7 @@ def test_recording_holds_every_entity_with_rows_per_epoch_and_frame(tmp_path, rn
         assert ents["/" + p].timelines == ("frame",), p
         (component,) = [c for c, _ in ents["/" + p].components if c in data]
         assert len(read_component(path, p, component, "frame")) == 2, p  # two detailed frames
-    for name in ("add", "add_pass"):
+    for name in ("mm/add_mm", "ratio/correct", "count/n_voters"):  # a plot per unit
         assert ents[f"/metrics/{name}"].rows == 3  # one scalar per frame
     assert ents["/log/frames"].rows == 3
     for name in ("miou", "alpha", "beta"):
@@ -156,8 +161,8 @@ def test_read_back_shapes_match_what_was_logged(tmp_path, rng):
     assert voters.shape == (32, 3)
     epochs = read_component(path, "train/seg/miou", "Scalars:scalars", "epoch")
     assert [t for t, _ in epochs] == [0, 1]
-    adds = read_component(path, "metrics/add", "Scalars:scalars", "frame")
-    np.testing.assert_allclose([v[0] for _, v in adds], [0.01, 0.02, 0.03])
+    adds = read_component(path, "metrics/mm/add_mm", "Scalars:scalars", "frame")
+    np.testing.assert_allclose([v[0] for _, v in adds], [10.0, 20.0, 30.0])
 
 
 def test_frame_without_detail_clears_the_scene(tmp_path, rng):
@@ -221,26 +226,70 @@ def test_file_appears_only_when_complete(tmp_path, rng):
 def test_exception_inside_with_still_leaves_a_readable_file(tmp_path, rng):
     path = tmp_path / "recording.rrd"
     with pytest.raises(RuntimeError), open_recorder(path, "interrupted") as rec:
-        rec.log_frame_summary(0, add=0.1)
+        rec.log_frame_summary(0, add_mm=0.1)
         raise RuntimeError("evaluation crashed")
-    assert _entities(path)["/metrics/add"].rows == 1
+    assert _entities(path)["/metrics/mm/add_mm"].rows == 1
 
 
-def test_append_merges_evaluation_after_training(tmp_path, rng):
+def test_keep_training_keeps_the_curves_and_replaces_the_evaluation(tmp_path, rng):
     path = tmp_path / "recording.rrd"
-    with open_recorder(path, "run-7") as rec:
-        rec.log_epoch(0, "seg", loss=1.0)
-        rec.log_epoch(1, "seg", loss=0.5)
-    with open_recorder(path, "run-7", append=True) as rec:
-        rec.log_frame_summary(0, add=0.02)
-        rec.log_frame_detail(0, make_detail(rng))
+    write_run(path, rng)  # curves of two networks (epochs and steps) + an evaluation
+    before = _entities(path)
+    with open_recorder(path, "run-0001", keep_training=True) as rec:
+        assert rec.kept_training
+        rec.log_frame_summary(0, add_mm=20.0)  # a re-evaluation of one frame
     ents = _entities(path)
-    assert ents["/train/seg/loss"].rows == 2 and ents["/metrics/add"].rows == 1
-    assert recording_ids(path) == ["run-7"]
+    trained = {p: e.rows for p, e in before.items() if p.startswith("/train/")}
+    assert trained and {p: ents[p].rows for p in trained} == trained  # epochs and steps
+    assert ents["/train/seg/loss"].timelines == ("epoch", "step")
+    assert ents["/metrics/mm/add_mm"].rows == 1  # the latest evaluation only
+    assert "/" + PATHS.keypoints_est not in ents  # the old evaluation's detail is gone
+    assert recording_ids(path) == ["run-0001"]
     assert [p.name for p in tmp_path.iterdir()] == ["recording.rrd"]
-    with pytest.raises(RecordingError, match="run-7"):
-        with open_recorder(path, "another-run", append=True) as rec:
-            rec.log_epoch(0, "seg", loss=1.0)
+
+
+def test_keep_training_starts_afresh_over_another_runs_recording(tmp_path, rng):
+    path = tmp_path / "recording.rrd"
+    write_run(path, rng)
+    with open_recorder(path, "another-run", keep_training=True) as rec:
+        assert not rec.kept_training
+        rec.log_epoch(0, "seg", loss=1.0)
+    assert recording_ids(path) == ["another-run"]
+    assert _entities(path)["/train/seg/loss"].rows == 1
+
+
+def test_history_adds_only_the_epochs_the_recording_lacks(tmp_path):
+    path = tmp_path / "recording.rrd"
+    rows = [{"epoch": e, "train_loss": 1.0 / (e + 1), "val_miou": None} for e in range(4)]
+    with open_recorder(path, "resumed") as rec:
+        rec.log_epoch(2, "obj_000001/ed_s", train_loss=0.33)  # trained in this process
+        rec.log_epoch(3, "obj_000001/ed_s", train_loss=0.25)
+        assert rec.log_history("obj_000001/ed_s", rows) == 2  # epochs 0 and 1, from history
+        assert rec.log_history("obj_000001/ed_s", rows) == 0
+    epochs = read_component(path, "train/obj_000001/ed_s/train_loss", "Scalars:scalars", "epoch")
+    assert [t for t, _ in epochs] == [0, 1, 2, 3]
+    assert "/train/obj_000001/ed_s/val_miou" not in _entities(path)  # None (NaN) is skipped
+    with open_recorder(path, "resumed", keep_training=True) as rec:  # epochs read back
+        assert rec.log_history("obj_000001/ed_s", rows) == 0
+
+
+def test_part_files_of_dead_processes_are_removed_on_the_next_start(tmp_path):
+    from rcvbench.recording import remove_stale_parts
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    stale = tmp_path / f".recording.rrd.{gone}.0123abcd.part"
+    merged = tmp_path / f".recording.rrd.{gone}.4567cdef.part.merged"  # older rcvbench
+    alive = tmp_path / f".recording.rrd.{os.getppid()}.89abcdef.part"  # a running process
+    other = tmp_path / f".other.rrd.{gone}.0123abcd.part"  # another recording's
+    for p in (stale, merged, alive, other):
+        p.write_bytes(b"partial")
+    assert sorted(remove_stale_parts(tmp_path / "recording.rrd")) == sorted([stale, merged])
+    stale.write_bytes(b"partial")
+    with open_recorder(tmp_path / "recording.rrd", "next") as rec:
+        rec.log_epoch(0, "seg", loss=1.0)
+    names = {p.name for p in tmp_path.iterdir()}
+    assert names == {"recording.rrd", alive.name, other.name}
 
 
 def test_two_recorders_in_one_process_keep_their_own_streams(tmp_path):
@@ -248,12 +297,12 @@ def test_two_recorders_in_one_process_keep_their_own_streams(tmp_path):
     b = open_recorder(tmp_path / "b" / "recording.rrd", "run-b")
     with a, b:
         a.log_epoch(0, "seg", loss=1.0)
-        b.log_frame_summary(0, add=0.5)
+        b.log_frame_summary(0, add_mm=0.5)
         a.log_epoch(1, "seg", loss=0.5)
     assert recording_ids(tmp_path / "a" / "recording.rrd") == ["run-a"]
     assert set(_entities(tmp_path / "a" / "recording.rrd")) >= {"/train/seg/loss"}
-    assert "/metrics/add" not in _entities(tmp_path / "a" / "recording.rrd")
-    assert _entities(tmp_path / "b" / "recording.rrd")["/metrics/add"].rows == 1
+    assert "/metrics/mm/add_mm" not in _entities(tmp_path / "a" / "recording.rrd")
+    assert _entities(tmp_path / "b" / "recording.rrd")["/metrics/mm/add_mm"].rows == 1
 
 
 def test_without_append_a_new_recording_replaces_the_old(tmp_path):
@@ -290,7 +339,7 @@ def test_recording_off_returns_null_recorder_and_never_imports_rerun():
         "r = open_recorder(None, 'x', enabled=False)\n"
         "with r:\n"
         "    r.log_epoch(0, 'seg', loss=1.0); r.log_step(0, 'seg', loss=1.0)\n"
-        "    r.log_frame_summary(0, add=0.1); r.log_frame_detail(0, None)\n"
+        "    r.log_frame_summary(0, add_mm=0.1); r.log_frame_detail(0, None)\n"
         "r.close()\n"
         "import rcvbench.cli\n"
         "assert 'rerun' not in sys.modules, sorted(m for m in sys.modules if 'rerun' in m)\n"
@@ -317,7 +366,7 @@ def test_rrd_summary_cli_prints_entities_and_rows(tmp_path, rng, capsys):
     assert "recording run-0001" in out
     line = next(x for x in out.splitlines() if x.split()[0] == "/" + PATHS.keypoints_est)
     assert "rows=2" in line and "Points3D:positions (Position3D)" in line
-    assert any(x.split()[0] == "/metrics/add" and "rows=3" in x for x in out.splitlines())
+    assert any(x.split()[0] == "/metrics/mm/add_mm" and "rows=3" in x for x in out.splitlines())
     assert main(["rrd-summary", str(tmp_path / "missing.rrd")]) == 2
     assert "no such recording" in capsys.readouterr().err
 
@@ -347,11 +396,26 @@ def _png_size(data: bytes) -> tuple[int, int]:
     return struct.unpack(">II", data[16:24])
 
 
+def require_vulkan() -> None:
+    """Skip (saying why) where no Vulkan driver is installed, e.g. a fresh machine without
+    Mesa; with RCVBENCH_REQUIRE_VULKAN=1 (set by .ci/run, which installs Mesa) fail instead,
+    so CI never skips the snapshot silently."""
+    from rcvbench.recording import vulkan_missing
+
+    missing = vulkan_missing()
+    if missing is None:
+        return
+    if os.environ.get("RCVBENCH_REQUIRE_VULKAN") == "1":
+        pytest.fail(f"RCVBENCH_REQUIRE_VULKAN=1 but {missing}")
+    pytest.skip(f"the headless snapshot needs Vulkan: {missing}")
+
+
 @pytest.mark.slow
 def test_snapshot_renders_the_frame_headless(tmp_path, rng):
     """Needs a Vulkan driver; on a CPU-only Debian machine: apt install mesa-vulkan-drivers."""
     from rcvbench.cli import main
 
+    require_vulkan()
     write_run(tmp_path / "recording.rrd", rng)
     out = tmp_path / "shots" / "frame2.png"
     assert main(["snapshot", str(tmp_path), "--frame", "2", "--out", str(out),
@@ -362,3 +426,95 @@ def test_snapshot_renders_the_frame_headless(tmp_path, rng):
         from rcvbench.recording import snapshot
 
         snapshot(tmp_path, 7, tmp_path / "x.png", width=320, height=180)
+
+
+def _icd(folder, library: str):
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest = folder / "test_icd.json"
+    icd = {"library_path": library, "api_version": "1.3"}
+    manifest.write_text(json.dumps({"file_format_version": "1.0.0", "ICD": icd}))
+    return manifest
+
+
+def test_vulkan_drivers_are_the_manifests_whose_library_exists(tmp_path, monkeypatch):
+    from rcvbench.recording import vulkan_drivers
+
+    library = tmp_path / "libvulkan_test.so"
+    library.write_bytes(b"")
+    good = _icd(tmp_path / "good", str(library))
+    _icd(tmp_path / "broken", str(tmp_path / "gone.so"))
+    monkeypatch.setenv("VK_ICD_FILENAMES", f"{tmp_path / 'good'}:{tmp_path / 'broken'}")
+    assert vulkan_drivers() == [good]
+    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")
+    assert vulkan_drivers() == []
+    monkeypatch.delenv("VK_ICD_FILENAMES")
+    monkeypatch.delenv("VK_DRIVER_FILES", raising=False)
+    for var in ("XDG_CONFIG_DIRS", "XDG_DATA_DIRS"):
+        monkeypatch.setenv(var, str(tmp_path / "nowhere"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "share"))
+    _icd(tmp_path / "share" / "vulkan" / "icd.d", str(library))  # the loader's search path
+    assert str(tmp_path / "share") in str(vulkan_drivers())
+
+
+def test_the_snapshot_test_skips_without_vulkan_unless_ci_requires_it(monkeypatch):
+    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")  # Mesa absent, as on a fresh machine
+    monkeypatch.delenv("RCVBENCH_REQUIRE_VULKAN", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="no Vulkan (driver|loader).*mesa-vulkan"):
+        require_vulkan()
+    monkeypatch.setenv("RCVBENCH_REQUIRE_VULKAN", "1")  # .ci/run installs Mesa: never skip
+    with pytest.raises(pytest.fail.Exception, match="RCVBENCH_REQUIRE_VULKAN=1 but no Vulkan"):
+        require_vulkan()
+
+
+def test_snapshot_onto_a_directory_is_one_line_naming_it(tmp_path, rng, capsys):
+    from rcvbench.cli import main
+
+    write_run(tmp_path / "recording.rrd", rng)
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    assert main(["snapshot", str(tmp_path), "--frame", "2", "--out", str(shots)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == (
+        f"rcvbench snapshot: error: {shots}: is a directory (expected the PNG file to write, "
+        f"e.g. {shots / 'frame_2.png'})"
+    )
+    assert not list(shots.iterdir())
+
+
+def test_the_viewer_listens_on_this_machine_unless_asked(tmp_path, rng):
+    from rcvbench import recording
+
+    write_run(tmp_path / "recording.rrd", rng)
+    for web in (False, True):
+        cmd = recording.viewer_command(tmp_path, web=web)
+        assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+    cmd = recording.viewer_command(tmp_path, web=True, host="0.0.0.0")
+    assert cmd[cmd.index("--bind") + 1] == "0.0.0.0"
+    from rcvbench.cli import build_parser
+
+    assert build_parser().parse_args(["view", str(tmp_path), "--web"]).host == "127.0.0.1"
+
+
+def test_the_recording_says_what_its_colours_mean(tmp_path, rng):
+    from rcvbench.recording import COLOR_NAMES, legend_markdown
+
+    path = tmp_path / "recording.rrd"
+    write_run(path, rng)
+    legend = _entities(path)["/" + PATHS.legend]
+    assert legend.static and ("TextDocument:text", "rerun.components.Text") in legend.components
+    ((_, text),) = read_component(path, PATHS.legend, "TextDocument:text")
+    assert str(text[0] if text.ndim else text) == legend_markdown()
+    for name in ("voters", "accumulator", "keypoints", "GT", "estimate", "ICP"):
+        assert name in legend_markdown()
+    assert all(re.search(rf"\b{c}\b", legend_markdown()) for c in COLOR_NAMES.values())
+
+
+def test_per_frame_metrics_of_each_unit_get_their_own_plot():
+    from rcvbench.recording import METRIC_UNITS, metric_unit
+
+    assert {n: metric_unit(n) for n in ("add_mm", "kp_err_mm", "miou", "correct", "n_voters",
+                                        "t_total_s")} == {  # fmt: skip
+        "add_mm": "mm", "kp_err_mm": "mm", "miou": "ratio", "correct": "ratio",
+        "n_voters": "count", "t_total_s": "seconds"}  # fmt: skip
+    assert PATHS.metric("add_mm") == "metrics/mm/add_mm"
+    assert set(METRIC_UNITS) == {"mm", "ratio", "count", "seconds"}

@@ -9,6 +9,7 @@ cause are :class:`~rcvbench.errors.RcvbenchError`: printed on one line, exit sta
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -68,8 +69,42 @@ def _args_info(p: argparse.ArgumentParser) -> None:
 def _run_info(args: argparse.Namespace) -> int:
     from rcvbench.data import bop
 
-    print(bop.format_info(bop.BopDataset(args.dataset).info()))
+    dataset = bop.BopDataset(args.dataset)
+    print(bop.format_info(dataset.info()))
+    n, bad = _check_pngs(dataset)
+    if bad:
+        from rcvbench.errors import DatasetError
+
+        raise DatasetError(
+            f"{bad[0]}: truncated PNG (it does not end with a PNG IEND chunk); {len(bad)} of "
+            f"the {n} depth and mask PNGs under {dataset.root} are (training would stop there)"
+        )
+    print(f"\nimages: {n} depth and mask PNGs, each complete")
     return 0
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # an IEND chunk: length 0, type, CRC
+
+
+def _check_pngs(dataset) -> tuple[int, list[Path]]:
+    """(PNGs looked at, those truncated) among every scene's depth/ and mask_visib/ images
+    (BOP's scenewise layout). Reads 8 bytes at each end of a file, not the image, so it
+    stays fast on a large dataset; training decodes them and stops at a bad one."""
+    n, bad = 0, []
+    for split in dataset.splits():
+        for scene_id in dataset.scenes(split):
+            d = dataset.scene_dir(split, scene_id)
+            for png in sorted([*d.glob("depth/*.png"), *d.glob("mask_visib/*.png")]):
+                n += 1
+                with open(png, "rb") as f:
+                    head = f.read(8)
+                    size = f.seek(0, 2)
+                    f.seek(max(size - len(_PNG_END), 0))
+                    tail = f.read()
+                if head != _PNG_SIGNATURE or tail != _PNG_END:
+                    bad.append(png)
+    return n, bad
 
 
 # --- view / rrd-summary / snapshot (rcvbench.recording) ------------------------------------
@@ -78,13 +113,19 @@ def _run_info(args: argparse.Namespace) -> int:
 def _args_view(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run directory (holding recording.rrd) or an .rrd file")
     p.add_argument("--web", action="store_true", help="open the web viewer instead of a window")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address the viewer's servers listen on (default 127.0.0.1: this machine only; "
+        "0.0.0.0 to let other machines connect)",
+    )
 
 
 @command("view", "open a run's recording in the Rerun viewer", _args_view)
 def _run_view(args: argparse.Namespace) -> int:
     from rcvbench import recording
 
-    return recording.view(args.run, web=args.web)
+    return recording.view(args.run, web=args.web, host=args.host)
 
 
 def _args_rrd_summary(p: argparse.ArgumentParser) -> None:
@@ -151,9 +192,11 @@ def _args_train(p: argparse.ArgumentParser) -> None:
 def _train_config(args: argparse.Namespace):
     import tomllib
 
-    from rcvbench.config import from_dict, load, preset
+    from rcvbench.config import PRESETS, from_dict, load, preset
     from rcvbench.errors import ConfigError
 
+    if args.preset is not None and args.preset not in PRESETS:
+        raise ConfigError(f"train: --preset {args.preset!r} is not one of {', '.join(PRESETS)}")
     if args.config is None:
         if args.preset is None:
             raise ConfigError("train: give --config FILE or --preset NAME")
@@ -171,7 +214,8 @@ def _run_train(args: argparse.Namespace) -> int:
 
     cfg = _train_config(args)
     out = args.out or Path("runs") / cfg.name
-    result = train.train(cfg, out, resume=not args.no_resume, progress=not args.quiet)
+    with _undo_on_refusal(out):
+        result = train.train(cfg, out, resume=not args.no_resume, progress=not args.quiet)
     for obj_id, nets in result.history.items():
         for network, rows in nets.items():
             best = train.best_row(rows)
@@ -182,6 +226,36 @@ def _run_train(args: argparse.Namespace) -> int:
                 )
     print(f"trained in {result.seconds:.1f} s -> {out}")
     return 0
+
+
+@contextlib.contextmanager
+def _undo_on_refusal(run_dir: Path):
+    """A training refused before its first checkpoint (a missing dataset, an object absent
+    from the split) leaves nothing behind: not the config.toml it wrote first, not the run
+    directory it created. A run that had trained anything is left as it is."""
+    created_dir = not run_dir.exists()
+    had_config = (run_dir / "config.toml").exists()
+    try:
+        yield
+    except RcvbenchError:
+        if not any((run_dir / "checkpoints").glob("*/*.pt")):
+            if not had_config:
+                (run_dir / "config.toml").unlink(missing_ok=True)
+            if created_dir:
+                for leftover in ("checkpoints", "history.json", "cache"):
+                    _remove(run_dir / leftover)
+                with contextlib.suppress(OSError):
+                    run_dir.rmdir()  # only if nothing else is in it
+        raise
+
+
+def _remove(path: Path) -> None:
+    import shutil
+
+    if path.is_dir():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 # --- backends ------------------------------------------------------------------------------
@@ -309,7 +383,9 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-icp", action="store_true", help="skip the ICP refinement")
     p.add_argument(
-        "--no-record", action="store_true", help="do not add the evaluated frames to recording.rrd"
+        "--no-record",
+        action="store_true",
+        help="leave recording.rrd as it is (default: its evaluation is replaced by this one)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -323,20 +399,31 @@ def _run_eval(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from rcvbench import config, evaluate
-    from rcvbench.pipeline import run_id
+    from rcvbench.errors import CheckpointError
+    from rcvbench.pipeline import load_history, record_history, run_id
     from rcvbench.recording import open_recorder
 
+    if not args.run.is_dir():
+        raise CheckpointError(
+            f"{args.run}: no such run directory (train one with `rcvbench train`)"
+        )
+    if not (args.run / "config.toml").is_file():
+        raise CheckpointError(
+            f"{args.run}: not a run directory (no config.toml; `rcvbench train --out "
+            f"{args.run}` makes one)"
+        )
     cfg = config.load(args.run / "config.toml")
     if args.no_icp:
         cfg = replace(cfg, eval=replace(cfg.eval, icp=False))
-    rec = open_recorder(
+    rec = open_recorder(  # the run's training stays in it; this evaluation replaces the last
         args.run / "recording.rrd",
         run_id(cfg),
         config=cfg.record,
         enabled=not args.no_record,
-        append=True,
+        keep_training=True,
     )
     with rec:
+        record_history(rec, load_history(args.run))
         summary = evaluate.evaluate(
             args.run, cfg, oracle=args.oracle, recorder=rec, progress=not args.quiet
         )
@@ -349,7 +436,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
 
 def _args_demo(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="smoke", help="ci (about a minute) | smoke | paper")
+    p.add_argument("--preset", default="smoke", help="ci (seconds) | smoke (minutes) | paper")
     p.add_argument("--out", type=Path, default=Path("demo"), help="everything goes here")
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")
     p.add_argument("--no-record", action="store_true", help="no recording.rrd")
@@ -455,8 +542,6 @@ def _args_report(p: argparse.ArgumentParser) -> None:
     "report", "paper tables (Markdown, LaTeX) and figures from an ablation's results", _args_report
 )
 def _run_report(args: argparse.Namespace) -> int:
-    import pandas as pd
-
     from rcvbench import ablation, report
     from rcvbench.errors import AblationError
 
@@ -467,7 +552,7 @@ def _run_report(args: argparse.Namespace) -> int:
             raise AblationError(
                 f"{store / 'results.parquet'}: no results; run `rcvbench ablate {path}` first"
             )
-        results = pd.read_parquet(store / "results.parquet")
+        results = report.read_results(store / "results.parquet")  # old names upgraded
         cell_ids = [c.cell_id for c in ablation.expand(m)]
         stale = sorted(set(results["cell_id"]) - set(cell_ids)) if len(results) else []
         if stale:  # the matrix was edited since the run: its results no longer name them
@@ -509,16 +594,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that files being written are finished or
+    removed (``with`` blocks and ``finally`` run) instead of left as temporaries."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    import threading
+
     args = build_parser().parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args._run(args) or 0)
     except RcvbenchError as e:
         print(f"rcvbench {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"rcvbench {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"rcvbench {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rcvbench import columns as C
 from rcvbench import export, metrics, pose, voting
 from rcvbench.config import Config, atomic_write_bytes, atomic_write_text
 from rcvbench.errors import InputError
@@ -277,12 +278,13 @@ def _summary_of(rs: list[dict[str, Any]]) -> dict[str, float]:
     pct = lambda x: 100.0 * x if icp else math.nan  # noqa: E731
     return {
         "n": float(len(rs)),
-        "add_s_acc": 100.0 * float(np.mean(col("correct"))),
-        "add_s_acc_icp": pct(float(np.mean(col("correct_icp")))),
-        "adds_auc": 100.0 * metrics.auc(col("adds")),
-        "add_s_auc": 100.0 * metrics.auc(col("add_s")),
-        "adds_auc_icp": pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
-        "add_s_auc_icp": pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
+        # the row columns: add_s is ADD(S), adds is ADD-S (see rcvbench.columns)
+        C.ACC_ADD_OR_ADDS: 100.0 * float(np.mean(col("correct"))),
+        C.AUC_ADDS: 100.0 * metrics.auc(col("adds")),
+        C.AUC_ADD_OR_ADDS: 100.0 * metrics.auc(col("add_s")),
+        C.ACC_ADD_OR_ADDS + C.ICP: pct(float(np.mean(col("correct_icp")))),
+        C.AUC_ADDS + C.ICP: pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
+        C.AUC_ADD_OR_ADDS + C.ICP: pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
         "miou": 100.0 * finite_mean(col("miou")),
         "vcs": 100.0 * finite_mean(col("vcs")),
         "kp_err_mm": finite_mean(col("kp_err_mm")),
@@ -437,24 +439,29 @@ def evaluate(
     return summary
 
 
+# Per-frame scalars of the recording: row column -> (recorded name, factor). Each name says
+# its unit (rcvbench.recording.metric_unit: one plot per unit): errors in mm, ratios, counts.
+RECORDED_METRICS = {
+    "add": ("add_mm", 1000.0),
+    "adds": ("adds_mm", 1000.0),
+    "add_s": ("add_or_adds_mm", 1000.0),
+    "add_s_icp": ("add_or_adds_icp_mm", 1000.0),
+    "kp_err_mm": ("kp_err_mm", 1.0),
+    "miou": ("miou", 1.0),
+    "vcs": ("vcs", 1.0),
+    "correct": ("correct", 1.0),
+    "correct_icp": ("correct_icp", 1.0),
+    "n_voters": ("n_voters", 1.0),
+    "t_total": ("t_total_s", 1.0),
+}
+
+
 def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
     scalars = {
-        k: float(row[k])
-        for k in (
-            "add",
-            "adds",
-            "add_s",
-            "add_s_icp",
-            "miou",
-            "vcs",
-            "kp_err_mm",
-            "n_voters",
-            "t_total",
-        )
+        name: float(row[k]) * factor
+        for k, (name, factor) in RECORDED_METRICS.items()
         if k in row and math.isfinite(float(row[k]))
     }
-    scalars["correct"] = float(row["correct"])
-    scalars["correct_icp"] = float(row["correct_icp"])
     text = (
         f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']}: "
         f"ADD(S) {row['add_s'] * 1000:.1f} mm"
@@ -510,26 +517,44 @@ def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Co
 
 
 def format_summary(summary: dict[str, Any]) -> str:
-    """The summary as a plain-text table: one line per object, then the mean."""
-    cols = [
-        ("n", "n", "{:.0f}"),
-        ("ADD(S)%", "add_s_acc", "{:.1f}"),
-        ("+ICP%", "add_s_acc_icp", "{:.1f}"),
-        ("ADD-S AUC", "adds_auc", "{:.1f}"),
-        ("ADD(S) AUC", "add_s_auc", "{:.1f}"),
+    """The summary as a plain-text table: one line per object, then the mean.
+
+    The accuracy columns come twice, under a "before ICP" and an "after ICP" heading (the
+    latter ``-`` when ICP did not run); a value that is not a number prints ``-``, as in
+    reports. summary.json holds the same numbers, unrounded."""
+    accuracy = [
+        ("ADD(S)%", C.ACC_ADD_OR_ADDS),
+        ("ADD-S AUC", C.AUC_ADDS),
+        ("ADD(S) AUC", C.AUC_ADD_OR_ADDS),
+    ]
+    cols = [("n", "n", "{:.0f}")]
+    cols += [(label, key, "{:.1f}") for label, key in accuracy]
+    cols += [(label, key + C.ICP, "{:.1f}") for label, key in accuracy]
+    cols += [
         ("mIoU%", "miou", "{:.1f}"),
         ("VCS%", "vcs", "{:.1f}"),
         ("kp mm", "kp_err_mm", "{:.1f}"),
         ("failed", "failed", "{:.0f}"),
         ("fps", "fps", "{:.1f}"),
     ]
-    head = f"{'object':>8} " + " ".join(f"{c[0]:>10}" for c in cols)
-    lines = [head, "-" * len(head)]
+    widths = [max(len(label), 5) for label, *_ in cols]
+    spans, i = [], 0  # each group's width: its columns and the spaces between them
+    for title, n in (("", 1), ("before ICP", len(accuracy)), ("after ICP", len(accuracy))):
+        span = sum(widths[i : i + n]) + n - 1
+        spans.append(f" {title} ".center(span, "-") if title else " " * span)
+        i += n
+    head = f"{'object':>8} " + " ".join(f"{c[0]:>{w}}" for c, w in zip(cols, widths))
+    lines = [f"{'':>8} {' '.join(spans)}".rstrip(), head, "-" * len(head)]
     entries = [(f"obj {o}", s) for o, s in summary["objects"].items()]
     entries.append(("mean", summary["mean"]))
     for name, s in entries:
-        lines.append(
-            f"{name:>8} "
-            + " ".join(f"{fmt.format(s.get(key, math.nan)):>10}" for _, key, fmt in cols)
-        )
+        cells = [_cell(s.get(key), fmt) for (_, key, fmt) in cols]
+        lines.append(f"{name:>8} " + " ".join(f"{c:>{w}}" for c, w in zip(cells, widths)))
     return "\n".join(lines)
+
+
+def _cell(value: Any, fmt: str) -> str:
+    """A table cell: ``fmt`` of a finite number (inf too: fps of a zero time), else ``-``."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return fmt.format(value)

@@ -37,7 +37,7 @@ def test_oracle_radii_give_correct_poses_on_noise_free_frames(clean_dataset, tmp
     summary = evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
     mean = summary["mean"]
     assert summary["n_rows"] >= 3
-    assert mean["add_s_acc"] == 100.0
+    assert mean["acc_add_or_adds"] == 100.0
     assert mean["kp_err_mm"] < 2 * cfg.voting.rho * 1000
     assert mean["failed"] == 0
     rows = pd.read_parquet(tmp_path / "results.parquet")
@@ -102,7 +102,8 @@ def test_the_recording_holds_training_curves_and_frames(ci_run):
     assert any(p.startswith("/train/obj_000001/ed_s") for p in entities)
     assert any(p.startswith("/train/obj_000001/ed_m") for p in entities)
     assert timeline_range(rrd, "frame") == (0, summary["n_rows"] - 1)
-    assert len(read_component(rrd, "metrics/miou", "Scalars:scalars", "frame")) == summary["n_rows"]
+    miou = read_component(rrd, "metrics/ratio/miou", "Scalars:scalars", "frame")
+    assert len(miou) == summary["n_rows"]
     keypoints = read_component(rrd, "world/keypoints/est", "Points3D:positions", "frame")
     assert keypoints and all(k.shape == (cfg.data.n_keypoints, 3) for _, k in keypoints)
     for i in range(cfg.data.n_keypoints):
@@ -111,16 +112,34 @@ def test_the_recording_holds_training_curves_and_frames(ci_run):
     assert len(gt) == min(summary["n_rows"], cfg.record.detail_first + cfg.record.detail_worst)
 
 
-def test_eval_command_reevaluates_a_run_and_appends_to_its_recording(ci_run, capsys):
+def _rows_by_entity(rrd) -> dict[str, int]:
+    from rcvbench.recording import rrd_summary
+
+    return {e.entity_path: e.rows for e in rrd_summary(rrd)}
+
+
+def test_eval_command_reevaluates_a_run_and_replaces_its_recordings_evaluation(ci_run, capsys):
+    from rcvbench.recording import read_component, timeline_range
+
+    def frame_lines():
+        return [str(v) for _, v in read_component(rrd, "log/frames", "TextLog:text", "frame")]
+
     _, run_dir, summary = ci_run
-    size = (run_dir / "recording.rrd").stat().st_size
+    rrd = run_dir / "recording.rrd"
+    before = _rows_by_entity(rrd)
+    assert all("-> ICP" in line for line in frame_lines())
     assert cli.main(["eval", str(run_dir), "--no-icp", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "ADD(S)%" in out and "mean" in out
+    assert "before ICP" in out and "after ICP" in out and "mean" in out
     again = json.loads((run_dir / "summary.json").read_text())
     assert again["n_rows"] == summary["n_rows"]
-    assert math.isnan(again["mean"]["add_s_acc_icp"])  # ICP was off
-    assert (run_dir / "recording.rrd").stat().st_size > size
+    assert math.isnan(again["mean"]["acc_add_or_adds_icp"])  # ICP was off
+    after = _rows_by_entity(rrd)
+    trained = {p: n for p, n in before.items() if p.startswith("/train/")}
+    assert {p: after[p] for p in trained} == trained  # the training stays, steps included
+    assert not any("-> ICP" in line for line in frame_lines())  # the ICP-on one is gone
+    assert after["/metrics/ratio/miou"] == summary["n_rows"]  # one evaluation, not two
+    assert timeline_range(rrd, "frame") == (0, summary["n_rows"] - 1)
 
 
 def test_an_empty_prediction_is_a_failed_row_and_the_run_goes_on(ci_run, clean_dataset, tmp_path):
@@ -133,7 +152,7 @@ def test_an_empty_prediction_is_a_failed_row_and_the_run_goes_on(ci_run, clean_d
     assert rows["failed"].all()
     assert rows["failure"].str.contains("voters").all()
     assert np.isinf(rows["add"]).all() and not rows["correct"].any()
-    assert summary["mean"]["add_s_acc"] == 0.0 and summary["mean"]["adds_auc"] == 0.0
+    assert summary["mean"]["acc_add_or_adds"] == 0.0 and summary["mean"]["auc_adds"] == 0.0
     assert export.read_bop_csv(tmp_path / "bop_results.csv") == []
 
 
@@ -178,8 +197,8 @@ def test_summary_counts_failures_as_incorrect_with_no_auc_area():
         }
 
     s = evaluate.summarise([row(0.0, True), row(math.inf, False, failed=True)])["objects"]["1"]
-    assert s["add_s_acc"] == 50.0 and s["failed"] == 1.0
-    assert s["adds_auc"] == pytest.approx(50.0)  # one perfect frame of two
+    assert s["acc_add_or_adds"] == 50.0 and s["failed"] == 1.0
+    assert s["auc_adds"] == pytest.approx(50.0)  # one perfect frame of two
     assert s["fps"] == pytest.approx(1 / 0.06)
 
 
@@ -215,3 +234,63 @@ def test_every_estimate_of_an_image_carries_the_images_total_time(tmp_path):
     back = export.read_bop_csv(path)
     assert [(r["im_id"], r["obj_id"]) for r in back] == [(0, 1), (0, 2), (1, 1)]
     assert [r["time"] for r in back] == [pytest.approx(0.5), pytest.approx(0.5), 0.25]
+
+
+def test_a_finished_run_run_again_keeps_its_whole_recording(ci_run, clean_dataset):
+    """`nox -s demo` twice: training is skipped the second time, and its curves stay."""
+    cfg, run_dir, _ = ci_run
+    rrd = run_dir / "recording.rrd"
+    pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)  # as the fixture did
+    before = _rows_by_entity(rrd)
+    pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
+    assert _rows_by_entity(rrd) == before  # same entities and rows: nothing lost or doubled
+    assert sum(p.startswith("/train/") for p in before) > 10
+
+
+def test_a_recording_lost_with_its_process_is_rebuilt_from_history(ci_run, clean_dataset):
+    """Training killed (SIGKILL) before its recording was written: the next run's recording
+    holds every epoch, from history.json, and the dead process's part file is gone."""
+    from rcvbench.recording import read_component
+
+    cfg, run_dir, _ = ci_run
+    (run_dir / "recording.rrd").unlink()
+    part = run_dir / ".recording.rrd.4194305.deadbeef.part"  # above Linux's pid_max: dead
+    part.write_bytes(b"a killed recorder's data")
+    pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
+    history = pipeline.load_history(run_dir)
+    assert history and not part.exists()
+    for obj, nets in history.items():
+        for network, rows in nets.items():
+            logged = read_component(
+                run_dir / "recording.rrd", f"train/{obj}/{network}/train_loss", "Scalars:scalars",
+                "epoch",
+            )  # fmt: skip
+            assert [t for t, _ in logged] == [r["epoch"] for r in rows]
+            assert [v[0] for _, v in logged] == pytest.approx([r["train_loss"] for r in rows])
+
+
+def test_a_resumed_training_records_the_epochs_before_the_kill_too(clean_dataset, tmp_path):
+    """Killed after ED_S's first epoch, before its recording was written; the resumed run's
+    recording still holds both epochs of both networks."""
+    from rcvbench import recording
+    from rcvbench.recording import read_component
+
+    cfg = _cfg(train={"epochs": 2}, eval={"icp": False})
+    run_dir = tmp_path / "run"
+    log_epoch = recording.Recorder.log_epoch
+
+    def killed_after_first_epoch(self, epoch, network, **scalars):
+        log_epoch(self, epoch, network, **scalars)
+        self.close = lambda: None  # a SIGKILL: the recorder never writes its file
+        raise KeyboardInterrupt
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(recording.Recorder, "log_epoch", killed_after_first_epoch)
+        with pytest.raises(KeyboardInterrupt):
+            pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
+    assert not (run_dir / "recording.rrd").exists()
+    pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)  # resumes at epoch 1
+    for network in ("ed_s", "ed_m"):
+        path = f"train/obj_000001/{network}/train_loss"
+        logged = read_component(run_dir / "recording.rrd", path, "Scalars:scalars", "epoch")
+        assert [t for t, _ in logged] == [0, 1], network

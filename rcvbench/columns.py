@@ -80,13 +80,14 @@ def upgrade(values: dict[str, Any]) -> dict[str, Any]:
 
 def upgrade_frame(df: Any) -> Any:
     """A results DataFrame (CSV or parquet of an older rcvbench) with the current column
-    names; one already current is returned as it is."""
-    rename = {old: new for old, new in LEGACY.items() if old in df.columns}
-    clash = [new for new in rename.values() if new in df.columns]
-    for new in clash:  # both names present: keep the current column
-        rename = {o: n for o, n in rename.items() if n != new}
-    df = df.drop(columns=[o for o in LEGACY if o in df.columns and o not in rename])
-    return df.rename(columns=rename) if rename else df
+    names; one already current is returned as it is. A column present under both names
+    keeps the current one."""
+    present = [old for old in LEGACY if old in df.columns]
+    if not present:
+        return df
+    stale = [old for old in present if LEGACY[old] in df.columns]
+    df = df.drop(columns=stale) if stale else df
+    return df.rename(columns={old: LEGACY[old] for old in present if old not in stale})
 
 
 __all__ = [

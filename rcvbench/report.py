@@ -957,6 +957,33 @@ def _remove_stale_figures(fig_dir: Path, keep: list[Path]) -> None:
 # --- figures ----------------------------------------------------------------------------------
 
 STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
+# Readability limits, for every matrix however large: a legend lists at most MAX_LEGEND
+# series (the rest drawn grey, counted in one entry), a bar chart holds MAX_BARS bars per
+# panel in up to MAX_BAR_COLUMNS panels, and no figure is taller than MAX_HEIGHT_IN inches.
+MAX_LEGEND = 16
+MAX_BARS = 40
+MAX_BAR_COLUMNS = 3
+MAX_HEIGHT_IN = 10.0
+OTHERS_COLOUR = "0.75"
+
+
+def _colours(n: int) -> list[Any]:
+    """n distinct colours: matplotlib's cycle up to 10, tab20 up to 20, then a colormap."""
+    import matplotlib.pyplot as plt
+
+    if n <= 10:
+        return [f"C{i}" for i in range(n)]
+    if n <= 20:
+        return list(plt.get_cmap("tab20").colors[:n])
+    return [plt.get_cmap("turbo")(i / max(n - 1, 1)) for i in range(n)]
+
+
+def _legend_keys(labels: list[str]) -> tuple[list[str], int]:
+    """The labels a legend lists (the first MAX_LEGEND, or MAX_LEGEND - 1 and an "others"
+    entry) and how many are left out of it."""
+    if len(labels) <= MAX_LEGEND:
+        return labels, 0
+    return labels[: MAX_LEGEND - 1], len(labels) - (MAX_LEGEND - 1)
 
 
 def _variant_label(row: Any, axes: list[str]) -> str:
@@ -1003,17 +1030,31 @@ def make_figures(
 def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Path]:
     """Bars of our ADD(S) per object and variant; the paper's RCVPose3D+ICP as markers."""
     import matplotlib.pyplot as plt
+
+    fig = per_object_figure(m, results, axes)
+    paths = _save(fig, out, "per_object")
+    plt.close(fig)
+    return paths
+
+
+def per_object_figure(m: Any, results: Any, axes: list[str]) -> Any:
+    """The per-object figure (:func:`fig_per_object`); at most MAX_LEGEND legend entries."""
+    import matplotlib.pyplot as plt
     import numpy as np
 
     objects = sorted(results["obj_id"].unique())
     series = per_object_series(results, axes)
     width = 0.8 / max(len(series), 1)
-    fig, ax = plt.subplots(figsize=(max(6, len(objects) * 1.2), 3.5))
+    fig, ax = plt.subplots(figsize=(min(max(6, len(objects) * 1.2), 24), 3.5))
     x = np.arange(len(objects))
-    colours = plt.get_cmap("tab20").colors if len(series) > 10 else [None] * len(series)
+    shown, others = _legend_keys(list(series))
+    colours = _colours(len(shown))
     for i, (label, by_object) in enumerate(series.items()):
         values = [by_object.get(o, np.nan) for o in objects]
-        ax.bar(x + i * width, values, width, label=label, color=colours[i % len(colours)])
+        named = i < len(shown)
+        colour = colours[i] if named else OTHERS_COLOUR
+        tag = label if named else (f"{others} more variants" if i == len(shown) else None)
+        ax.bar(x + i * width, values, width, label=tag, color=colour)
     table, key = (
         (paper.OCC_LINEMOD, "RCVPose3D+ICP")
         if m.benchmark == "lmo"
@@ -1032,9 +1073,7 @@ def fig_per_object(m: Any, results: Any, axes: list[str], out: Path) -> list[Pat
     ax.set_ylabel("ADD(S) %" if m.benchmark == "lmo" else "ADD(S) AUC %")
     ax.set_title(f"{m.name}: per object (ours are synthetic objects)")
     ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside, not over
-    paths = _save(fig, out, "per_object")
-    plt.close(fig)
-    return paths
+    return fig
 
 
 def per_object_series(results: Any, axes: list[str]) -> dict[str, dict[int, float]]:
@@ -1055,27 +1094,59 @@ def per_object_series(results: Any, axes: list[str]) -> dict[str, dict[int, floa
 
 
 def fig_runtime(results: Any, axes: list[str], out: Path) -> list[Path]:
-    """Stacked bars of the per-stage inference time (ms per frame) of every cell."""
+    """Stacked bars of the per-stage inference time (ms per frame) of every variant."""
     import matplotlib.pyplot as plt
 
-    per_cell = results.groupby("cell_id", sort=False).mean(numeric_only=True)
-    labels = [
-        _variant_label(results[results["cell_id"] == c].iloc[0], axes) for c in per_cell.index
-    ]
-    fig, ax = plt.subplots(figsize=(7, 0.5 + 0.4 * len(labels)))
-    left = [0.0] * len(labels)
-    for stage in STAGES:
-        col = f"t_{stage}_ms"
-        if col in per_cell.columns:
-            vals = per_cell[col].fillna(0).tolist()
-            ax.barh(labels, vals, left=left, label=stage)
-            left = [a + b for a, b in zip(left, vals)]
-    ax.set_xlabel("ms per frame (measured on the run's machine)")
-    ax.legend(fontsize=6, ncol=len(STAGES))
-    ax.set_title("runtime breakdown")
+    fig = runtime_figure(results, axes)
     paths = _save(fig, out, "runtime")
     plt.close(fig)
     return paths
+
+
+def runtime_series(results: Any, axes: list[str]) -> Any:
+    """Per-stage ms per frame (columns ``t_<stage>_ms``) of each variant, one row per
+    variant label: a combination of the axes other than ``data.objects`` (a matrix that
+    sweeps the objects averages over them, as per_object does), in first-seen order."""
+    series_axes = [a for a in axes if a != "data.objects"]
+    labels = [_variant_label(row, series_axes) for _, row in results.iterrows()]
+    cols = [f"t_{s}_ms" for s in STAGES if f"t_{s}_ms" in results.columns]
+    frame = results.assign(_label=labels)
+    return frame.groupby("_label", sort=False)[cols].mean()
+
+
+def runtime_figure(results: Any, axes: list[str]) -> Any:
+    """The runtime figure: horizontal stacked bars, at most MAX_BARS to a panel (more
+    variants: up to MAX_BAR_COLUMNS panels side by side), never taller than MAX_HEIGHT_IN."""
+    import matplotlib.pyplot as plt
+
+    per_variant = runtime_series(results, axes)
+    n = len(per_variant)
+    ncols = min(MAX_BAR_COLUMNS, max(1, -(-n // MAX_BARS)))  # beyond: thinner bars
+    rows_per = -(-n // ncols) if n else 1
+    height = min(MAX_HEIGHT_IN, 1.0 + 0.22 * rows_per)
+    fig, axs = plt.subplots(1, ncols, figsize=(7 * ncols, height), squeeze=False, sharex=True)
+    fontsize = 7 if rows_per <= 30 else 5
+    for c, ax in enumerate(axs[0]):
+        chunk = per_variant.iloc[c * rows_per : (c + 1) * rows_per]
+        y = list(range(len(chunk)))  # numeric positions: category axes are slow at scale
+        left = [0.0] * len(chunk)
+        for stage in STAGES:
+            col = f"t_{stage}_ms"
+            if col in chunk.columns:
+                vals = chunk[col].fillna(0).tolist()
+                ax.barh(y, vals, left=left, label=stage, color=f"C{STAGES.index(stage)}")
+                left = [a + b for a, b in zip(left, vals)]
+        ax.set_yticks(y, list(chunk.index), fontsize=fontsize)
+        ax.set_ylim(len(chunk) - 0.5, -0.5)  # the matrix's first variant on top
+        ax.set_xlabel("ms per frame (measured on the run's machine)")
+    objects = "mean over objects; " if "data.objects" in axes else ""
+    axs[0][0].set_title(f"runtime breakdown ({objects}{n} variants)", fontsize=9)
+    handles, labels = axs[0][0].get_legend_handles_labels()
+    fig.legend(
+        handles, labels, fontsize=6, ncol=len(STAGES), loc="lower center", bbox_to_anchor=(0.5, 1)
+    )
+    fig.tight_layout()
+    return fig
 
 
 def fig_votes(results: Any, out: Path) -> list[Path]:
@@ -1106,37 +1177,106 @@ def _manifest(store_root: Path) -> list[dict[str, Any]]:
     return json.loads(manifest.read_text()) if manifest.exists() else []
 
 
-def training_labels(store_root: Path) -> dict[str, str]:
-    """Training group id -> the axis values its cells train with (evaluation axes left out:
-    a group's cells differ only in those), from the store's ``cells.json``; {} without one."""
-    labels: dict[str, str] = {}
+def training_variants(store_root: Path) -> dict[str, str]:
+    """Training group id -> its variant: the axis values it trains with, leaving out the
+    evaluation axes (a group's cells differ only in those) and ``data.objects`` (the
+    curves of one variant's objects are drawn as one band); "all" when nothing is left."""
+    variants: dict[str, str] = {}
     for cell in _manifest(store_root):
-        trained = [str(v) for k, v in cell["values"].items() if not k.startswith("eval.")]
-        labels.setdefault(cell["group"], " ".join(trained) or cell["group"][:6])
-    return labels
+        trained = [
+            str(v)
+            for k, v in cell["values"].items()
+            if not k.startswith("eval.") and k != "data.objects"
+        ]
+        variants.setdefault(cell["group"], " ".join(trained) or "all")
+    return variants
+
+
+def training_series(store_root: Path) -> dict[str, dict[str, list[list[dict[str, Any]]]]]:
+    """{network: {variant: [history rows of one (group, object)], ...}} of every trained
+    group under ``store_root/train`` (:func:`training_variants`; a group absent from
+    cells.json is its own variant, by its id)."""
+    variants = training_variants(store_root)
+    out: dict[str, dict[str, list[list[dict[str, Any]]]]] = {}
+    for path in sorted((store_root / "train").glob("*/history.json")):
+        variant = variants.get(path.parent.name, path.parent.name[:6])
+        for _obj, nets in json.loads(path.read_text()).items():
+            for network, rows in nets.items():
+                if rows:
+                    out.setdefault(network, {}).setdefault(variant, []).append(rows)
+    return out
+
+
+def _band(curves: list[list[dict[str, Any]]], key: str, scale: float = 1.0):
+    """(epochs, mean, low, high) of ``key`` over curves, per epoch (those that have it)."""
+    import numpy as np
+
+    by_epoch: dict[int, list[float]] = {}
+    for rows in curves:
+        for r in rows:
+            v = r.get(key)
+            if v is not None and math.isfinite(v):
+                by_epoch.setdefault(int(r["epoch"]), []).append(scale * v)
+    epochs = sorted(by_epoch)
+    vals = [np.asarray(by_epoch[e]) for e in epochs]
+    return (
+        epochs,
+        [v.mean() for v in vals],
+        [v.min() for v in vals],
+        [v.max() for v in vals],
+    )
+
+
+def training_figure(store_root: Path) -> Any:
+    """Validation score and training loss per epoch: a row of two panels per network (ED_S,
+    ED_M, ED_SM), one line per variant (mean over its objects, their range shaded), one
+    legend of at most MAX_LEGEND entries. None when nothing was trained."""
+    import matplotlib.pyplot as plt
+
+    series = training_series(store_root)
+    if not series:
+        return None
+    networks = [n for n in ("ed_s", "ed_m", "ed_sm") if n in series] + sorted(
+        n for n in series if n not in ("ed_s", "ed_m", "ed_sm")
+    )
+    variants = list(dict.fromkeys(v for n in networks for v in series[n]))
+    shown, others = _legend_keys(variants)
+    colour = dict(zip(shown, _colours(len(shown))))
+    height = min(MAX_HEIGHT_IN, 0.6 + 2.4 * len(networks))
+    fig, axs = plt.subplots(len(networks), 2, figsize=(10, height), squeeze=False)
+    banded = False
+    for row, network in enumerate(networks):
+        ax_s, ax_l = axs[row]
+        for variant, curves in series[network].items():
+            c = colour.get(variant, OTHERS_COLOUR)
+            for ax, key, scale in ((ax_s, "score", 100.0), (ax_l, "train_loss", 1.0)):
+                epochs, mean, low, high = _band(curves, key, scale)
+                ax.plot(epochs, mean, ".-", color=c, ms=3, lw=1.2 if variant in colour else 0.6)
+                if len(curves) > 1:
+                    ax.fill_between(epochs, low, high, color=c, alpha=0.15, lw=0)
+                    banded = True
+        ax_s.set_ylabel(f"{network.upper()}\nvalidation % (mIoU / VCS)", fontsize=8)
+        ax_l.set_ylabel("training loss", fontsize=8)
+        ax_l.set_yscale("log")
+    for ax in axs[-1]:
+        ax.set_xlabel("epoch")
+    handles = [plt.Line2D([], [], color=colour[v], marker=".", label=v) for v in shown]
+    if others:
+        handles.append(plt.Line2D([], [], color=OTHERS_COLOUR, label=f"{others} more variants"))
+    shaded = ": mean over each variant's objects, their range shaded" if banded else ""
+    fig.suptitle(f"training{shaded}", fontsize=9)
+    fig.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    return fig
 
 
 def fig_training(store_root: Path, out: Path) -> list[Path]:
-    """Validation score and training loss per epoch of every trained group and network."""
+    """The training curves figure (:func:`training_figure`), if anything was trained."""
     import matplotlib.pyplot as plt
 
-    histories = sorted((store_root / "train").glob("*/history.json"))
-    if not histories:
+    fig = training_figure(store_root)
+    if fig is None:
         return []
-    variants = training_labels(store_root)
-    fig, (ax_s, ax_l) = plt.subplots(1, 2, figsize=(9, 3.2))
-    for path in histories:
-        for obj, nets in json.loads(path.read_text()).items():
-            for network, rows in nets.items():
-                variant = variants.get(path.parent.name, path.parent.name[:6])
-                label = f"{variant} obj_{int(obj.rsplit('_', 1)[-1])} {network.upper()}"
-                epochs = [r["epoch"] for r in rows]
-                score = [math.nan if r["score"] is None else 100 * r["score"] for r in rows]
-                ax_s.plot(epochs, score, ".-", label=label)
-                ax_l.plot(epochs, [r["train_loss"] for r in rows], ".-", label=label)
-    ax_s.set(xlabel="epoch", ylabel="validation score % (mIoU / VCS)")
-    ax_l.set(xlabel="epoch", ylabel="training loss", yscale="log")
-    ax_s.legend(fontsize=6)
     paths = _save(fig, out, "training_curves")
     plt.close(fig)
     return paths
@@ -1237,7 +1377,12 @@ __all__ = [
     "write_report",
     "ReportFiles",
     "make_figures",
-    "training_labels",
+    "training_variants",
+    "training_series",
+    "training_figure",
+    "per_object_figure",
+    "runtime_series",
+    "runtime_figure",
     "snapshot_picks",
     "report_layouts",
     "tex_escape",

@@ -8,10 +8,14 @@ import math
 import os
 from pathlib import Path
 
+import matplotlib
 import pandas as pd
 import pytest
 
-from rcvbench import ablation, report
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the headless backend)
+
+from rcvbench import ablation, columns, report
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("RCVBENCH_UPDATE_GOLDEN") == "1"
@@ -318,10 +322,12 @@ def test_training_curves_are_labelled_by_what_each_group_trains(tmp_path):
         {"cell_id": "b", "group": "g1", "values": {"model.architecture": "cascade", "eval.icp": 1}},
         {"cell_id": "c", "group": "g2", "values": {"model.architecture": "parallel"}},
         {"cell_id": "d", "group": "g3", "values": {"eval.icp": True}},
+        {"cell_id": "e", "group": "g4", "values": {"data.objects": [2], "loss.name": "Ls"}},
     ]
     (tmp_path / "cells.json").write_text(json.dumps(cells))
-    assert report.training_labels(tmp_path) == {"g1": "cascade", "g2": "parallel", "g3": "g3"}
-    assert report.training_labels(tmp_path / "elsewhere") == {}
+    assert report.training_variants(tmp_path) == {
+        "g1": "cascade", "g2": "parallel", "g3": "all", "g4": "Ls"}  # fmt: skip
+    assert report.training_variants(tmp_path / "elsewhere") == {}
 
 
 def geo_matrix_file(tmp_path: Path) -> Path:
@@ -487,3 +493,119 @@ def test_per_object_bars_are_one_series_per_variant_when_objects_are_an_axis():
     ]
     assert series["backend=pointnet2, icp=False"] == {1: 15.0, 2: 20.0}
     assert series["backend=lppf, icp=True"] == {1: 11.0, 2: 21.0}
+
+
+# --- figures stay readable however many series a matrix has ---------------------------------
+
+
+def _png_height(path: Path) -> int:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return im.size[1]
+
+
+def _legend_texts(fig) -> list[str]:
+    return [t.get_text() for legend in fig.legends for t in legend.get_texts()]
+
+
+def backends_like_store(root: Path, backends: int, objects: int = 8, epochs: int = 5) -> Path:
+    """A run store shaped like ablations/backends.toml: objects x backends x ICP cells, one
+    training group per (object, backend), ED_S and ED_M histories."""
+    cells, names = [], [f"backend{b:02d}" for b in range(backends)]
+    for o in range(1, objects + 1):
+        for b in names:
+            group = f"g_{b}_{o}"
+            for icp in (False, True):
+                values = {"data.objects": [o], "model.backend": b, "eval.icp": icp}
+                cells.append({"cell_id": f"{group}_{icp}", "group": group, "values": values})
+            history = {
+                f"obj_{o:06d}": {
+                    net: [
+                        {"epoch": e, "score": 0.1 * e + 0.01 * o, "train_loss": 1.0 / (e + 1)}
+                        for e in range(epochs)
+                    ]  # fmt: skip
+                    for net in ("ed_s", "ed_m")
+                }
+            }
+            (root / "train" / group).mkdir(parents=True)
+            (root / "train" / group / "history.json").write_text(json.dumps(history))
+    (root / "cells.json").write_text(json.dumps(cells))
+    return root
+
+
+def runtime_results(variants: int, objects: int = 8, icps=(False, True)):
+    rows = [
+        {"cell_id": f"c{v}_{o}_{icp}", "data.objects": json.dumps([o]), "model.backend": f"b{v}",
+         "eval.icp": icp, "obj_id": o, **timing(10.0 + v)}
+        for v in range(variants) for o in range(1, objects + 1) for icp in icps
+    ]  # fmt: skip
+    return ["data.objects", "model.backend", "eval.icp"], pd.DataFrame(rows)
+
+
+def test_training_curves_of_the_backends_matrix_have_a_line_per_backend(tmp_path):
+    store = backends_like_store(tmp_path / "store", backends=6)  # 48 groups, 96 curves
+    fig = report.training_figure(store)
+    assert sorted(_legend_texts(fig)) == [f"backend{b:02d}" for b in range(6)]
+    assert [ax.get_ylabel().split("\n")[0] for ax in fig.axes[::2]] == ["ED_S", "ED_M"]
+    plt.close(fig)
+    paths = report.fig_training(store, tmp_path / "figs")
+    assert _png_height(paths[0]) <= report.MAX_HEIGHT_IN * 120
+
+
+def test_training_curves_legend_stays_bounded_with_many_variants(tmp_path):
+    store = backends_like_store(tmp_path / "store", backends=40, objects=2)
+    fig = report.training_figure(store)
+    texts = _legend_texts(fig)
+    assert len(texts) == report.MAX_LEGEND
+    assert texts[-1] == f"{40 - report.MAX_LEGEND + 1} more variants"
+    assert fig.get_size_inches()[1] <= report.MAX_HEIGHT_IN
+    plt.close(fig)
+
+
+def test_runtime_has_a_bar_per_variant_not_per_cell_and_a_bounded_height(tmp_path):
+    axes, results = runtime_results(variants=6)  # backends: 96 cells, 12 variants
+    series = report.runtime_series(results, axes)
+    assert len(series) == 12 and list(series.index[:2]) == [
+        "backend=b0, icp=False", "backend=b0, icp=True"]  # fmt: skip
+    assert series["t_segment_ms"].iloc[0] == pytest.approx(10.0)  # mean over the objects
+    (png, _pdf) = report.fig_runtime(results, axes, tmp_path)
+    assert _png_height(png) < 600  # was 3030 px with a bar per cell
+    n = report.MAX_BARS * report.MAX_BAR_COLUMNS + 10  # more variants than any matrix has
+    axes, results = runtime_results(variants=n, objects=1, icps=(False,))
+    fig = report.runtime_figure(results, axes)
+    assert fig.get_size_inches()[1] <= report.MAX_HEIGHT_IN
+    assert len(fig.axes) == report.MAX_BAR_COLUMNS
+    assert sum(len(ax.get_yticks()) for ax in fig.axes) == n  # every variant, in 3 panels
+    plt.close(fig)
+
+
+def test_per_object_legend_stays_bounded(tmp_path):
+    rows = [
+        {"cell_id": f"{b}{o}", "data.objects": [o], "model.backend": f"b{b:02d}", "obj_id": o,
+         "score_acc_add_or_adds": float(b)}
+        for b in range(30) for o in (1, 2)
+    ]  # fmt: skip
+    m = matrix({"name": "many", "preset": "ci",
+                "axes": {"data.objects": [[1], [2]], "model.backend": ["pointnet2"]}})  # fmt: skip
+    fig = report.per_object_figure(m, pd.DataFrame(rows), ["data.objects", "model.backend"])
+    texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert len(texts) == report.MAX_LEGEND + 1  # + the paper's markers
+    assert f"{30 - report.MAX_LEGEND + 1} more variants" in texts
+    plt.close(fig)
+
+
+# --- results of an older rcvbench ---------------------------------------------------------------
+
+
+def test_results_under_the_old_accuracy_names_read_as_the_current_ones(tmp_path):
+    m, results = ycb_fixture()
+    old = results.rename(columns={v: k for k, v in columns.LEGACY.items() if v in results})
+    assert "score_adds_auc" in old.columns and "score_auc_adds" not in old.columns
+    old.to_csv(tmp_path / "old_results.csv", index=False)
+    old.to_parquet(tmp_path / "results.parquet", index=False)
+    for path in (tmp_path / "old_results.csv", tmp_path / "results.parquet"):
+        back = report.read_results(path)
+        assert set(columns.SCORES) <= set(back.columns)
+        assert not set(columns.LEGACY) & set(back.columns)
+        assert report.render(m, back) == report.render(m, results)

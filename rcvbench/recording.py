@@ -743,7 +743,7 @@ def default_blueprint() -> Any:
             depth,
         ),
         rrb.TextDocumentView(origin=PATHS.legend, name="legend"),
-        row_shares=[3, 3, 3, 2],
+        row_shares=[3, 3, 3, 3],  # the legend needs about 8 lines
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, right, column_shares=[3, 2]),

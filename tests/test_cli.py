@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from rcvbench import cli
+from rcvbench.config import PRESETS
 
 
 def test_every_subcommand_has_help(capsys):
@@ -65,7 +66,7 @@ def test_an_unknown_preset_is_blamed_on_the_option_not_the_file(tmp_path, capsys
     for argv in (["--preset", "bogus"], ["--config", str(config), "--preset", "bogus"]):
         assert cli.main(["train", *argv, "--out", str(tmp_path / "run")]) == 2
         assert _one_error_line(capsys) == (
-            "rcvbench train: error: train: --preset 'bogus' is not one of ci, smoke, paper"
+            f"rcvbench train: error: train: --preset 'bogus' is not one of {', '.join(PRESETS)}"
         )
     assert not (tmp_path / "run").exists()
 

@@ -323,10 +323,13 @@ def _check_axes(m: Matrix) -> None:
         if not isinstance(values, tuple) or not values:
             raise AblationError(f"{m.path}: axes.{key} must be a non-empty list of values")
         for v in values:
-            try:  # the ConfigError names the key and value itself: say where, not twice
+            try:
                 from_dict(_nest({key: v}), f"{m.path}: axes", base=base)
-            except ConfigError as e:
-                raise AblationError(str(e)) from None
+            except ConfigError as e:  # it names the key and value itself: once is enough
+                said, text = f"{m.path}: axes: {key} = {v!r}", str(e)
+                if text.startswith(said):
+                    text = f"{m.path}: axes.{key} = {v!r}{text[len(said) :]}"
+                raise AblationError(text) from None
     for i, ex in enumerate(m.excludes):
         if not isinstance(ex, dict) or not ex:
             raise AblationError(f"{m.path}: exclude[{i}] must be a table of axis = value")

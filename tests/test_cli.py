@@ -105,7 +105,7 @@ def test_an_axis_error_names_the_key_once(tmp_path, capsys):
     assert cli.main(["ablate", str(matrix), "--list"]) == 2
     line = _one_error_line(capsys)
     assert line == (
-        f"rcvbench ablate: error: {matrix}: axes: model.backend = 'bogus' is not one of "
+        f"rcvbench ablate: error: {matrix}: axes.model.backend = 'bogus' is not one of "
         "pointnet2, point_transformer, dgcnn, subdivnet, lppf, lfpfh"
     )
     matrix.write_text('preset = "ci"\nmetrics = ["score_adds_auc"]\n[axes]\n"seed" = [0]\n')

@@ -672,7 +672,9 @@ def _part_prefix(path: Path) -> str:
 def remove_stale_parts(path: str | os.PathLike[str]) -> list[Path]:
     """Remove the part files of ``path`` left by processes that are gone (killed before their
     recorder closed: a SIGKILL, a power cut); the removed paths. A part whose process still
-    runs on this machine is kept: it is that recorder's."""
+    runs on this machine is kept: it is that recorder's. (On a filesystem shared between
+    machines a pid says nothing about another machine's process; two recorders of one file
+    must not run at once anyway.)"""
     path = Path(path)
     removed = []
     for part in path.parent.glob(f"{_part_prefix(path)}*.part*"):

@@ -34,9 +34,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from rcvbench import columns as C
 from rcvbench import export, metrics, pose, voting
 from rcvbench.config import SCOPES, Config, atomic_write_bytes, atomic_write_text, digest
 from rcvbench.errors import InputError
+from rcvbench.progress import progress_bar
 
 STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
 
@@ -286,12 +288,13 @@ def _summary_of(rs: list[dict[str, Any]]) -> dict[str, float]:
     pct = lambda x: 100.0 * x if icp else math.nan  # noqa: E731
     return {
         "n": float(len(rs)),
-        "add_s_acc": 100.0 * float(np.mean(col("correct"))),
-        "add_s_acc_icp": pct(float(np.mean(col("correct_icp")))),
-        "adds_auc": 100.0 * metrics.auc(col("adds")),
-        "add_s_auc": 100.0 * metrics.auc(col("add_s")),
-        "adds_auc_icp": pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
-        "add_s_auc_icp": pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
+        # the row columns: add_s is ADD(S), adds is ADD-S (see rcvbench.columns)
+        C.ACC_ADD_OR_ADDS: 100.0 * float(np.mean(col("correct"))),
+        C.AUC_ADDS: 100.0 * metrics.auc(col("adds")),
+        C.AUC_ADD_OR_ADDS: 100.0 * metrics.auc(col("add_s")),
+        C.ACC_ADD_OR_ADDS + C.ICP: pct(float(np.mean(col("correct_icp")))),
+        C.AUC_ADDS + C.ICP: pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
+        C.AUC_ADD_OR_ADDS + C.ICP: pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
         "miou": 100.0 * finite_mean(col("miou")),
         "vcs": 100.0 * finite_mean(col("vcs")),
         "kp_err_mm": finite_mean(col("kp_err_mm")),
@@ -313,6 +316,15 @@ def write_results(run_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
 
 
 def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The BOP CSV's estimates: one per posed row (after ICP when it ran).
+
+    BOP's ``time`` is per image, the same on every estimate of that image (bop_toolkit
+    refuses a file where it differs): the total time of all of the image's rows (its
+    failed rows included: their time was spent on the image too)."""
+    image_time: dict[tuple[int, int], float] = {}
+    for r in rows:
+        key = (int(r["scene_id"]), int(r["im_id"]))
+        image_time[key] = image_time.get(key, 0.0) + float(r["t_total"])
     out = []
     for r in rows:
         if r["failed"]:
@@ -320,6 +332,7 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         suffix = "_icp" if "R_est_icp" in r else ""
         R = np.asarray(r[f"R_est{suffix}"]).reshape(3, 3)
         t = np.asarray(r[f"t_est{suffix}"])
+        seconds = image_time[(int(r["scene_id"]), int(r["im_id"]))]
         out.append(
             {
                 "scene_id": r["scene_id"],
@@ -328,7 +341,7 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "score": 1.0,
                 "R": R,
                 "t": t,
-                "time": r["t_total"],
+                "time": seconds if math.isfinite(seconds) else -1.0,
             }
         )
     return out
@@ -389,8 +402,6 @@ def evaluate(
     (after ICP when it runs): :func:`rcvbench.recording.select_detail_frames`.
     Writes results.parquet, summary.json and bop_results.csv; returns the summary.
     """
-    from tqdm import tqdm
-
     from rcvbench import config as config_mod
     from rcvbench import train as train_mod
 
@@ -412,10 +423,10 @@ def evaluate(
         gen = torch.Generator(device=device).manual_seed(
             train_mod.derive_seed(cfg.seed, obj_id, "eval") % 2**63
         )
-        bar = tqdm(
-            range(len(samples)), desc=f"eval obj {obj_id}", disable=not progress, leave=False
+        bar = progress_bar(
+            len(samples), f"eval obj {obj_id}", enabled=progress, unit="frame", leave=False
         )
-        for i in bar:
+        for i in range(len(samples)):
             index = len(rows)
             result = evaluate_sample(
                 samples[i],
@@ -437,6 +448,8 @@ def evaluate(
                     best.offer(index, result.row[score], (result, obj, samples[i]))
             key = "correct_icp" if cfg.eval.icp else "correct"
             bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
+            bar.update(1)
+        bar.close()
     detailed = set()
     for index, (result, obj, sample) in [*worst.items(), *best.items()]:
         if index not in detailed:  # a frame can be both when frames are few
@@ -450,24 +463,29 @@ def evaluate(
     return summary
 
 
+# Per-frame scalars of the recording: row column -> (recorded name, factor). Each name says
+# its unit (rcvbench.recording.metric_unit: one plot per unit): errors in mm, ratios, counts.
+RECORDED_METRICS = {
+    "add": ("add_mm", 1000.0),
+    "adds": ("adds_mm", 1000.0),
+    "add_s": ("add_or_adds_mm", 1000.0),
+    "add_s_icp": ("add_or_adds_icp_mm", 1000.0),
+    "kp_err_mm": ("kp_err_mm", 1.0),
+    "miou": ("miou", 1.0),
+    "vcs": ("vcs", 1.0),
+    "correct": ("correct", 1.0),
+    "correct_icp": ("correct_icp", 1.0),
+    "n_voters": ("n_voters", 1.0),
+    "t_total": ("t_total_s", 1.0),
+}
+
+
 def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
     scalars = {
-        k: float(row[k])
-        for k in (
-            "add",
-            "adds",
-            "add_s",
-            "add_s_icp",
-            "miou",
-            "vcs",
-            "kp_err_mm",
-            "n_voters",
-            "t_total",
-        )
+        name: float(row[k]) * factor
+        for k, (name, factor) in RECORDED_METRICS.items()
         if k in row and math.isfinite(float(row[k]))
     }
-    scalars["correct"] = float(row["correct"])
-    scalars["correct_icp"] = float(row["correct_icp"])
     text = (
         f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']}: "
         f"ADD(S) {row['add_s'] * 1000:.1f} mm"
@@ -523,26 +541,44 @@ def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Co
 
 
 def format_summary(summary: dict[str, Any]) -> str:
-    """The summary as a plain-text table: one line per object, then the mean."""
-    cols = [
-        ("n", "n", "{:.0f}"),
-        ("ADD(S)%", "add_s_acc", "{:.1f}"),
-        ("+ICP%", "add_s_acc_icp", "{:.1f}"),
-        ("ADD-S AUC", "adds_auc", "{:.1f}"),
-        ("ADD(S) AUC", "add_s_auc", "{:.1f}"),
+    """The summary as a plain-text table: one line per object, then the mean.
+
+    The accuracy columns come twice, under a "before ICP" and an "after ICP" heading (the
+    latter ``-`` when ICP did not run); a value that is not a number prints ``-``, as in
+    reports. summary.json holds the same numbers, unrounded."""
+    accuracy = [
+        ("ADD(S)%", C.ACC_ADD_OR_ADDS),
+        ("ADD-S AUC", C.AUC_ADDS),
+        ("ADD(S) AUC", C.AUC_ADD_OR_ADDS),
+    ]
+    cols = [("n", "n", "{:.0f}")]
+    cols += [(label, key, "{:.1f}") for label, key in accuracy]
+    cols += [(label, key + C.ICP, "{:.1f}") for label, key in accuracy]
+    cols += [
         ("mIoU%", "miou", "{:.1f}"),
         ("VCS%", "vcs", "{:.1f}"),
         ("kp mm", "kp_err_mm", "{:.1f}"),
         ("failed", "failed", "{:.0f}"),
         ("fps", "fps", "{:.1f}"),
     ]
-    head = f"{'object':>8} " + " ".join(f"{c[0]:>10}" for c in cols)
-    lines = [head, "-" * len(head)]
+    widths = [max(len(label), 5) for label, *_ in cols]
+    spans, i = [], 0  # each group's width: its columns and the spaces between them
+    for title, n in (("", 1), ("before ICP", len(accuracy)), ("after ICP", len(accuracy))):
+        span = sum(widths[i : i + n]) + n - 1
+        spans.append(f" {title} ".center(span, "-") if title else " " * span)
+        i += n
+    head = f"{'object':>8} " + " ".join(f"{c[0]:>{w}}" for c, w in zip(cols, widths))
+    lines = [f"{'':>8} {' '.join(spans)}".rstrip(), head, "-" * len(head)]
     entries = [(f"obj {o}", s) for o, s in summary["objects"].items()]
     entries.append(("mean", summary["mean"]))
     for name, s in entries:
-        lines.append(
-            f"{name:>8} "
-            + " ".join(f"{fmt.format(s.get(key, math.nan)):>10}" for _, key, fmt in cols)
-        )
+        cells = [_cell(s.get(key), fmt) for (_, key, fmt) in cols]
+        lines.append(f"{name:>8} " + " ".join(f"{c:>{w}}" for c, w in zip(cells, widths)))
     return "\n".join(lines)
+
+
+def _cell(value: Any, fmt: str) -> str:
+    """A table cell: ``fmt`` of a finite number (inf too: fps of a zero time), else ``-``."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return fmt.format(value)

@@ -61,7 +61,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
-from tqdm import tqdm
 
 from rcvbench import losses
 from rcvbench.config import (
@@ -75,6 +74,7 @@ from rcvbench.config import (
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
 from rcvbench.models import Cascade, Parallel, build_model, gather_points
+from rcvbench.progress import progress_bar
 
 # A source of samples: (split, obj_id) -> torch Dataset of sample dicts (data.samples).
 SampleSource = Callable[[str, int], Dataset]
@@ -226,12 +226,8 @@ def fit(
         on_epoch(rows)
 
     n_steps = [math.ceil(n / batch_size) for n in plan]
-    bar = tqdm(
-        total=sum(n_steps[start:]),
-        desc=label,
-        disable=not progress,
-        dynamic_ncols=True,
-        leave=True,
+    bar = progress_bar(  # off a terminal: a line per epoch, not per step
+        sum(n_steps[start:]), label, enabled=progress, every=max(n_steps[start:] or [1])
     )
     step = sum(n_steps[:start])
     for epoch in range(start, cfg.train.epochs):

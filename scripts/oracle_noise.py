@@ -54,7 +54,7 @@ def main() -> None:
         row = {"sigma_mm": sigma, **{k: m.get(k) for k in sorted(m)}}
         table.append(row)
         print(
-            f"{sigma:8g}  {m['add_s_acc']:.3f}  {m['add_s_acc_icp']:.3f}  "
+            f"{sigma:8g}  {m['acc_add_or_adds']:.3f}  {m['acc_add_or_adds_icp']:.3f}  "
             f"{m['kp_err_mm']:9.1f}  {m['vcs']:.3f}"
         )
     config.atomic_write_text(out / "oracle_noise.json", json.dumps(table, indent=1))

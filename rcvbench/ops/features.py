@@ -13,7 +13,8 @@
 These are inputs to the lppf / lfpfh backends, computed from coordinates only: no gradient.
 
 Dispatch (``impl``): on CPU, ``"auto"`` hands normals and FPFH to Open3D's C++ (same
-definitions, ~4x faster than our vectorised torch here); on CUDA it runs the torch code.
+definitions, ~4x faster than our vectorised torch here), or to ``"kdtree"`` where open3d is
+not installed; on CUDA it runs the torch code.
 ``"kdtree"`` and ``"torch"`` run our torch code with neighbours from the SciPy KD-tree or
 from brute-force torch (:func:`~rcvbench.ops.knn`): the references the tests hold to Open3D.
 """
@@ -36,7 +37,21 @@ IMPLS = ("auto", "open3d", "kdtree", "torch")
 
 def _resolve(op: str, impl: str, device: torch.device) -> str:
     check_impl(op, impl, IMPLS)
-    return ("open3d" if device.type == "cpu" else "torch") if impl == "auto" else impl
+    if impl != "auto":
+        return impl
+    if device.type != "cpu":
+        return "torch"
+    return "open3d" if _have_open3d() else "kdtree"
+
+
+def _have_open3d() -> bool:
+    """Whether open3d imports. A torch-only GPU machine has none; its CPU tensors then take
+    our KD-tree path, which computes the same definitions (the tests hold it to Open3D)."""
+    try:
+        import open3d  # noqa: F401  (imported on first use anyway: it takes seconds)
+    except ImportError:
+        return False
+    return True
 
 
 def _open3d_cloud(xyz: torch.Tensor, normals: torch.Tensor | None = None):

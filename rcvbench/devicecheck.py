@@ -236,9 +236,9 @@ class Deadline:
 
 
 def synth_config(mode: Mode):
-    """What ``--prepare-data`` generates: 140 training and 16 test frames at the paper's
-    level (about 35 MB, so the working tree that travels stays under 64 MiB); the dry run
-    takes the ci preset's handful of frames."""
+    """What ``--prepare-data`` generates: the paper preset's synth settings cut to 140
+    training and 16 test frames (37.5 MiB measured, so the working tree that travels stays
+    well under 64 MiB); the dry run takes the ci preset's handful of frames."""
     if mode.dry:
         return preset("ci").synth
     return replace(

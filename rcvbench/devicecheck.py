@@ -157,28 +157,19 @@ BUDGET_LR = 1e-3  # as the smoke preset: a short run starts 10x above the paper'
 
 
 def budgeted_config(cfg: Config, network: str, steps: int, epochs: int = BUDGET_EPOCHS) -> Config:
-    """``cfg`` with a budget of about ``steps`` optimiser steps for ``network`` (ed_s | ed_m).
+    """``cfg`` with a budget of ``steps`` optimiser steps for ``network`` (ed_s | ed_m).
 
-    The one place that turns a step budget into config fields. Today a budget is
-    train.epochs x train.samples_per_epoch (an epoch is ceil(samples_per_epoch / batch)
-    steps), so each network gets its own config; when the training config gains step
-    budgets, change this function only. The schedule follows the smoke preset: lr
-    ``BUDGET_LR``, its x0.1 step and the alpha/beta switch at 2/5 of the epochs.
-    Returns a validated Config whose network trains ``epochs * ceil(steps / epochs)`` steps.
+    The one place that turns a step budget into config fields (``train.seg_steps`` /
+    ``reg_steps``; an epoch is a 1/epochs share of them). The schedule follows the CPU
+    presets: lr ``BUDGET_LR``, its x0.1 step and the alpha/beta switch at 2/5 of the epochs.
+    Returns a validated Config whose network trains exactly ``steps`` steps.
     """
     epochs = max(1, min(epochs, steps))
-    per_epoch = math.ceil(steps / epochs)
-    batch = cfg.train.batch_reg if network == "ed_m" else cfg.train.batch_seg
     at = max(1, round(epochs * 2 / 5))
+    key = "reg_steps" if network == "ed_m" else "seg_steps"
     out = replace(
         cfg,
-        train=replace(
-            cfg.train,
-            epochs=epochs,
-            samples_per_epoch=per_epoch * batch,
-            lr=BUDGET_LR,
-            lr_step_epochs=at,
-        ),
+        train=replace(cfg.train, epochs=epochs, lr=BUDGET_LR, lr_step_epochs=at, **{key: steps}),
         loss=replace(cfg.loss, alpha_beta_switch_epoch=at),
     )
     return validate(out, f"devicecheck budget of {network}")
@@ -945,7 +936,6 @@ def train_object(
         out["networks"][network] = {
             "budget_steps": steps[network],
             "epochs": ncfg.train.epochs,
-            "samples_per_epoch": ncfg.train.samples_per_epoch,
             "batch": ncfg.train.batch_reg if network == "ed_m" else ncfg.train.batch_seg,
             **s,
             "data_s": timed.seconds,
@@ -958,7 +948,8 @@ def train_object(
             },
             "config_budget": {
                 "epochs": ncfg.train.epochs,
-                "samples_per_epoch": ncfg.train.samples_per_epoch,
+                "seg_steps": ncfg.train.seg_steps,
+                "reg_steps": ncfg.train.reg_steps,
                 "lr": ncfg.train.lr,
                 "lr_step_epochs": ncfg.train.lr_step_epochs,
                 "alpha_beta_switch_epoch": ncfg.loss.alpha_beta_switch_epoch,
@@ -1013,7 +1004,7 @@ def evaluate_object(
     for network, module in model.networks().items():
         ncfg = budgeted_config(cfg, network, steps[network])
         path = train.checkpoint_path(work, obj_id, network, "best")
-        state = train.load_checkpoint(path, ncfg, device)
+        state = train.load_checkpoint(path, ncfg, network, device)
         module.load_state_dict(state["model"])
         if network == "ed_m" and state.get("voter_scale") is not None:
             model.voter_scale = float(state["voter_scale"])
@@ -1316,14 +1307,14 @@ def markdown(result: dict[str, Any]) -> str:
             f"{_f(tr['cache']['build_s'])} s beforehand. Steps/s: mean over the steps after "
             "the first two, data loading included (num_workers = 0, cached samples).",
             "",
-            "| network | steps (epochs x samples/epoch) | steps/s | data share | first step s | "
+            "| network | steps (epochs) | steps/s | data share | first step s | "
             "epoch overhead s | wall s | peak GiB | best val mIoU / VCS |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for net, n in tr["networks"].items():
             best = n["best"]
             lines.append(
-                f"| {net} | {n['steps']} ({n['epochs']} x {n['samples_per_epoch']}) | "
+                f"| {net} | {n['steps']} ({n['epochs']}) | "
                 f"{_f(n['steps_per_s'], '.2f')} | {_f(100 * n['data_share'], '.0f', ' %')} | "
                 f"{_f(n['first_step_s'], '.2f')} | {_f(n['epoch_overhead_s'], '.2f')} | "
                 f"{_f(n['wall_s'])} | {_f(n.get('peak_gib'), '.2f')} | "

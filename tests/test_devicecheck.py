@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from rcvbench import devicecheck as dc
+from rcvbench import train
 from rcvbench.config import preset
 
 ROOT = Path(dc.__file__).resolve().parents[1]
@@ -64,8 +65,9 @@ def test_dry_run_runs_every_phase_without_open3d_or_rerun(dry_dataset, tmp_path)
     out, work = tmp_path / "out", tmp_path / "work"
     code = (
         "from rcvbench.devicecheck import main\n"
-        f"rc = main(['--cpu-dry-run', '--data', {str(dry_dataset)!r}, '--out', {str(out)!r},"
-        f" '--work', {str(work)!r}])\n"
+        # a generous budget: a busy machine must not make the dry run skip a backend
+        f"rc = main(['--cpu-dry-run', '--budget-s', '900', '--data', {str(dry_dataset)!r},"
+        f" '--out', {str(out)!r}, '--work', {str(work)!r}])\n"
         "assert 'open3d' not in sys.modules and 'rerun' not in sys.modules\n"
         "sys.exit(rc)\n"
     )
@@ -177,13 +179,12 @@ def test_budgeted_config_trains_each_network_for_its_steps():
     cfg = preset("paper")
     seg = dc.budgeted_config(cfg, "ed_s", 90)
     reg = dc.budgeted_config(cfg, "ed_m", 300)
-    # fit runs epochs x ceil(samples_per_epoch / batch) steps
-    assert seg.train.epochs * math.ceil(seg.train.samples_per_epoch / 8) == 90
-    assert reg.train.epochs * math.ceil(reg.train.samples_per_epoch / 32) == 300
+    plan = {n: train.Budget.of(c, n).epoch_samples(1000) for n, c in (("ed_s", seg), ("ed_m", reg))}
+    assert sum(plan["ed_s"]) == 90 * 8 and sum(plan["ed_m"]) == 300 * 32  # steps x batch
     assert seg.train.lr_step_epochs == seg.loss.alpha_beta_switch_epoch == 2  # 2/5 of 5
     assert seg.data == cfg.data and seg.model == cfg.model  # sizes stay the paper's
     tiny = dc.budgeted_config(cfg, "ed_s", 3)
-    assert tiny.train.epochs == 3 and tiny.train.samples_per_epoch == 8
+    assert tiny.train.epochs == 3 and tiny.train.seg_steps == 3
     assert dc.budget_steps(100.0, 0.5, dc.GPU) == 200
     assert dc.budget_steps(1.0, 0.5, dc.GPU) == dc.GPU.min_steps
     assert dc.budget_steps(100.0, None, dc.GPU) == dc.GPU.min_steps

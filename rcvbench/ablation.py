@@ -129,7 +129,7 @@ BENCHMARKS = ("lmo", "ycbv")
 # (synth.* may vary: each synthetic dataset a cell needs is generated once, by its id.)
 FIXED_PREFIXES = ("data.root", "name", "preset", "train.device", "train.threads")
 EXECUTORS = ("local", "ray")
-FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots")
+FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots", "learning_curve")
 # Columns of results.parquet a matrix may list under ``metrics`` (the report's cells table).
 METRICS = (
     *columns.SUMMARY_ACCURACY,  # acc_add_or_adds, auc_adds, auc_add_or_adds (+ _icp)
@@ -147,6 +147,9 @@ METRICS = (
     *columns.SCORES,  # the same with the cell's ICP setting: score_acc_add_or_adds, ...
     "train_miou",
     "train_vcs",
+    "train_radius_err_mm",
+    "train_vcs_const",
+    "train_vcs_frame_mean",
     "train_seconds",
     "converge_seconds",
     "params",
@@ -803,6 +806,17 @@ def _peak_rss_mb() -> float:
     return rss / (2**20 if sys.platform == "darwin" else 2**10)
 
 
+# Validation numbers of each network's best epoch kept per object (as % where a ratio):
+# mIoU, VCS, ED_M's median radius error in mm and its two no-shape baselines.
+_BEST_EPOCH_FACTS = {
+    "val_miou": 100.0,
+    "val_vcs": 100.0,
+    "val_radius_err_mm": 1.0,
+    "val_vcs_const": 100.0,
+    "val_vcs_frame_mean": 100.0,
+}
+
+
 def _history_facts(train_dir: Path) -> dict[str, dict[str, float]]:
     """Per object: best-epoch validation mIoU/VCS (%), training and convergence seconds.
 
@@ -825,9 +839,9 @@ def _history_facts(train_dir: Path) -> dict[str, dict[str, float]]:
             facts["converge_seconds"] += sum(
                 r["seconds"] for r in rows if r["epoch"] <= best["epoch"]
             )
-            for metric in ("val_miou", "val_vcs"):
+            for metric, scale in _BEST_EPOCH_FACTS.items():
                 if metric in best:
-                    facts[f"train_{metric[4:]}_{network}"] = 100.0 * best[metric]
+                    facts[f"train_{metric[4:]}_{network}"] = scale * best[metric]
         out[str(int(obj_key.split("_")[-1]))] = facts
     return out
 
@@ -906,6 +920,13 @@ def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float
         **{columns.score(k): metrics[k + sfx] for k in columns.ACCURACY},
         "train_miou": _first(hist, "train_miou_ed_s", "train_miou_ed_sm"),
         "train_vcs": _first(hist, "train_vcs_ed_m", "train_vcs_ed_sm"),
+        "train_radius_err_mm": _first(
+            hist, "train_radius_err_mm_ed_m", "train_radius_err_mm_ed_sm"
+        ),
+        "train_vcs_const": _first(hist, "train_vcs_const_ed_m", "train_vcs_const_ed_sm"),
+        "train_vcs_frame_mean": _first(
+            hist, "train_vcs_frame_mean_ed_m", "train_vcs_frame_mean_ed_sm"
+        ),
         "train_seconds": hist.get("train_seconds", math.nan),
         "converge_seconds": hist.get("converge_seconds", math.nan),
     }

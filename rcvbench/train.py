@@ -255,7 +255,9 @@ def fit(
         scheduler.step()
 
         # validation, checkpoints, history
+        t_val = time.perf_counter()
         val = validate(model, network, val_set, cfg, device, variant, alpha, beta, batch_size)
+        t_val = time.perf_counter() - t_val
         row = {
             "epoch": epoch,
             "step": step,
@@ -264,7 +266,8 @@ def fit(
             "lr": lr,
             "alpha": alpha,
             "beta": beta,
-            "seconds": time.perf_counter() - t0,
+            "seconds": time.perf_counter() - t0,  # the epoch's steps and its validation
+            "val_seconds": t_val,
         }
         rows.append(row)
         key = rank_key(row)

@@ -793,10 +793,10 @@ def test_cell_ids_are_the_same_on_every_machine_until_the_scheme_changes():
     demo = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "demo.toml")
     cells = ablation.expand(demo)
     assert [c.cell_id for c in cells] == [
-        "544b0b55c9ae",
-        "bf5597adfd2b",
-        "10b9ec668a90",
-        "a62524ae791e",
+        "ec8b3c7f6e43",
+        "5d27432862a1",
+        "250d60f21ce9",
+        "f25fac31ccd9",
     ]
     more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
     assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id

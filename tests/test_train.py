@@ -118,7 +118,7 @@ def one_thread():
 def mlp_backend(monkeypatch):
     """Every network built by build_model is a PointMLP (a backend stand-in)."""
     monkeypatch.setattr(
-        models, "build_backend", lambda name, cin, cout, size="paper": PointMLP(cin, cout)
+        models, "build_backend", lambda name, cin, cout, *_, **__: PointMLP(cin, cout)
     )
 
 
@@ -226,7 +226,7 @@ def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
         assert a[network].keys() == b[network].keys()
         for name in a[network]:
             assert torch.equal(a[network][name], b[network][name]), (network, name)
-    drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    drop = lambda rows: [{k: v for k, v in r.items() if "seconds" not in k} for r in rows]  # noqa: E731
     straight = json.loads((tmp_path / "straight" / "history.json").read_text())
     assert drop(result.history[1]["ed_m"]) == drop(straight["obj_000001"]["ed_m"])
 

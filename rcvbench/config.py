@@ -332,7 +332,7 @@ def _easy() -> Config:
         preset="easy",
         synth=SynthConfig(
             level="easy",
-            train_scenes=100,
+            train_scenes=200,
             train_frames_per_scene=12,
             test_scenes=4,
             test_frames_per_scene=20,

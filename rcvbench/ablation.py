@@ -38,12 +38,12 @@ Reuse: cells whose configs differ only in what shapes no network (the ``eval`` a
 ``record`` scopes) share one training job, the group (:func:`group_id`: the networks' ids
 and the objects); the network is trained once into ``train/<group>/`` and each cell is
 evaluated from it. Across groups, a cascade whose ED_S is the same network
-(:func:`rcvbench.train.network_id`: e.g. L_eps vs L_r, another M or other keypoints)
+(:func:`rcvbench.runs.network_id`: e.g. L_eps vs L_r, another M or other keypoints)
 adopts the finished ED_S of another group instead of training it again
-(:func:`rcvbench.train.adopt_network`); such jobs run in a second phase.
+(:func:`rcvbench.runs.adopt_network`); such jobs run in a second phase.
 Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
 a group trains, every network of every object is adopted from a finished, equal network
-(same :func:`rcvbench.train.network_id`, same dataset) of another store under the same runs
+(same :func:`rcvbench.runs.network_id`, same dataset) of another store under the same runs
 root (``runs/*/train/*``), skipping stores whose driver is running. Adopted networks keep the
 donor's history, hence its training and convergence seconds; ``trained.json`` says which were
 adopted and from where (``adopted``: {obj: {network: "<matrix>/train/<group>"}}).
@@ -629,11 +629,11 @@ def run_job(job: Job) -> list[str]:
 
 
 def _adopt_segmentation(store: Store, job: Job, cfg: Config) -> dict[str, str]:
-    """Copy a finished, equal ED_S from a donor group (train.adopt_network), per object.
+    """Copy a finished, equal ED_S from a donor group (runs.adopt_network), per object.
 
     Returns {obj_id: donor group} of what was adopted (nothing once trained.json exists).
     """
-    from rcvbench import train
+    from rcvbench import runs
 
     train_dir = store.train_dir(job.group)
     if (train_dir / "trained.json").exists() or cfg.model.architecture != "cascade":
@@ -642,7 +642,7 @@ def _adopt_segmentation(store: Store, job: Job, cfg: Config) -> dict[str, str]:
     for obj_id in cfg.data.objects:
         for group, d in job.donors:
             donor = from_dict(d, "cells.json")
-            if train.adopt_network(store.train_dir(group), donor, train_dir, cfg, obj_id, "ed_s"):
+            if runs.adopt_network(store.train_dir(group), donor, train_dir, cfg, obj_id, "ed_s"):
                 adopted[str(obj_id)] = group
                 _note_adopted(train_dir, obj_id, "ed_s", f"{store.root.name}/train/{group}")
                 break
@@ -653,10 +653,10 @@ def _adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:
     """Copy every finished network of the group that another store's training has too.
 
     Donors: ``<runs>/<other matrix>/train/<group>/`` with the config in its config.toml;
-    per object and network the first one, in path order, that :func:`train.adopt_network`
+    per object and network the first one, in path order, that :func:`runs.adopt_network`
     accepts (equal network hash, all epochs trained). Unreadable donors are skipped.
     """
-    from rcvbench import train
+    from rcvbench import runs
     from rcvbench.models import build_model
 
     train_dir = store.train_dir(job.group)
@@ -664,13 +664,13 @@ def _adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:
         return
     donors = _other_trainings(store, job.dataset_label)
     for network in build_model(cfg).networks():
-        want = train.network_id(cfg, network)
+        want = runs.network_id(cfg, network)
         for obj_id in cfg.data.objects:
             for src_dir, src_cfg in donors:
-                if train.network_id(src_cfg, network) != want:
+                if runs.network_id(src_cfg, network) != want:
                     continue
                 try:
-                    if not train.adopt_network(src_dir, src_cfg, train_dir, cfg, obj_id, network):
+                    if not runs.adopt_network(src_dir, src_cfg, train_dir, cfg, obj_id, network):
                         continue
                 except CheckpointError:  # unreadable, or not the config its folder says
                     continue
@@ -748,14 +748,14 @@ def _ensure_trained(
     """
     import torch
 
-    from rcvbench import train
+    from rcvbench import runs, train
     from rcvbench.backends import count_parameters
     from rcvbench.models import build_model
 
     marker = train_dir / "trained.json"
     if marker.exists():
         return json.loads(marker.read_text())
-    cuda = torch.cuda.is_available() and train.resolve_device(cfg.train.device).type == "cuda"
+    cuda = torch.cuda.is_available() and runs.resolve_device(cfg.train.device).type == "cuda"
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     t0 = time.perf_counter()
@@ -954,13 +954,13 @@ def make_jobs(
 ) -> list[list[Job]]:
     """Jobs in phases: one job per training group that still has an unfinished cell.
 
-    Groups whose ED_S is the same network (train.network_id) share it: the first such
+    Groups whose ED_S is the same network (runs.network_id) share it: the first such
     pending group runs in phase 0 and trains it, the others run in phase 1 and adopt it
     (every other group with that ED_S is a donor, so a store trained earlier also gives).
     share: each job first adopts what the other matrices' stores (same runs root, trained
     on ``dataset_label``) have finished.
     """
-    from rcvbench.train import network_id
+    from rcvbench.runs import network_id
 
     first: dict[str, Cell] = {}  # group -> its first cell
     for c in cells:

@@ -409,8 +409,9 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     from rcvbench import config, evaluate
     from rcvbench.errors import CheckpointError
-    from rcvbench.pipeline import load_history, record_history, run_id
+    from rcvbench.pipeline import record_history, run_id
     from rcvbench.recording import open_recorder
+    from rcvbench.runs import load_history
 
     if not args.run.is_dir():
         raise CheckpointError(

@@ -705,7 +705,7 @@ def run_pytest(files: tuple[str, ...] = PYTEST_FILES, timeout_s: float = 180) ->
 def _batches(samples, cfg: Config, device: torch.device) -> tuple[dict, dict]:
     """ED_S and ED_M batches of real samples (cycled when there are fewer than a batch)."""
     from rcvbench.data.samples import collate
-    from rcvbench.train import to_device
+    from rcvbench.runs import to_device
 
     n = len(samples)
     seg = collate([samples[i % n] for i in range(cfg.train.batch_seg)])
@@ -900,12 +900,12 @@ def train_object(
     """Train ED_S then ED_M of ``samples``' object with :func:`rcvbench.train.fit`, each
     for its step budget (:func:`budgeted_config`). Returns per network: the budget, the
     StepTimer summary, data-loading seconds, peak memory and the validation scores."""
-    from rcvbench import train
+    from rcvbench import runs, train
     from rcvbench.models import build_model
 
     obj_id = cfg.data.objects[0]
     train_set, val_set = train.split_train_val(samples, cfg, obj_id)
-    train.seed_everything(train.derive_seed(cfg.seed, obj_id, "init"))
+    runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, "init"))
     model = build_model(cfg, object_diameter=float(samples.model.diameter)).to(device)
     out: dict[str, Any] = {
         "obj_id": obj_id,
@@ -995,22 +995,19 @@ def evaluate_object(
     """
     from collections import Counter
 
-    from rcvbench import evaluate, train
+    from rcvbench import evaluate, runs
     from rcvbench.models import build_model
 
     obj_id, obj = cfg.data.objects[0], samples.model
     cfg = eval_config(cfg, float(obj.diameter))
     model = build_model(cfg, object_diameter=float(obj.diameter))
-    for network, module in model.networks().items():
+    for network in model.networks():
         ncfg = budgeted_config(cfg, network, steps[network])
-        path = train.checkpoint_path(work, obj_id, network, "best")
-        state = train.load_checkpoint(path, ncfg, network, device)
-        module.load_state_dict(state["model"])
-        if network == "ed_m" and state.get("voter_scale") is not None:
-            model.voter_scale = float(state["voter_scale"])
+        path = runs.checkpoint_path(work, obj_id, network, "best")
+        runs.load_network(model, network, runs.load_checkpoint(path, ncfg, network, device))
     model = model.to(device).eval()
     gen = torch.Generator(device=device).manual_seed(
-        train.derive_seed(cfg.seed, obj_id, "eval") % 2**63
+        runs.derive_seed(cfg.seed, obj_id, "eval") % 2**63
     )
     t0 = time.perf_counter()
     warm = evaluate.evaluate_sample(samples[0], model, obj, cfg, gen).row
@@ -1478,7 +1475,7 @@ def run(args: argparse.Namespace, mode: Mode | None = None, log=print) -> dict[s
     save()
     # Samples first: the benchmark runs on real clouds, and training must not pay for
     # building them. The cache lives in the work folder (it is large: ~1 MB a sample).
-    from rcvbench.train import sample_source
+    from rcvbench.data.open import sample_source
 
     source = sample_source(cfg, work, dataset, progress=False)
     obj = args.obj

@@ -35,8 +35,9 @@ import numpy as np
 import torch
 
 from rcvbench import columns as C
-from rcvbench import export, metrics, pose, voting
+from rcvbench import export, metrics, pose, runs, voting
 from rcvbench.config import SCOPES, Config, atomic_write_bytes, atomic_write_text, digest
+from rcvbench.data.open import sample_source
 from rcvbench.errors import InputError
 from rcvbench.progress import progress_bar
 
@@ -389,7 +390,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Evaluate the trained networks of ``run_dir`` on ``cfg.data.test_split``.
 
-    cfg: defaults to ``run_dir/config.toml``. dataset: as for :func:`rcvbench.train.train`.
+    cfg: defaults to ``run_dir/config.toml``. dataset: as for
+    :func:`rcvbench.data.open.sample_source`.
     out_dir: where the result files go (default ``run_dir``), so that evaluation settings
     (ICP, thresholds) can be varied over one trained run. cache_dir: built samples (default
     ``run_dir/cache``).
@@ -403,13 +405,12 @@ def evaluate(
     Writes results.parquet, summary.json and bop_results.csv; returns the summary.
     """
     from rcvbench import config as config_mod
-    from rcvbench import train as train_mod
 
     run_dir = Path(run_dir)
     cfg = cfg or config_mod.load(run_dir / "config.toml")
-    device = train_mod.resolve_device(cfg.train.device)
+    device = runs.resolve_device(cfg.train.device)
     torch.set_num_threads(cfg.train.threads or torch.get_num_threads())
-    source = train_mod.sample_source(cfg, run_dir, dataset, progress, cache_dir)
+    source = sample_source(cfg, run_dir, dataset, progress, cache_dir)
     record_detail = recorder is not None and getattr(recorder, "enabled", False)
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
     best = BestFrames(cfg.record.detail_best)
@@ -419,9 +420,9 @@ def evaluate(
     for obj_id in cfg.data.objects:
         samples = source(cfg.data.test_split, obj_id)
         obj = samples.model
-        model = None if oracle else train_mod.load_trained(cfg, run_dir, obj_id, device=device)
+        model = None if oracle else runs.load_trained(cfg, run_dir, obj_id, device=device)
         gen = torch.Generator(device=device).manual_seed(
-            train_mod.derive_seed(cfg.seed, obj_id, "eval") % 2**63
+            runs.derive_seed(cfg.seed, obj_id, "eval") % 2**63
         )
         bar = progress_bar(
             len(samples), f"eval obj {obj_id}", enabled=progress, unit="frame", leave=False

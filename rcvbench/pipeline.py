@@ -11,7 +11,6 @@ earlier processes are kept from the previous recording, or else taken from
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -21,15 +20,9 @@ from rcvbench.config import Config
 def run_id(cfg: Config) -> str:
     """The recording id of a run: its name and the id of what shaped its weights, so a
     re-evaluation with other settings (ICP, threshold) keeps the recording's training."""
-    from rcvbench.train import training_id
+    from rcvbench.runs import training_id
 
     return f"{cfg.name}-{training_id(cfg)}"
-
-
-def load_history(run_dir: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """``run_dir/history.json`` ({obj_<id>: {network: [per-epoch rows]}}); {} without one."""
-    path = Path(run_dir) / "history.json"
-    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def record_history(recorder: Any, history: dict[Any, dict[str, list[dict[str, Any]]]]) -> int:
@@ -37,7 +30,7 @@ def record_history(recorder: Any, history: dict[Any, dict[str, list[dict[str, An
     under the names training logs them (``obj_<id:06d>/<network>``); how many it added.
 
     history: :attr:`rcvbench.train.TrainResult.history` (int obj ids) or history.json's
-    (``"obj_000001"`` keys)."""
+    (``"obj_000001"`` keys: :func:`rcvbench.runs.load_history`)."""
     added = 0
     for obj, nets in history.items():
         obj_id = int(str(obj).rsplit("_", 1)[-1])

@@ -27,7 +27,8 @@ Decisions where the paper is silent:
 - ED_SM's regression loss runs on the same GT voters (``fg_index``, up to M) that ED_M
   trains on, so the two architectures see the same regression targets.
 
-Files (every one written to a temporary name and renamed)::
+Files (every one written to a temporary name and renamed; the layout and the checkpoint's
+contents are :mod:`rcvbench.runs`'s)::
 
     run_dir/config.toml                          the resolved config (config.save)
     run_dir/history.json                         {obj: {network: [per-epoch rows]}}
@@ -35,22 +36,15 @@ Files (every one written to a temporary name and renamed)::
     run_dir/cache/                               built samples (data.samples cache)
     run_dir/dataset/                             the synthetic dataset when data.root = ""
 
-A checkpoint holds the network, optimiser, scheduler, epoch, RNG states (torch, CUDA,
-numpy, python; stored as tensors/lists so ``torch.load(weights_only=True)`` reads it), the
-history so far, the best score and the network's id (:func:`network_id`).
-Resuming restores all of it; each network also starts from its own derived seed and each
-epoch's shuffling from a per-epoch generator, so an interrupted-then-resumed training ends
-with the same weights as an uninterrupted one (bit for bit on CPU).
+Resuming restores all of a checkpoint; each network also starts from its own derived seed
+and each epoch's shuffling from a per-epoch generator, so an interrupted-then-resumed
+training ends with the same weights as an uninterrupted one (bit for bit on CPU).
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import json
 import math
 import os
-import random
 import shutil
 import time
 from collections.abc import Callable
@@ -62,23 +56,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
 
-from rcvbench import losses
-from rcvbench.config import (
-    Config,
-    atomic_write_bytes,
-    atomic_write_text,
-    digest,
-    networks_of,
-    save,
-)
+from rcvbench import losses, runs
+from rcvbench.config import Config, save
+from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
-from rcvbench.errors import CheckpointError, ConfigError, DatasetError
+from rcvbench.errors import DatasetError
 from rcvbench.models import Cascade, Parallel, build_model, gather_points
 from rcvbench.progress import progress_bar
-
-# A source of samples: (split, obj_id) -> torch Dataset of sample dicts (data.samples).
-SampleSource = Callable[[str, int], Dataset]
-Batch = dict[str, Any]
+from rcvbench.runs import Batch
 
 
 @dataclass
@@ -109,9 +94,10 @@ def train(
 ) -> TrainResult:
     """Train every network of every target object of ``cfg`` into ``run_dir``.
 
-    dataset: a ``data.bop.BopDataset``, or a :data:`SampleSource` callable
-        ``(split, obj_id) -> Dataset`` (tests, custom data), or None: ``cfg.data.root`` if
-        set, else the synthetic dataset generated into ``run_dir/dataset``.
+    dataset: a ``data.bop.BopDataset``, or a :data:`rcvbench.data.open.SampleSource`
+        callable ``(split, obj_id) -> Dataset`` (tests, custom data), or None:
+        ``cfg.data.root`` if set, else the synthetic dataset generated into
+        ``run_dir/dataset``.
     resume: continue from ``*_last.pt`` checkpoints (refused with CheckpointError if they
         belong to another config); False deletes this run's checkpoints and starts over.
     cache_dir: where built samples are cached (default ``run_dir/cache``; runs on the same
@@ -122,13 +108,13 @@ def train(
     """
     t_start = time.perf_counter()
     run_dir = Path(run_dir)
-    device = resolve_device(cfg.train.device)
+    device = runs.resolve_device(cfg.train.device)
     torch.set_num_threads(cfg.train.threads or os.cpu_count() or 1)
 
     # Refuse a foreign run before writing anything into it.
     if resume:
         for path in sorted((run_dir / "checkpoints").glob("*/*_last.pt")):
-            load_checkpoint(path, cfg, path.name.removesuffix("_last.pt"), device)
+            runs.load_checkpoint(path, cfg, path.name.removesuffix("_last.pt"), device)
         # A process killed while writing a checkpoint leaves its temporary file (a checkpoint's
         # size each); the renamed ones are whole, so the leftovers are only litter.
         for tmp in (run_dir / "checkpoints").glob("*/.*.pt.*.tmp"):
@@ -144,7 +130,7 @@ def train(
     for obj_id in cfg.data.objects:
         samples = source(cfg.data.train_split, obj_id)
         train_set, val_set = split_train_val(samples, cfg, obj_id)
-        seed_everything(derive_seed(cfg.seed, obj_id, "init"))
+        runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, "init"))
         diameter = getattr(getattr(samples, "model", None), "diameter", None)
         model = build_model(cfg, object_diameter=diameter).to(device)
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
@@ -152,7 +138,7 @@ def train(
 
             def on_epoch(rows, obj_id=obj_id, network=network):
                 result.history[obj_id][network] = rows
-                _write_history(run_dir, result.history)
+                runs.write_history(run_dir, result.history)
 
             fit(
                 model,
@@ -168,8 +154,10 @@ def train(
                 recorder=recorder,
                 on_epoch=on_epoch,
             )
-            result.checkpoints[obj_id][network] = checkpoint_path(run_dir, obj_id, network, "best")
-        _write_history(run_dir, result.history)
+            result.checkpoints[obj_id][network] = runs.checkpoint_path(
+                run_dir, obj_id, network, "best"
+            )
+        runs.write_history(run_dir, result.history)
     result.seconds = time.perf_counter() - t_start
     return result
 
@@ -210,17 +198,17 @@ def fit(
     scheduler = torch.optim.lr_scheduler.StepLR(
         optimizer, step_size=cfg.train.lr_step_epochs, gamma=cfg.train.lr_decay
     )
-    seed_everything(derive_seed(cfg.seed, obj_id, network))
+    runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, network))
     rows: list[dict[str, float]] = []
     best: list[float] | None = None  # [score, -val_loss] of the best epoch so far
     start = 0
-    last_path = checkpoint_path(run_dir, obj_id, network, "last")
+    last_path = runs.checkpoint_path(run_dir, obj_id, network, "last")
     if resume and last_path.exists():
-        state = load_checkpoint(last_path, cfg, network, device)
+        state = runs.load_checkpoint(last_path, cfg, network, device)
         module.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
-        set_rng_state(state["rng"])
+        runs.set_rng_state(state["rng"])
         rows, best, start = list(state["history"]), state["best"], state["epoch"] + 1
     if on_epoch is not None:
         on_epoch(rows)
@@ -239,7 +227,7 @@ def fit(
         module.train()
         total, count = 0.0, 0
         for batch in _loader(train_set, batch_size, plan[epoch], cfg, obj_id, network, epoch):
-            batch = to_device(batch, device)
+            batch = runs.to_device(batch, device)
             loss, parts = step_loss(model, batch, variant, alpha, beta)
             optimizer.zero_grad(set_to_none=True)
             if loss.requires_grad:  # False only for a batch without a single GT voter
@@ -277,19 +265,19 @@ def fit(
             "model": module.state_dict(),
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
-            "rng": get_rng_state(),
+            "rng": runs.get_rng_state(),
             "history": rows,
             "best": best,
-            "network_id": network_id(cfg, network),
+            "network_id": runs.network_id(cfg, network),
             # ED_M's unit of length comes from the object, not the config: keep it with it.
-            "voter_scale": getattr(model, "voter_scale", None),
+            "voter_scale": runs.voter_scale_of(model),
         }
         # best before last: a kill between the two then only repeats this epoch on resume
         # (exact, so the same best is written again); the other order would resume past an
         # improved epoch whose _best.pt was never written.
         if improved:
-            save_checkpoint(state, checkpoint_path(run_dir, obj_id, network, "best"))
-        save_checkpoint(state, last_path)
+            runs.save_checkpoint(state, runs.checkpoint_path(run_dir, obj_id, network, "best"))
+        runs.save_checkpoint(state, last_path)
         if on_epoch is not None:
             on_epoch(rows)
         bar.set_postfix(
@@ -315,7 +303,7 @@ def _loader(
     """This epoch's ``n_samples`` draws (whole permutations of ``dataset`` as long as they
     last), shuffled by a generator seeded from (seed, obj, network, epoch), so the order does
     not depend on whether the run was resumed."""
-    gen = torch.Generator().manual_seed(derive_seed(cfg.seed, obj_id, network, epoch))
+    gen = torch.Generator().manual_seed(runs.derive_seed(cfg.seed, obj_id, network, epoch))
     sampler = RandomSampler(dataset, num_samples=n_samples, generator=gen)
     return DataLoader(
         dataset, batch_size=batch_size, sampler=sampler, collate_fn=collate, num_workers=0
@@ -454,7 +442,7 @@ def validate(
     total, count, mious = 0.0, 0, []
     pairs: list[tuple[torch.Tensor, torch.Tensor]] = []  # ED_M: (GT, predicted) radii per sample
     for batch in loader:
-        batch = to_device(batch, device)
+        batch = runs.to_device(batch, device)
         loss, _ = step_loss(model, batch, variant, alpha, beta)
         total, count = total + loss.item() * len(batch["points"]), count + len(batch["points"])
         if network in ("ed_s", "ed_sm"):
@@ -547,43 +535,6 @@ def _finite_or(x: float, default: float) -> float:
 # --- data ----------------------------------------------------------------------------------
 
 
-def sample_source(
-    cfg: Config,
-    run_dir: Path,
-    dataset: Any = None,
-    progress: bool = True,
-    cache_dir: str | os.PathLike[str] | None = None,
-) -> SampleSource:
-    """(split, obj_id) -> samples, from ``dataset`` (see :func:`train`) or the config, cached
-    in ``cache_dir`` (default ``run_dir/cache``)."""
-    if callable(dataset) and not hasattr(dataset, "frame_keys"):
-        return dataset
-    if dataset is None:
-        dataset = open_dataset(cfg, run_dir, progress)
-    from rcvbench.data.samples import ObjectSamples
-
-    cache = Path(run_dir) / "cache" if cache_dir is None else Path(cache_dir)
-
-    def source(split: str, obj_id: int) -> Dataset:
-        return ObjectSamples(dataset, split, obj_id, cfg.data, seed=cfg.seed, cache_dir=cache)
-
-    return source
-
-
-def open_dataset(cfg: Config, run_dir: Path, progress: bool = True):
-    """``cfg.data.root`` as a BopDataset; empty root -> ``run_dir/dataset``, generated from
-    ``cfg.synth`` and ``cfg.seed`` unless that dataset is already there (synth.ensure)."""
-    from rcvbench.data.bop import BopDataset
-
-    if cfg.data.root:
-        return BopDataset(cfg.data.root)
-    from rcvbench.data import synth
-
-    root = run_dir / "dataset"
-    synth.ensure(root, cfg.synth, seed=cfg.seed, progress=progress)
-    return BopDataset(root)
-
-
 def split_train_val(samples: Dataset, cfg: Config, obj_id: int) -> tuple[Dataset, Dataset]:
     """Hold out ``train.val_fraction`` of the samples (at least 1) with the run seed.
 
@@ -604,207 +555,18 @@ def split_train_val(samples: Dataset, cfg: Config, obj_id: int) -> tuple[Dataset
     )
 
 
-def to_device(batch: Batch, device: torch.device) -> Batch:
-    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
-
-def resolve_device(name: str) -> torch.device:
-    """``train.device``: ``auto`` -> CUDA when available, else CPU."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(
-            "train.device = 'cuda' but no CUDA device is available (use 'auto' or 'cpu')"
-        )
-    return torch.device(name)
-
-
-# --- seeds and RNG state -------------------------------------------------------------------
-
-
-def derive_seed(*parts: Any) -> int:
-    """A 63-bit seed from the run seed and names (object, network, epoch)."""
-    h = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
-    return int.from_bytes(h[:8], "little") >> 1
-
-
-def seed_everything(seed: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
-    random.seed(seed)
-
-
-def get_rng_state() -> dict[str, Any]:
-    """torch, CUDA, numpy and python RNG states as tensors and lists (weights_only safe)."""
-    kind, key, pos, has_gauss, gauss = np.random.get_state()
-    version, py_state, py_gauss = random.getstate()
-    return {
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-        "numpy": {
-            "kind": kind,
-            "key": torch.from_numpy(key.astype(np.int64)),
-            "pos": int(pos),
-            "has_gauss": int(has_gauss),
-            "gauss": float(gauss),
-        },
-        "python": [version, list(py_state), py_gauss],
-    }
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"].cpu())
-    if state["cuda"] and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
-    n = state["numpy"]
-    np.random.set_state(
-        (n["kind"], n["key"].cpu().numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"])
-    )
-    version, py_state, py_gauss = state["python"]
-    random.setstate((version, tuple(py_state), py_gauss))
-
-
-# --- checkpoints ---------------------------------------------------------------------------
-
-
-def network_id(cfg: Config, network: str) -> str:
-    """12-hex id of what shapes ``network``'s weights: ``config.digest`` of its scope. Every
-    checkpoint carries it; equal ids may share one trained network (:func:`adopt_network`)."""
-    return digest(cfg, network)
-
-
-def training_id(cfg: Config) -> str:
-    """12-hex id of what shapes any of the networks ``cfg``'s architecture trains."""
-    return digest(cfg, *networks_of(cfg))
-
-
-def checkpoint_path(run_dir: Path, obj_id: int, network: str, which: str) -> Path:
-    """``run_dir/checkpoints/obj_<id>/<network>_<which>.pt`` (which: last | best)."""
-    return Path(run_dir) / "checkpoints" / f"obj_{obj_id:06d}" / f"{network}_{which}.pt"
-
-
-def save_checkpoint(state: dict[str, Any], path: Path) -> None:
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(
-    path: Path, cfg: Config, network: str, device: torch.device | str = "cpu"
-) -> dict[str, Any]:
-    """A checkpoint of ``network`` written by :func:`fit` for this config (weights_only).
-
-    Raises CheckpointError if it is missing, unreadable, or from another config.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # torch raises many types for a truncated or foreign file
-        raise CheckpointError(f"{path}: not a readable rcvbench checkpoint ({e})") from None
-    if not isinstance(state, dict) or "network_id" not in state:
-        raise CheckpointError(f"{path}: not an rcvbench checkpoint (no network id)")
-    want = network_id(cfg, network)
-    if state["network_id"] != want:
-        raise CheckpointError(
-            f"{path}: checkpoint belongs to another config or an older rcvbench (its "
-            f"{network} id is {state['network_id']}, this config's is {want}); use "
-            "a new run directory or --no-resume to start over"
-        )
-    return state
-
-
-def load_trained(
-    cfg: Config,
-    run_dir: str | os.PathLike[str],
-    obj_id: int,
-    which: str = "best",
-    device: torch.device | str | None = None,
-) -> Cascade | Parallel:
-    """The trained model of ``obj_id`` from ``run_dir``, every network from its
-    ``<network>_<which>.pt``, in eval mode on ``device`` (default: ``train.device``)."""
-    device = resolve_device(cfg.train.device) if device is None else torch.device(device)
-    model = build_model(cfg)
-    for network, module in model.networks().items():
-        path = checkpoint_path(Path(run_dir), obj_id, network, which)
-        state = load_checkpoint(path, cfg, network, device)
-        module.load_state_dict(state["model"])
-        if network == "ed_m" and state.get("voter_scale") is not None:
-            model.voter_scale = float(state["voter_scale"])
-    return model.to(device).eval()
-
-
-# --- one network's weights, shared between runs (rcvbench.ablation) --------------------------
-
-
-def adopt_network(
-    src_dir: str | os.PathLike[str],
-    src_cfg: Config,
-    dst_dir: str | os.PathLike[str],
-    dst_cfg: Config,
-    obj_id: int,
-    network: str,
-) -> bool:
-    """Copy ``network``'s finished checkpoints of ``obj_id`` from ``src_dir`` to ``dst_dir``.
-
-    Only when the two configs give the network the same :func:`network_id` and the source
-    trained all ``train.epochs``; :func:`train` into ``dst_dir`` then resumes past the
-    network's last epoch (no training), history included. Returns whether it copied.
-    """
-    if network_id(src_cfg, network) != network_id(dst_cfg, network):
-        return False
-    src_last = checkpoint_path(Path(src_dir), obj_id, network, "last")
-    if not src_last.exists() or checkpoint_path(Path(dst_dir), obj_id, network, "last").exists():
-        return False
-    if load_checkpoint(src_last, src_cfg, network)["epoch"] + 1 < src_cfg.train.epochs:
-        return False
-    for which in ("best", "last"):
-        state = load_checkpoint(
-            checkpoint_path(Path(src_dir), obj_id, network, which), src_cfg, network
-        )
-        save_checkpoint(state, checkpoint_path(Path(dst_dir), obj_id, network, which))
-    return True
-
-
-def _write_history(run_dir: Path, history: dict[int, dict[str, list]]) -> None:
-    def plain(v):  # strict JSON: NaN (e.g. no validation voter) becomes null
-        return None if isinstance(v, float) and not math.isfinite(v) else v
-
-    out = {
-        f"obj_{obj_id:06d}": {
-            net: [{k: plain(v) for k, v in row.items()} for row in rows]
-            for net, rows in nets.items()
-        }
-        for obj_id, nets in history.items()
-    }
-    atomic_write_text(run_dir / "history.json", json.dumps(out, indent=1, allow_nan=False))
-
-
 __all__ = [
     "train",
     "fit",
     "TrainResult",
+    "Budget",
     "validate",
+    "radius_scores",
     "seg_step",
     "reg_step",
     "parallel_step",
     "STEP_LOSSES",
     "rank_key",
     "best_row",
-    "sample_source",
-    "open_dataset",
     "split_train_val",
-    "resolve_device",
-    "derive_seed",
-    "seed_everything",
-    "get_rng_state",
-    "set_rng_state",
-    "network_id",
-    "training_id",
-    "checkpoint_path",
-    "save_checkpoint",
-    "load_checkpoint",
-    "load_trained",
-    "adopt_network",
 ]

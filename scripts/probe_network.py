@@ -24,9 +24,10 @@ from pathlib import Path
 
 import torch
 
-from rcvbench import config, train
+from rcvbench import config, runs, train
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
+from rcvbench.data.open import sample_source
 from rcvbench.models import build_model
 
 
@@ -62,10 +63,10 @@ def main() -> None:
     root = args.runs / "datasets" / synth.dataset_id(cfg.synth, cfg.seed)
     synth.ensure(root, cfg.synth, cfg.seed)
     cfg = replace(cfg, data=replace(cfg.data, root=str(root.resolve())))
-    source = train.sample_source(cfg, args.out, BopDataset(root), progress=False)
+    source = sample_source(cfg, args.out, BopDataset(root), progress=False)
     samples = source(cfg.data.train_split, args.obj)
     train_set, val_set = train.split_train_val(samples, cfg, args.obj)
-    train.seed_everything(train.derive_seed(cfg.seed, args.obj, "init"))
+    runs.seed_everything(runs.derive_seed(cfg.seed, args.obj, "init"))
     model = build_model(cfg, object_diameter=samples.model.diameter)
     t0 = time.perf_counter()
     rows = train.fit(

@@ -335,7 +335,7 @@ def test_regression_variants_adopt_the_segmentation_network(
 ):
     import torch
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     _, _, _, reference = killed_then_resumed
     body = TINY_BASE + '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n'
@@ -368,7 +368,7 @@ def test_regression_variants_adopt_the_segmentation_network(
 def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path):
     import torch
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     def ed_s_weights(run, cell):
         path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_s", "best")
@@ -560,7 +560,7 @@ def _rewind(path: Path) -> None:
     """Make a finished checkpoint look like one interrupted after its first epoch."""
     import torch
 
-    from rcvbench.train import save_checkpoint
+    from rcvbench.runs import save_checkpoint
 
     state = torch.load(path, weights_only=True)
     state["epoch"], state["history"] = 0, state["history"][:1]
@@ -582,7 +582,7 @@ def test_a_donor_that_is_unfinished_unreadable_busy_or_foreign_is_skipped(
 ):
     import socket
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     a = _copy_donor(donor_runs, tmp_path)
     (group,) = (p.name for p in (a.root / "train").iterdir())

@@ -201,7 +201,7 @@ class _OneFrame:
 
 
 def _ids(cfg, tmp_path) -> dict[str, str]:
-    from rcvbench import ablation, train
+    from rcvbench import ablation, runs
     from rcvbench.data import synth
     from rcvbench.data.samples import ObjectSamples
 
@@ -209,8 +209,8 @@ def _ids(cfg, tmp_path) -> dict[str, str]:
     return {
         "dataset": synth.dataset_id(cfg.synth, cfg.seed),
         "samples": samples.cache_key,
-        **{n: train.network_id(cfg, n) for n in config.NETWORKS},
-        "training": train.training_id(cfg),
+        **{n: runs.network_id(cfg, n) for n in config.NETWORKS},
+        "training": runs.training_id(cfg),
         "group": ablation.group_id(cfg, "synthetic"),
         "cell": ablation.cell_id(cfg, "synthetic"),
     }

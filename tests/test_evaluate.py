@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rcvbench import cli, config, evaluate, export, pipeline
+from rcvbench import cli, config, evaluate, export, pipeline, runs
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 
@@ -257,7 +257,7 @@ def test_a_recording_lost_with_its_process_is_rebuilt_from_history(ci_run, clean
     part = run_dir / ".recording.rrd.4194305.deadbeef.part"  # above Linux's pid_max: dead
     part.write_bytes(b"a killed recorder's data")
     pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
-    history = pipeline.load_history(run_dir)
+    history = runs.load_history(run_dir)
     assert history and not part.exists()
     for obj, nets in history.items():
         for network, rows in nets.items():

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from rcvbench import config, models, train
+from rcvbench import config, models, runs, train
 from rcvbench.data.cloud import normalise
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
@@ -118,7 +118,7 @@ def one_thread():
 def mlp_backend(monkeypatch):
     """Every network built by build_model is a PointMLP (a backend stand-in)."""
     monkeypatch.setattr(
-        models, "build_backend", lambda name, cin, cout, size="paper": PointMLP(cin, cout)
+        models, "build_backend", lambda name, cin, cout, *a, **k: PointMLP(cin, cout)
     )
 
 
@@ -157,7 +157,7 @@ class Recorder:
 
 def _last_weights(run_dir, networks):
     return {
-        n: torch.load(train.checkpoint_path(run_dir, 1, n, "last"), weights_only=True)["model"]
+        n: torch.load(runs.checkpoint_path(run_dir, 1, n, "last"), weights_only=True)["model"]
         for n in networks
     }
 
@@ -213,7 +213,7 @@ def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
             recorder=Recorder(stop_at=("obj_000001/ed_m", n_batches + 2)),
         )
     state = torch.load(
-        train.checkpoint_path(tmp_path / "resumed", 1, "ed_m", "last"), weights_only=True
+        runs.checkpoint_path(tmp_path / "resumed", 1, "ed_m", "last"), weights_only=True
     )
     assert state["epoch"] == 0
     torch.manual_seed(12345)  # a fresh process would have some other RNG state
@@ -287,13 +287,13 @@ def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):
         assert [r["lr"] for r in rows] == pytest.approx([1e-2, 1e-2, 1e-3])
         assert [(r["alpha"], r["beta"]) for r in rows] == [(0.8, 0.2), (0.2, 0.8), (0.2, 0.8)]
         assert all(np.isfinite(r["train_loss"]) and np.isfinite(r["val_loss"]) for r in rows)
-        state = torch.load(train.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
-        assert state["network_id"] == train.network_id(cfg, network)
+        state = torch.load(runs.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
+        assert state["network_id"] == runs.network_id(cfg, network)
         assert set(state) >= {"model", "optimizer", "scheduler", "epoch", "rng"}
     assert all(0 <= r["val_miou"] <= 1 for r in history["ed_s"])
     assert all(0 <= r["val_vcs"] <= 1 for r in history["ed_m"])
     assert config.load(tmp_path / "config.toml") == cfg
-    assert result.checkpoints[1]["ed_m"] == train.checkpoint_path(tmp_path, 1, "ed_m", "best")
+    assert result.checkpoints[1]["ed_m"] == runs.checkpoint_path(tmp_path, 1, "ed_m", "best")
     # the recorder saw every step and epoch of both networks, with plain float scalars
     assert {n for _, n, _ in rec.epochs} == {"obj_000001/ed_s", "obj_000001/ed_m"}
     assert len(rec.epochs) == 6
@@ -305,7 +305,7 @@ def test_best_checkpoint_is_the_best_validation_epoch(mlp_backend, tmp_path):
     cfg = small_cfg(epochs=4)
     result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
     for network, rows in result.history[1].items():
-        best = torch.load(train.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
+        best = torch.load(runs.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
         assert best["epoch"] == train.best_row(rows)["epoch"]
     rows = [
         {"epoch": 0, "score": float("nan"), "val_loss": 1.0},
@@ -323,10 +323,10 @@ def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
     source = fake_source()
     straight = train.train(cfg, tmp_path / "straight", dataset=source, progress=False)
     writes = []
-    real_save = train.save_checkpoint
-    monkeypatch.setattr(train, "save_checkpoint", lambda s, p: (writes.append(p), real_save(s, p)))
+    real_save = runs.save_checkpoint
+    monkeypatch.setattr(runs, "save_checkpoint", lambda s, p: (writes.append(p), real_save(s, p)))
     train.train(cfg, tmp_path / "count", dataset=source, progress=False)
-    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    monkeypatch.setattr(runs, "save_checkpoint", real_save)
 
     for k in range(len(writes)):  # the process dies just before its k-th checkpoint write
         run_dir, calls = tmp_path / f"killed_{k}", []
@@ -337,18 +337,18 @@ def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
             calls.append(path)
             real_save(state, path)
 
-        monkeypatch.setattr(train, "save_checkpoint", dying_save)
+        monkeypatch.setattr(runs, "save_checkpoint", dying_save)
         with pytest.raises(Interrupt):
             train.train(cfg, run_dir, dataset=source, progress=False)
-        monkeypatch.setattr(train, "save_checkpoint", real_save)
-        litter = train.checkpoint_path(run_dir, 1, "ed_s", "last").parent / ".ed_s_last.pt.x.tmp"
+        monkeypatch.setattr(runs, "save_checkpoint", real_save)
+        litter = runs.checkpoint_path(run_dir, 1, "ed_s", "last").parent / ".ed_s_last.pt.x.tmp"
         litter.parent.mkdir(parents=True, exist_ok=True)
         litter.write_bytes(b"")  # what a SIGKILL inside atomic_write_bytes leaves
         train.train(cfg, run_dir, dataset=source, progress=False)
         assert not litter.exists()
         for network, rows in straight.history[1].items():
             want = torch.load(straight.checkpoints[1][network], weights_only=True)
-            got = torch.load(train.checkpoint_path(run_dir, 1, network, "best"), weights_only=True)
+            got = torch.load(runs.checkpoint_path(run_dir, 1, network, "best"), weights_only=True)
             assert got["epoch"] == want["epoch"] == train.best_row(rows)["epoch"], (k, network)
             for name in want["model"]:
                 assert torch.equal(got["model"][name], want["model"][name]), (k, network, name)
@@ -363,8 +363,8 @@ def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
     message = str(err.value)
     assert "_last.pt" in message
     named = [n for n in ("ed_s", "ed_m") if f"{n}_last.pt" in message]
-    assert [n for n in named if train.network_id(cfg, n) in message] == named
-    assert [n for n in named if train.network_id(other, n) in message] == named
+    assert [n for n in named if runs.network_id(cfg, n) in message] == named
+    assert [n for n in named if runs.network_id(other, n) in message] == named
     # nothing of the refused run was written
     assert config.load(tmp_path / "config.toml") == cfg
     # the device, thread count, run name and object list are not part of the training config
@@ -374,7 +374,7 @@ def test_checkpoint_from_another_config_is_refused(mlp_backend, tmp_path):
         name="again",
         data=replace(cfg.data, objects=(1, 2)),
     )
-    assert train.training_id(same) == train.training_id(cfg)
+    assert runs.training_id(same) == runs.training_id(cfg)
     train.train(same, tmp_path, dataset=fake_source(), progress=False)
     # --no-resume starts over instead
     train.train(other, tmp_path, dataset=fake_source(), progress=False, resume=False)
@@ -398,7 +398,7 @@ def test_a_corrupt_checkpoint_is_a_checkpoint_error(tmp_path):
     path = tmp_path / "ed_s_last.pt"
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="ed_s_last.pt"):
-        train.load_checkpoint(path, config.preset("ci"), "ed_s")
+        runs.load_checkpoint(path, config.preset("ci"), "ed_s")
 
 
 def test_parallel_trains_one_network_scored_by_miou_and_vcs(mlp_backend, tmp_path):
@@ -408,15 +408,15 @@ def test_parallel_trains_one_network_scored_by_miou_and_vcs(mlp_backend, tmp_pat
     rows = result.history[1]["ed_sm"]
     assert list(result.history[1]) == ["ed_sm"] and len(rows) == 2
     assert {"val_miou", "val_vcs", "score"} <= set(rows[0])
-    model = train.load_trained(cfg, tmp_path, 1, device="cpu")
+    model = runs.load_trained(cfg, tmp_path, 1, device="cpu")
     assert isinstance(model, models.Parallel) and not model.training
 
 
 def test_load_trained_gives_the_best_weights_in_eval_mode(mlp_backend, tmp_path):
     cfg = small_cfg(epochs=2)
     train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
-    model = train.load_trained(cfg, tmp_path, 1, device="cpu")
-    best = torch.load(train.checkpoint_path(tmp_path, 1, "ed_m", "best"), weights_only=True)
+    model = runs.load_trained(cfg, tmp_path, 1, device="cpu")
+    best = torch.load(runs.checkpoint_path(tmp_path, 1, "ed_m", "best"), weights_only=True)
     assert not model.training
     for name, value in model.reg_net.state_dict().items():
         assert torch.equal(value, best["model"][name])
@@ -437,8 +437,8 @@ def test_load_trained_restores_the_object_scale_ed_m_was_trained_at(mlp_backend,
 
     cfg = small_cfg(epochs=1)
     train.train(cfg, tmp_path, dataset=with_model, progress=False)
-    assert torch.load(train.checkpoint_path(tmp_path, 1, "ed_m", "best"))["voter_scale"] == 0.15
-    assert train.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale == 0.15
+    assert torch.load(runs.checkpoint_path(tmp_path, 1, "ed_m", "best"))["voter_scale"] == 0.15
+    assert runs.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale == 0.15
 
 
 def test_a_checkpoint_from_an_older_training_version_is_refused(mlp_backend, tmp_path, monkeypatch):
@@ -447,7 +447,7 @@ def test_a_checkpoint_from_an_older_training_version_is_refused(mlp_backend, tmp
     train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
     monkeypatch.undo()
     with pytest.raises(CheckpointError, match="older rcvbench"):
-        train.load_trained(cfg, tmp_path, 1, device="cpu")
+        runs.load_trained(cfg, tmp_path, 1, device="cpu")
 
 
 def test_an_object_without_samples_is_a_dataset_error(mlp_backend, tmp_path):
@@ -482,11 +482,11 @@ def test_cli_trains_on_a_generated_dataset_and_resumes(mlp_backend, tmp_path, ca
     history = json.loads((out / "history.json").read_text())
     assert [len(history["obj_000001"][n]) for n in ("ed_s", "ed_m")] == [1, 1]
     assert "obj 1 ed_m: best epoch 0" in capsys.readouterr().out
-    before = train.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns
+    before = runs.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns
 
     # Run again: everything is done, nothing is retrained or regenerated.
     assert cli.main(["train", "--config", str(toml), "--out", str(out), "--quiet"]) == 0
-    assert train.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns == before
+    assert runs.checkpoint_path(out, 1, "ed_m", "last").stat().st_mtime_ns == before
 
     # A config whose training differs is refused on one line, exit status 2.
     toml.write_text('preset = "ci"\nname = "cli"\n[train]\nepochs = 1\nlr = 0.5\n')

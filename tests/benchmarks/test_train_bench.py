@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from rcvbench import losses, models, train
+from rcvbench import losses, models, runs, train
 from rcvbench.config import preset
 
 
@@ -30,13 +30,13 @@ def _batch(b: int, n: int, m: int, k: int, seed: int = 0) -> dict[str, torch.Ten
 @pytest.mark.parametrize("network", ["ed_s", "ed_m"])
 def test_bench_training_step(benchmark, size, network):
     cfg = preset(size)
-    device = train.resolve_device("auto")
+    device = runs.resolve_device("auto")
     torch.manual_seed(0)
     model = models.build_model(cfg).to(device)
     module = model.networks()[network]
     module.train()
     b = cfg.train.batch_reg if network == "ed_m" else cfg.train.batch_seg
-    batch = train.to_device(
+    batch = runs.to_device(
         _batch(b, cfg.data.n_points, cfg.data.n_foreground, cfg.data.n_keypoints), device
     )
     optimizer = torch.optim.Adam(module.parameters(), lr=cfg.train.lr)

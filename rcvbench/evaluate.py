@@ -403,13 +403,32 @@ def evaluate(
     ``record.detail_worst`` worst by ADD and the ``record.detail_best`` best by ADD(S) error
     (after ICP when it runs): :func:`rcvbench.recording.select_detail_frames`.
     Writes results.parquet, summary.json and bop_results.csv; returns the summary.
+    Torch runs on ``train.threads`` threads (0: as many as it has now); the caller's count
+    is restored on return.
     """
     from rcvbench import config as config_mod
 
     run_dir = Path(run_dir)
     cfg = cfg or config_mod.load(run_dir / "config.toml")
+    out = Path(out_dir) if out_dir else run_dir
+    with runs.torch_threads(cfg.train.threads or torch.get_num_threads()):
+        return _evaluate(
+            run_dir, cfg, dataset, oracle, recorder, progress, out, cache_dir, oracle_noise
+        )
+
+
+def _evaluate(
+    run_dir: Path,
+    cfg: Config,
+    dataset: Any,
+    oracle: bool,
+    recorder: Any,
+    progress: bool,
+    out_dir: Path,
+    cache_dir: str | Path | None,
+    oracle_noise: float,
+) -> dict[str, Any]:
     device = runs.resolve_device(cfg.train.device)
-    torch.set_num_threads(cfg.train.threads or torch.get_num_threads())
     source = sample_source(cfg, run_dir, dataset, progress, cache_dir)
     record_detail = recorder is not None and getattr(recorder, "enabled", False)
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
@@ -460,7 +479,7 @@ def evaluate(
     summary.update(oracle=oracle, run_dir=str(run_dir), config_id=digest(cfg, *SCOPES))
     if oracle:
         summary["oracle_noise"] = oracle_noise
-    write_results(Path(out_dir) if out_dir else run_dir, rows, summary)
+    write_results(out_dir, rows, summary)
     return summary
 
 

@@ -202,7 +202,9 @@ class Cascade(nn.Module):
     seg_net: backend (B, N, 3) -> (B, N, 1).  reg_net: backend (B, M, 3) -> (B, M, K).
     n_foreground: M, the most voters sampled at inference.  seg_threshold: default
     foreground threshold on the sigmoid probability.  voter_scale: ED_M's unit of length
-    in metres, the object's radius (see the module docstring).
+    in metres, the object's radius (see the module docstring): a float64 buffer () of the
+    cascade, so it moves and is saved with the model but is no part of ``reg_net``'s state
+    dict, which an ED_M checkpoint holds beside it (``rcvbench.runs.load_network``).
     """
 
     architecture = "cascade"
@@ -222,7 +224,8 @@ class Cascade(nn.Module):
         self.n_foreground = n_foreground
         self.n_keypoints = n_keypoints
         self.seg_threshold = seg_threshold
-        self.voter_scale = float(voter_scale)
+        # float64: the radius exactly as it came from the object (a Python float)
+        self.register_buffer("voter_scale", torch.tensor(float(voter_scale), dtype=torch.float64))
 
     def networks(self) -> dict[str, nn.Module]:
         """The separately trained networks, by the name their checkpoints use."""
@@ -248,11 +251,12 @@ class Cascade(nn.Module):
         radii = voters.new_zeros(*valid.shape, self.n_keypoints)
         scale = voters.new_ones(valid.shape[0])
         rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
+        unit = float(self.voter_scale)
         if len(rows) == len(valid):
-            voters_n, _, scale = normalise_voters(voters, valid, self.voter_scale)
+            voters_n, _, scale = normalise_voters(voters, valid, unit)
             radii = self.regress(voters_n)
         elif len(rows):
-            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows], self.voter_scale)
+            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows], unit)
             radii = radii.index_put((rows,), self.regress(voters_n))
             scale = scale.index_put((rows,), scale_rows)
         return radii, scale

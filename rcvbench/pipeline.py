@@ -47,8 +47,11 @@ def run(
     progress: bool = True,
     resume: bool = True,
 ) -> dict[str, Any]:
-    """Train every network of ``cfg`` and evaluate them on the test split; the summary."""
-    from rcvbench import evaluate, train
+    """Train every network of ``cfg`` and evaluate them on the test split; the summary.
+
+    Both run on ``train.threads`` torch threads (:func:`rcvbench.runs.threads_of`), the
+    caller's count restored after."""
+    from rcvbench import evaluate, runs, train
     from rcvbench.recording import open_recorder  # rerun itself loads only if recording
 
     run_dir = Path(run_dir)
@@ -59,7 +62,7 @@ def run(
         config=cfg.record,
         keep_training=resume,  # starting over (resume=False) drops the old curves too
     )
-    with rec:
+    with rec, runs.torch_threads(runs.threads_of(cfg)):
         result = train.train(
             cfg, run_dir, dataset=dataset, resume=resume, progress=progress, recorder=rec
         )

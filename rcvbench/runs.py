@@ -180,7 +180,7 @@ def load_checkpoint(
 def voter_scale_of(model: Cascade | Parallel) -> float | None:
     """What a checkpoint keeps of the model beside a network's weights: the cascade's ED_M
     unit of length in metres (it comes from the object, not the config); None for ED_SM."""
-    return getattr(model, "voter_scale", None)
+    return float(model.voter_scale) if isinstance(model, Cascade) else None
 
 
 def load_network(model: Cascade | Parallel, network: str, state: dict[str, Any]) -> None:
@@ -188,7 +188,7 @@ def load_network(model: Cascade | Parallel, network: str, state: dict[str, Any])
     its weights and, for ED_M, the unit of length its radii are in."""
     model.networks()[network].load_state_dict(state["model"])
     if network == "ed_m" and state.get("voter_scale") is not None:
-        model.voter_scale = float(state["voter_scale"])
+        model.voter_scale.fill_(float(state["voter_scale"]))
 
 
 def load_trained(

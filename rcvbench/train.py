@@ -104,12 +104,25 @@ def train(
         dataset may share one, an ablation store's groups do).
     recorder: optional object with ``log_step(step, network, **scalars)`` and
         ``log_epoch(epoch, network, **scalars)``; ``network`` is ``"obj_<id>/<ed_s|...>"``.
-    Raises DatasetError for an object absent from the training split.
+    Raises DatasetError for an object absent from the training split. Torch runs on
+    ``train.threads`` threads (:func:`rcvbench.runs.threads_of`); the caller's count is
+    restored on return.
     """
+    with runs.torch_threads(runs.threads_of(cfg)):
+        return _train(cfg, Path(run_dir), dataset, resume, progress, recorder, cache_dir)
+
+
+def _train(
+    cfg: Config,
+    run_dir: Path,
+    dataset: Any,
+    resume: bool,
+    progress: bool,
+    recorder: Any,
+    cache_dir: str | os.PathLike[str] | None,
+) -> TrainResult:
     t_start = time.perf_counter()
-    run_dir = Path(run_dir)
     device = runs.resolve_device(cfg.train.device)
-    torch.set_num_threads(cfg.train.threads or os.cpu_count() or 1)
 
     # Refuse a foreign run before writing anything into it.
     if resume:

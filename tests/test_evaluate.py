@@ -44,6 +44,19 @@ def test_oracle_radii_give_correct_poses_on_noise_free_frames(clean_dataset, tmp
     assert (rows["add"] < 0.1 * rows["diameter"]).all()
 
 
+def test_evaluation_gives_the_callers_thread_count_back(clean_dataset, tmp_path):
+    import torch
+
+    before = torch.get_num_threads()
+    cfg = _cfg(eval={"icp": False}, train={"threads": before + 1})
+    try:
+        torch.set_num_threads(before)
+        evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
+        assert torch.get_num_threads() == before
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def ci_run(clean_dataset, tmp_path_factory):
     """A whole ci run (train + evaluate + recording). Threshold 0 makes every point a voter

@@ -108,8 +108,20 @@ def test_a_far_false_positive_voter_is_clamped_not_allowed_to_rescale_the_cloud(
 
 def test_the_cascade_regresses_in_object_radii():
     cfg = preset("ci")
-    assert models.build_model(cfg, object_diameter=0.23).voter_scale == pytest.approx(0.115)
-    assert models.build_model(cfg).voter_scale == models.DEFAULT_VOTER_SCALE
+    assert float(models.build_model(cfg, object_diameter=0.23).voter_scale) == 0.23 / 2
+    assert float(models.build_model(cfg).voter_scale) == models.DEFAULT_VOTER_SCALE
+
+
+def test_the_object_radius_is_a_buffer_of_the_cascade_not_of_ed_m():
+    model = models.build_model(preset("ci"), object_diameter=0.23)
+    assert "voter_scale" in dict(model.named_buffers())
+    assert float(model.state_dict()["voter_scale"]) == 0.115
+    # an ED_M checkpoint holds reg_net's state dict: it loads as it did before the buffer
+    assert not any("voter_scale" in k for k in model.reg_net.state_dict())
+    other = models.build_model(preset("ci"))
+    other.reg_net.load_state_dict(model.reg_net.state_dict())
+    other.load_state_dict(model.state_dict())  # the whole cascade carries the radius
+    assert float(other.voter_scale) == 0.115
 
 
 def test_sample_voters_keeps_all_candidates_when_few():

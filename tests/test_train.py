@@ -301,6 +301,22 @@ def test_history_checkpoints_and_config_are_written(mlp_backend, tmp_path):
     assert all(isinstance(v, float) for _, _, s in rec.epochs for v in s.values())
 
 
+def test_training_runs_on_its_threads_and_gives_the_callers_count_back(mlp_backend, tmp_path):
+    seen = []
+
+    class Threads(Recorder):
+        def log_step(self, step, network, **scalars):
+            seen.append(torch.get_num_threads())
+
+    train.train(small_cfg(epochs=1, threads=2), tmp_path, fake_source(), False, False, Threads())
+    assert set(seen) == {2}
+    assert torch.get_num_threads() == 1  # one_thread's
+    with pytest.raises(Interrupt):  # also when training stops with an error
+        stop = Recorder(stop_at=("obj_000001/ed_s", 1))
+        train.train(small_cfg(threads=2), tmp_path / "stopped", fake_source(), True, False, stop)
+    assert torch.get_num_threads() == 1
+
+
 def test_best_checkpoint_is_the_best_validation_epoch(mlp_backend, tmp_path):
     cfg = small_cfg(epochs=4)
     result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
@@ -438,7 +454,7 @@ def test_load_trained_restores_the_object_scale_ed_m_was_trained_at(mlp_backend,
     cfg = small_cfg(epochs=1)
     train.train(cfg, tmp_path, dataset=with_model, progress=False)
     assert torch.load(runs.checkpoint_path(tmp_path, 1, "ed_m", "best"))["voter_scale"] == 0.15
-    assert runs.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale == 0.15
+    assert float(runs.load_trained(cfg, tmp_path, 1, device="cpu").voter_scale) == 0.15
 
 
 def test_a_checkpoint_from_an_older_training_version_is_refused(mlp_backend, tmp_path, monkeypatch):

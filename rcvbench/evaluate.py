@@ -29,7 +29,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -40,6 +40,10 @@ from rcvbench.config import SCOPES, Config, atomic_write_bytes, atomic_write_tex
 from rcvbench.data.open import sample_source
 from rcvbench.errors import InputError
 from rcvbench.progress import progress_bar
+
+if TYPE_CHECKING:
+    from rcvbench.recording import FrameDetail
+    from rcvbench.recording.protocol import RunRecorder
 
 STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
 
@@ -382,7 +386,7 @@ def evaluate(
     cfg: Config | None = None,
     dataset: Any = None,
     oracle: bool = False,
-    recorder: Any = None,
+    recorder: RunRecorder | None = None,
     progress: bool = True,
     out_dir: str | Path | None = None,
     cache_dir: str | Path | None = None,
@@ -398,7 +402,8 @@ def evaluate(
     oracle: GT foreground and GT radii instead of the networks (no checkpoint needed);
     oracle_noise: Gaussian noise (sigma, metres) on those radii, to measure how precise
     radii must be for voting, the fit and ICP to give correct poses.
-    recorder: a ``recording`` recorder (or None): a summary of every frame, full detail for
+    recorder: a :class:`~rcvbench.recording.protocol.RunRecorder` (or None): a summary of
+    every frame, full detail for
     the first ``record.detail_first`` frames and, among the others, the
     ``record.detail_worst`` worst by ADD and the ``record.detail_best`` best by ADD(S) error
     (after ICP when it runs): :func:`rcvbench.recording.select_detail_frames`.
@@ -422,7 +427,7 @@ def _evaluate(
     cfg: Config,
     dataset: Any,
     oracle: bool,
-    recorder: Any,
+    recorder: RunRecorder | None,
     progress: bool,
     out_dir: Path,
     cache_dir: str | Path | None,
@@ -430,7 +435,7 @@ def _evaluate(
 ) -> dict[str, Any]:
     device = runs.resolve_device(cfg.train.device)
     source = sample_source(cfg, run_dir, dataset, progress, cache_dir)
-    record_detail = recorder is not None and getattr(recorder, "enabled", False)
+    record_detail = recorder is not None and recorder.enabled
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
     best = BestFrames(cfg.record.detail_best)
     score = "add_s_icp" if cfg.eval.icp else "add_s"
@@ -500,7 +505,7 @@ RECORDED_METRICS = {
 }
 
 
-def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
+def _record_summary(recorder: RunRecorder, index: int, row: dict[str, Any]) -> None:
     scalars = {
         name: float(row[k]) * factor
         for k, (name, factor) in RECORDED_METRICS.items()
@@ -519,7 +524,9 @@ def _record_summary(recorder: Any, index: int, row: dict[str, Any]) -> None:
 ACCUMULATOR_WINDOW = 24  # voxels each side of a voted keypoint kept for the recording
 
 
-def _frame_detail(result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Config) -> Any:
+def _frame_detail(
+    result: FrameResult, obj: Any, sample: dict[str, Any], cfg: Config
+) -> FrameDetail:
     """The recording's FrameDetail. The accumulators are voted again here, outside the timed
     pipeline and only for detail frames, in a window around each voted keypoint: filling
     whole grids costs far more than finding their peaks, and voting is deterministic, so

@@ -12,9 +12,12 @@ earlier processes are kept from the previous recording, or else taken from
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rcvbench.config import Config
+
+if TYPE_CHECKING:
+    from rcvbench.recording.protocol import RunRecorder
 
 
 def run_id(cfg: Config) -> str:
@@ -25,7 +28,9 @@ def run_id(cfg: Config) -> str:
     return f"{cfg.name}-{training_id(cfg)}"
 
 
-def record_history(recorder: Any, history: dict[Any, dict[str, list[dict[str, Any]]]]) -> int:
+def record_history(
+    recorder: RunRecorder, history: dict[Any, dict[str, list[dict[str, Any]]]]
+) -> int:
     """Give ``recorder`` every epoch of ``history`` it lacks (:meth:`Recorder.log_history`),
     under the names training logs them (``obj_<id:06d>/<network>``); how many it added.
 

@@ -50,7 +50,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -64,6 +64,9 @@ from rcvbench.errors import DatasetError
 from rcvbench.models import Cascade, Parallel, build_model, gather_points
 from rcvbench.progress import progress_bar
 from rcvbench.runs import Batch
+
+if TYPE_CHECKING:
+    from rcvbench.recording.protocol import TrainingRecorder
 
 
 @dataclass
@@ -89,7 +92,7 @@ def train(
     dataset: Any = None,
     resume: bool = True,
     progress: bool = True,
-    recorder: Any = None,
+    recorder: TrainingRecorder | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
 ) -> TrainResult:
     """Train every network of every target object of ``cfg`` into ``run_dir``.
@@ -102,8 +105,8 @@ def train(
         belong to another config); False deletes this run's checkpoints and starts over.
     cache_dir: where built samples are cached (default ``run_dir/cache``; runs on the same
         dataset may share one, an ablation store's groups do).
-    recorder: optional object with ``log_step(step, network, **scalars)`` and
-        ``log_epoch(epoch, network, **scalars)``; ``network`` is ``"obj_<id>/<ed_s|...>"``.
+    recorder: a :class:`~rcvbench.recording.protocol.TrainingRecorder` (``log_step`` and
+        ``log_epoch``; ``network`` is ``"obj_<id>/<ed_s|...>"``), or None.
     Raises DatasetError for an object absent from the training split. Torch runs on
     ``train.threads`` threads (:func:`rcvbench.runs.threads_of`); the caller's count is
     restored on return.
@@ -118,7 +121,7 @@ def _train(
     dataset: Any,
     resume: bool,
     progress: bool,
-    recorder: Any,
+    recorder: TrainingRecorder | None,
     cache_dir: str | os.PathLike[str] | None,
 ) -> TrainResult:
     t_start = time.perf_counter()
@@ -189,7 +192,7 @@ def fit(
     device: torch.device,
     resume: bool = True,
     progress: bool = True,
-    recorder: Any = None,
+    recorder: TrainingRecorder | None = None,
     on_epoch: Callable[[list[dict[str, float]]], None] | None = None,
 ) -> list[dict[str, float]]:
     """Train ``model.networks()[network]`` for ``cfg.train.epochs``; returns its history rows.

@@ -350,6 +350,17 @@ def test_recording_off_returns_null_recorder_and_never_imports_rerun():
     assert out.stdout.strip() == "NullRecorder"
 
 
+def test_both_recorders_are_what_the_stages_call(tmp_path):
+    from rcvbench.devicecheck import StepTimer
+    from rcvbench.recording import RunRecorder, TrainingRecorder
+
+    with open_recorder(tmp_path / "r.rrd", "x") as on:
+        assert isinstance(on, RunRecorder) and on.enabled
+    off = open_recorder(None, "x")
+    assert isinstance(off, RunRecorder) and not off.enabled
+    assert isinstance(StepTimer(), TrainingRecorder) and not isinstance(object(), TrainingRecorder)
+
+
 def test_open_recorder_is_off_by_config_or_missing_path(tmp_path):
     assert isinstance(open_recorder(None, "x"), NullRecorder)
     off = RecordConfig(enabled=False)

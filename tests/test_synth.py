@@ -335,7 +335,7 @@ def test_interrupted_synth_leaves_no_complete_dataset(tmp_path, monkeypatch):
 
     out = tmp_path / "ds"
     with monkeypatch.context() as m:
-        m.setattr(synth, "_write_scene", stop)
+        m.setattr(synth.dataset, "_write_scene", stop)  # where generate looks it up
         with pytest.raises(KeyboardInterrupt):
             synth.generate(out, small, seed=0, progress=False)
     assert calls and not out.exists()

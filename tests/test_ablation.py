@@ -16,6 +16,8 @@ import pandas as pd
 import pytest
 
 from rcvbench import ablation
+from rcvbench.ablation import jobs
+from rcvbench.ablation.adoption import all_adopted
 from rcvbench.config import preset, to_dict
 from rcvbench.errors import AblationError
 
@@ -527,7 +529,7 @@ def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
     err = capsys.readouterr().err
     assert line in err
     # a job that trained nothing does not set the bar's rate
-    assert ablation._all_adopted(run.store, _job(run, group))
+    assert all_adopted(run.store, _job(run, group))
     assert "1 jobs left, ETA after the first training" in err and "0 jobs left" in err
     # the copies carry the donor's history: its real training seconds, not ~0
     history = json.loads((a.train_dir(group) / "history.json").read_text())
@@ -552,7 +554,7 @@ def test_no_share_trains_again(donor_runs, dataset_root, tmp_path, epochs):
     _copy_donor(donor_runs, tmp_path)
     run = _run_b(tmp_path, dataset_root, progress=False, share=False)
     assert epochs == ["ed_s", "ed_s", "ed_m", "ed_m"]
-    assert not ablation._all_adopted(run.store, _job(run, run.cells[0].group))
+    assert not all_adopted(run.store, _job(run, run.cells[0].group))
     assert _facts(run.store, run.cells[0].group)["adopted"] == {}
 
 
@@ -661,14 +663,14 @@ def test_a_failed_job_does_not_stop_the_next_phase(dataset_root, tmp_path, monke
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
     m = ablation.load_matrix(path)
     first, second = ablation.expand(m)
-    real = ablation.run_job
+    real = jobs.run_job
 
     def run_job(job):
         if job.group == first.group:  # the phase-0 job, whose ED_S phase 1 would adopt
             raise RuntimeError("boom")
         return real(job)
 
-    monkeypatch.setattr(ablation, "run_job", run_job)
+    monkeypatch.setattr(jobs, "run_job", run_job)  # where the executors look it up
     with pytest.raises(RuntimeError, match="boom"):
         ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, progress=False)
     store = ablation.Store(tmp_path / "runs" / "m")

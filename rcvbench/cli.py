@@ -554,32 +554,23 @@ def _args_report(p: argparse.ArgumentParser) -> None:
 )
 def _run_report(args: argparse.Namespace) -> int:
     from rcvbench import ablation, report
-    from rcvbench.errors import AblationError
 
     for path in args.matrix:
         m = ablation.load_matrix(path, dataset=args.dataset, benchmark=args.benchmark)
-        store = args.runs / m.name
-        if not (store / "results.parquet").exists():
-            raise AblationError(
-                f"{store / 'results.parquet'}: no results; run `rcvbench ablate {path}` first"
-            )
-        results = report.read_results(store / "results.parquet")  # old names upgraded
-        cell_ids = [c.cell_id for c in ablation.expand(m)]
-        stale = sorted(set(results["cell_id"]) - set(cell_ids)) if len(results) else []
-        if stale:  # the matrix was edited since the run: its results no longer name them
-            results = results[results["cell_id"].isin(cell_ids)]
+        ours = report.store_results(m, args.runs)
+        if ours.stale:  # the matrix was edited since the run: its results no longer name them
             print(
-                f"note: {store / 'results.parquet'}: left out {len(stale)} cells that "
-                f"{path} no longer has ({', '.join(stale)})",
+                f"note: {ours.store.results}: left out {len(ours.stale)} cells that "
+                f"{path} no longer has ({', '.join(ours.stale)})",
                 file=sys.stderr,
             )
         files = report.write_report(
             m,
-            results,
+            ours.results,
             args.out,
-            store_root=store,
+            store_root=ours.store.root,
             figures=not args.no_figures,
-            cells_total=len(cell_ids),
+            cells_total=ours.cells_total,
         )
         print(
             f"{files.markdown}, {files.latex}, {files.results}, {len(files.figures)} figure files"

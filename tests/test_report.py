@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the headless backend)
 
 from rcvbench import ablation, columns, report
+from rcvbench.report.tables import _marks
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("RCVBENCH_UPDATE_GOLDEN") == "1"
@@ -268,11 +269,11 @@ def test_ci95_is_the_student_t_half_width():
 
 def test_marks_rules():
     stat = report.Stat
-    assert report._marks([stat(1), stat(3), stat(2), None], 1) == ["", "best", "second", ""]
-    assert report._marks([stat(1), stat(3), stat(2)], -1) == ["best", "", "second"]
-    assert report._marks([stat(3), stat(3), stat(2)], 1) == ["best", "best", "second"]
-    assert report._marks([stat(3), None], 1) == ["", ""]  # one value: nothing to compare
-    assert report._marks([stat(1), stat(2)], 0) == ["", ""]
+    assert _marks([stat(1), stat(3), stat(2), None], 1) == ["", "best", "second", ""]
+    assert _marks([stat(1), stat(3), stat(2)], -1) == ["best", "", "second"]
+    assert _marks([stat(3), stat(3), stat(2)], 1) == ["best", "best", "second"]
+    assert _marks([stat(3), None], 1) == ["", ""]  # one value: nothing to compare
+    assert _marks([stat(1), stat(2)], 0) == ["", ""]
 
 
 def test_write_report_makes_files_and_figures(tmp_path):

@@ -1,4 +1,4 @@
-"""report_curves: the learning-curve section and figure from a fixture results table."""
+"""report.learning_curve: the learning-curve section and figure from a fixture results table."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pandas as pd
 
-from rcvbench import columns, report, report_curves
+from rcvbench import columns
+from rcvbench.report import learning_curve
+from rcvbench.report.plotting import save_figure
 
 
 def _results(noise: float = 0.0) -> pd.DataFrame:
@@ -37,7 +39,7 @@ def _results(noise: float = 0.0) -> pd.DataFrame:
 
 
 def test_the_section_has_a_table_per_level_and_the_steps_each_target_needs():
-    md = report_curves.curve_markdown(_results(noise=1.0))
+    md = learning_curve.curve_markdown(_results(noise=1.0))
     assert "### easy" in md and "### lmo" in md
     assert md.index("### easy") < md.index("### lmo")
     assert "| 1,200 | val VCS % |" in md and "| 300 | ADD(S) % |" in md
@@ -51,14 +53,14 @@ def test_the_section_has_a_table_per_level_and_the_steps_each_target_needs():
 
 def test_a_table_that_does_not_vary_steps_is_no_learning_curve():
     df = _results()
-    assert report_curves.is_learning_curve(df)
-    assert not report_curves.is_learning_curve(df[df["train.reg_steps"] == 250])
+    assert learning_curve.is_learning_curve(df)
+    assert not learning_curve.is_learning_curve(df[df["train.reg_steps"] == 250])
 
 
 def test_the_figure_is_written(tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
-    paths = report_curves.fig_learning_curve(_results(), tmp_path, report._save)
+    paths = learning_curve.fig_learning_curve(_results(), tmp_path, save_figure)
     assert {p.name for p in paths} == {"learning_curve.png", "learning_curve.pdf"}
     assert all(p.stat().st_size > 1000 for p in paths)

@@ -16,8 +16,10 @@ which count as incorrect and add no AUC area; the run goes on.
 and the fit. On noise-free synthetic frames it scores ADD(S) ~ 1.0, which proves the chain
 from voting to metrics.
 
-Outputs in the run directory: ``results.parquet`` (the rows), ``summary.json`` (per object
-and mean), ``bop_results.csv`` (BOP challenge format). All written atomically.
+Outputs in the run directory: ``results.parquet`` (the rows: their columns are
+:data:`rcvbench.columns.FRAME_COLUMNS`), ``summary.json`` (per object and mean:
+:data:`rcvbench.columns.SUMMARY_COLUMNS`), ``bop_results.csv`` (BOP challenge format). All
+written atomically.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ if TYPE_CHECKING:
     from rcvbench.recording import FrameDetail
     from rcvbench.recording.protocol import RunRecorder
 
-STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
+STAGES = C.STAGES
 
 
 @dataclass
@@ -67,13 +69,9 @@ def _failed_row_metrics(icp: bool) -> dict[str, float]:
     the ICP columns are NaN (not evaluated)."""
     inf, icp_err = math.inf, (math.inf if icp else math.nan)
     return {
-        "add": inf,
-        "adds": inf,
-        "add_s": inf,
-        "add_icp": icp_err,
-        "adds_icp": icp_err,
-        "add_s_icp": icp_err,
-        "kp_err_mm": math.nan,
+        **dict.fromkeys(C.POSE_ERRORS, inf),
+        **{k + C.ICP: icp_err for k in C.POSE_ERRORS},
+        C.KP_ERR_MM: math.nan,
     }
 
 
@@ -178,34 +176,34 @@ def evaluate_sample(
     kp_gt = _np(sample["keypoints_cam"])
     labels = _np(sample["labels"]) > 0.5
     point_valid = _np(sample["point_valid"]).astype(bool)
-    row: dict[str, Any] = {
-        "scene_id": int(sample["scene_id"]),
-        "im_id": int(sample["im_id"]),
-        "obj_id": int(sample["obj_id"]),
-        "gt_index": int(sample.get("gt_index", -1)),
-        "visib_fract": float(sample.get("visib_fract", math.nan)),
-        "symmetric": bool(obj.is_symmetric),
-        "diameter": float(obj.diameter),
-        "failed": False,
-        "failure": "",
-        "icp": bool(cfg.eval.icp),
+    row: dict[str, Any] = {  # the columns are declared in rcvbench.columns (FRAME_COLUMNS)
+        C.SCENE_ID: int(sample["scene_id"]),
+        C.IM_ID: int(sample["im_id"]),
+        C.OBJ_ID: int(sample["obj_id"]),
+        C.GT_INDEX: int(sample.get("gt_index", -1)),
+        C.VISIB_FRACT: float(sample.get("visib_fract", math.nan)),
+        C.SYMMETRIC: bool(obj.is_symmetric),
+        C.DIAMETER: float(obj.diameter),
+        C.FAILED: False,
+        C.FAILURE: "",
+        C.ICP_RAN: bool(cfg.eval.icp),
     }
 
     voters, radii, voter_valid, probs = _predict(
         sample, model, generator, oracle, timings, oracle_noise
     )
     pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid
-    row["miou"] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
-    row["n_voters"] = int(voter_valid.sum())
+    row[C.MIOU] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
+    row[C.N_VOTERS] = int(voter_valid.sum())
     exact = oracle and oracle_noise == 0
-    row["vcs"] = 1.0 if exact else _voter_vcs(sample, voters, radii, voter_valid, cfg)
+    row[C.VCS] = 1.0 if exact else _voter_vcs(sample, voters, radii, voter_valid, cfg)
     row.update(_failed_row_metrics(cfg.eval.icp))
 
     vote = kp_est = pose_est = pose_icp = None
     try:
         vote = _timed(timings, "vote", vote_keypoints, voters, radii, voter_valid, cfg)
         kp_est = _np(vote.keypoints).astype(np.float64)
-        row["kp_err_mm"] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
+        row[C.KP_ERR_MM] = float(np.mean(metrics.keypoint_error_mm(kp_est, kp_gt)))
         R, t = _timed(
             timings,
             "fit",
@@ -215,24 +213,26 @@ def evaluate_sample(
         )
         pose_est = (_np(R), _np(t))
     except InputError as e:  # no or degenerate voters: a failed row, the run goes on
-        row["failed"], row["failure"] = True, str(e)
+        row[C.FAILED], row[C.FAILURE] = True, str(e)
 
     if pose_est is not None:
         row.update(_pose_errors(*pose_est, R_gt, t_gt, obj, ""))
-        row["R_est"], row["t_est"] = pose_est[0].reshape(-1).tolist(), pose_est[1].tolist()
+        row[C.R_EST], row[C.T_EST] = pose_est[0].reshape(-1).tolist(), pose_est[1].tolist()
         if cfg.eval.icp:
             scene = _np(sample["points_cam"])[pred_fg]
-            R_icp, t_icp, row["icp_fitness"], row["icp_rmse"] = _timed(
+            R_icp, t_icp, row[C.ICP_FITNESS], row[C.ICP_RMSE] = _timed(
                 timings, "icp", refine_icp, obj, scene, *pose_est, cfg
             )
             pose_icp = (R_icp, t_icp)
-            row.update(_pose_errors(R_icp, t_icp, R_gt, t_gt, obj, "_icp"))
-            row["R_est_icp"], row["t_est_icp"] = R_icp.reshape(-1).tolist(), t_icp.tolist()
-    row["correct"] = bool(metrics.is_correct(row["add_s"], obj.diameter))
-    row["correct_icp"] = bool(cfg.eval.icp and metrics.is_correct(row["add_s_icp"], obj.diameter))
-    row.update({f"t_{stage}": timings[stage] for stage in STAGES})
-    row["t_total"] = sum(timings.values())
-    row["fps"] = 1.0 / row["t_total"] if row["t_total"] > 0 else math.inf
+            row.update(_pose_errors(R_icp, t_icp, R_gt, t_gt, obj, C.ICP))
+            row[C.R_EST + C.ICP] = R_icp.reshape(-1).tolist()
+            row[C.T_EST + C.ICP] = t_icp.tolist()
+    row[C.CORRECT] = bool(metrics.is_correct(row[C.ERR_ADD_OR_ADDS], obj.diameter))
+    add_s_icp = row[C.ERR_ADD_OR_ADDS + C.ICP]
+    row[C.CORRECT + C.ICP] = bool(cfg.eval.icp and metrics.is_correct(add_s_icp, obj.diameter))
+    row.update({C.stage_seconds(stage): timings[stage] for stage in STAGES})
+    row[C.T_TOTAL] = sum(timings.values())
+    row[C.FPS] = 1.0 / row[C.T_TOTAL] if row[C.T_TOTAL] > 0 else math.inf
 
     detail: dict[str, Any] = {}
     if want_detail:  # kept even for a failed row: the accumulators show why it failed
@@ -262,9 +262,9 @@ def _pose_errors(R, t, R_gt, t_gt, obj, suffix: str) -> dict[str, float]:
     add = float(metrics.add(R, t, R_gt, t_gt, obj.points))
     adds = float(metrics.adds(R, t, R_gt, t_gt, obj.points))
     return {
-        f"add{suffix}": add,
-        f"adds{suffix}": adds,
-        f"add_s{suffix}": adds if obj.is_symmetric else add,
+        C.ERR_ADD + suffix: add,
+        C.ERR_ADDS + suffix: adds,
+        C.ERR_ADD_OR_ADDS + suffix: adds if obj.is_symmetric else add,
     }
 
 
@@ -275,7 +275,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per-object and mean summaries of result rows (accuracies in %, AUC in %)."""
     by_obj: dict[int, list[dict[str, Any]]] = {}
     for r in rows:
-        by_obj.setdefault(int(r["obj_id"]), []).append(r)
+        by_obj.setdefault(int(r[C.OBJ_ID]), []).append(r)
     per_object = {str(o): _summary_of(rs) for o, rs in sorted(by_obj.items())}
     keys = next(iter(per_object.values())).keys() if per_object else []
     mean = {k: float(np.mean([s[k] for s in per_object.values()])) for k in keys}
@@ -289,23 +289,24 @@ def _summary_of(rs: list[dict[str, Any]]) -> dict[str, float]:
     def finite_mean(a):
         return float(np.mean(a[np.isfinite(a)])) if np.isfinite(a).any() else math.nan
 
-    icp = all(r["icp"] for r in rs)  # ICP columns are NaN unless every row ran ICP
+    icp = all(r[C.ICP_RAN] for r in rs)  # ICP columns are NaN unless every row ran ICP
     pct = lambda x: 100.0 * x if icp else math.nan  # noqa: E731
-    return {
-        "n": float(len(rs)),
+    add_s, adds, total = C.ERR_ADD_OR_ADDS, C.ERR_ADDS, col(C.T_TOTAL)
+    return {  # the keys are declared in rcvbench.columns (SUMMARY_COLUMNS)
+        C.N: float(len(rs)),
         # the row columns: add_s is ADD(S), adds is ADD-S (see rcvbench.columns)
-        C.ACC_ADD_OR_ADDS: 100.0 * float(np.mean(col("correct"))),
-        C.AUC_ADDS: 100.0 * metrics.auc(col("adds")),
-        C.AUC_ADD_OR_ADDS: 100.0 * metrics.auc(col("add_s")),
-        C.ACC_ADD_OR_ADDS + C.ICP: pct(float(np.mean(col("correct_icp")))),
-        C.AUC_ADDS + C.ICP: pct(metrics.auc(col("adds_icp"))) if icp else math.nan,
-        C.AUC_ADD_OR_ADDS + C.ICP: pct(metrics.auc(col("add_s_icp"))) if icp else math.nan,
-        "miou": 100.0 * finite_mean(col("miou")),
-        "vcs": 100.0 * finite_mean(col("vcs")),
-        "kp_err_mm": finite_mean(col("kp_err_mm")),
-        "failed": float(np.sum(col("failed"))),
-        "fps": float(1.0 / np.mean(col("t_total"))) if np.mean(col("t_total")) > 0 else math.inf,
-        **{f"t_{s}_ms": 1000.0 * float(np.mean(col(f"t_{s}"))) for s in STAGES},
+        C.ACC_ADD_OR_ADDS: 100.0 * float(np.mean(col(C.CORRECT))),
+        C.AUC_ADDS: 100.0 * metrics.auc(col(adds)),
+        C.AUC_ADD_OR_ADDS: 100.0 * metrics.auc(col(add_s)),
+        C.ACC_ADD_OR_ADDS + C.ICP: pct(float(np.mean(col(C.CORRECT + C.ICP)))),
+        C.AUC_ADDS + C.ICP: pct(metrics.auc(col(adds + C.ICP))) if icp else math.nan,
+        C.AUC_ADD_OR_ADDS + C.ICP: pct(metrics.auc(col(add_s + C.ICP))) if icp else math.nan,
+        C.MIOU: 100.0 * finite_mean(col(C.MIOU)),
+        C.VCS: 100.0 * finite_mean(col(C.VCS)),
+        C.KP_ERR_MM: finite_mean(col(C.KP_ERR_MM)),
+        C.FAILED: float(np.sum(col(C.FAILED))),
+        C.FPS: float(1.0 / np.mean(total)) if np.mean(total) > 0 else math.inf,
+        **{C.stage_ms(s): 1000.0 * float(np.mean(col(C.stage_seconds(s)))) for s in STAGES},
     }
 
 
@@ -328,21 +329,21 @@ def _bop_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     failed rows included: their time was spent on the image too)."""
     image_time: dict[tuple[int, int], float] = {}
     for r in rows:
-        key = (int(r["scene_id"]), int(r["im_id"]))
-        image_time[key] = image_time.get(key, 0.0) + float(r["t_total"])
+        key = (int(r[C.SCENE_ID]), int(r[C.IM_ID]))
+        image_time[key] = image_time.get(key, 0.0) + float(r[C.T_TOTAL])
     out = []
     for r in rows:
-        if r["failed"]:
+        if r[C.FAILED]:
             continue
-        suffix = "_icp" if "R_est_icp" in r else ""
-        R = np.asarray(r[f"R_est{suffix}"]).reshape(3, 3)
-        t = np.asarray(r[f"t_est{suffix}"])
-        seconds = image_time[(int(r["scene_id"]), int(r["im_id"]))]
+        suffix = C.ICP if C.R_EST + C.ICP in r else ""
+        R = np.asarray(r[C.R_EST + suffix]).reshape(3, 3)
+        t = np.asarray(r[C.T_EST + suffix])
+        seconds = image_time[(int(r[C.SCENE_ID]), int(r[C.IM_ID]))]
         out.append(
-            {
-                "scene_id": r["scene_id"],
-                "im_id": r["im_id"],
-                "obj_id": r["obj_id"],
+            {  # BOP's CSV fields (rcvbench.export)
+                "scene_id": r[C.SCENE_ID],
+                "im_id": r[C.IM_ID],
+                "obj_id": r[C.OBJ_ID],
                 "score": 1.0,
                 "R": R,
                 "t": t,
@@ -438,7 +439,7 @@ def _evaluate(
     record_detail = recorder is not None and recorder.enabled
     first, worst = cfg.record.detail_first, WorstFrames(cfg.record.detail_worst)
     best = BestFrames(cfg.record.detail_best)
-    score = "add_s_icp" if cfg.eval.icp else "add_s"
+    score = C.ERR_ADD_OR_ADDS + (C.ICP if cfg.eval.icp else "")
 
     rows: list[dict[str, Any]] = []
     for obj_id in cfg.data.objects:
@@ -469,9 +470,9 @@ def _evaluate(
                 if index < first:
                     recorder.log_frame_detail(index, _frame_detail(result, obj, samples[i], cfg))
                 else:  # only the worst and best few get accumulators, once all are known
-                    worst.offer(index, result.row["add"], (result, obj, samples[i]))
+                    worst.offer(index, result.row[C.ERR_ADD], (result, obj, samples[i]))
                     best.offer(index, result.row[score], (result, obj, samples[i]))
-            key = "correct_icp" if cfg.eval.icp else "correct"
+            key = C.CORRECT + (C.ICP if cfg.eval.icp else "")
             bar.set_postfix(correct=f"{np.mean([r[key] for r in rows]):.2f}")
             bar.update(1)
         bar.close()
@@ -491,17 +492,17 @@ def _evaluate(
 # Per-frame scalars of the recording: row column -> (recorded name, factor). Each name says
 # its unit (rcvbench.recording.metric_unit: one plot per unit): errors in mm, ratios, counts.
 RECORDED_METRICS = {
-    "add": ("add_mm", 1000.0),
-    "adds": ("adds_mm", 1000.0),
-    "add_s": ("add_or_adds_mm", 1000.0),
-    "add_s_icp": ("add_or_adds_icp_mm", 1000.0),
-    "kp_err_mm": ("kp_err_mm", 1.0),
-    "miou": ("miou", 1.0),
-    "vcs": ("vcs", 1.0),
-    "correct": ("correct", 1.0),
-    "correct_icp": ("correct_icp", 1.0),
-    "n_voters": ("n_voters", 1.0),
-    "t_total": ("t_total_s", 1.0),
+    C.ERR_ADD: ("add_mm", 1000.0),
+    C.ERR_ADDS: ("adds_mm", 1000.0),
+    C.ERR_ADD_OR_ADDS: ("add_or_adds_mm", 1000.0),
+    C.ERR_ADD_OR_ADDS + C.ICP: ("add_or_adds_icp_mm", 1000.0),
+    C.KP_ERR_MM: ("kp_err_mm", 1.0),
+    C.MIOU: ("miou", 1.0),
+    C.VCS: ("vcs", 1.0),
+    C.CORRECT: ("correct", 1.0),
+    C.CORRECT + C.ICP: ("correct_icp", 1.0),
+    C.N_VOTERS: ("n_voters", 1.0),
+    C.T_TOTAL: ("t_total_s", 1.0),
 }
 
 
@@ -511,12 +512,14 @@ def _record_summary(recorder: RunRecorder, index: int, row: dict[str, Any]) -> N
         for k, (name, factor) in RECORDED_METRICS.items()
         if k in row and math.isfinite(float(row[k]))
     }
+    icp, add_s = row[C.ICP_RAN], C.ERR_ADD_OR_ADDS
+    correct = row[C.CORRECT + (C.ICP if icp else "")]
     text = (
-        f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']}: "
-        f"ADD(S) {row['add_s'] * 1000:.1f} mm"
-        + (f" -> ICP {row['add_s_icp'] * 1000:.1f} mm" if row["icp"] else "")
-        + f", {'correct' if row['correct_icp' if row['icp'] else 'correct'] else 'WRONG'}"
-        + (f" (failed: {row['failure']})" if row["failed"] else "")
+        f"scene {row[C.SCENE_ID]} im {row[C.IM_ID]} obj {row[C.OBJ_ID]}: "
+        f"ADD(S) {row[add_s] * 1000:.1f} mm"
+        + (f" -> ICP {row[add_s + C.ICP] * 1000:.1f} mm" if icp else "")
+        + f", {'correct' if correct else 'WRONG'}"
+        + (f" (failed: {row[C.FAILURE]})" if row[C.FAILED] else "")
     )
     recorder.log_frame_summary(index, text=text, **scalars)
 
@@ -561,8 +564,8 @@ def _frame_detail(
         pose_est=d.get("pose_est"),
         pose_icp=d.get("pose_icp"),
         label=(
-            f"scene {row['scene_id']} im {row['im_id']} obj {row['obj_id']} "
-            f"ADD(S) {row['add_s'] * 1000:.1f} mm"
+            f"scene {row[C.SCENE_ID]} im {row[C.IM_ID]} obj {row[C.OBJ_ID]} "
+            f"ADD(S) {row[C.ERR_ADD_OR_ADDS] * 1000:.1f} mm"
         ),
     )
 
@@ -578,15 +581,15 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("ADD-S AUC", C.AUC_ADDS),
         ("ADD(S) AUC", C.AUC_ADD_OR_ADDS),
     ]
-    cols = [("n", "n", "{:.0f}")]
+    cols = [("n", C.N, "{:.0f}")]
     cols += [(label, key, "{:.1f}") for label, key in accuracy]
     cols += [(label, key + C.ICP, "{:.1f}") for label, key in accuracy]
     cols += [
-        ("mIoU%", "miou", "{:.1f}"),
-        ("VCS%", "vcs", "{:.1f}"),
-        ("kp mm", "kp_err_mm", "{:.1f}"),
-        ("failed", "failed", "{:.0f}"),
-        ("fps", "fps", "{:.1f}"),
+        ("mIoU%", C.MIOU, "{:.1f}"),
+        ("VCS%", C.VCS, "{:.1f}"),
+        ("kp mm", C.KP_ERR_MM, "{:.1f}"),
+        ("failed", C.FAILED, "{:.0f}"),
+        ("fps", C.FPS, "{:.1f}"),
     ]
     widths = [max(len(label), 5) for label, *_ in cols]
     spans, i = [], 0  # each group's width: its columns and the spaces between them

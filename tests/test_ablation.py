@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rcvbench import ablation
+from rcvbench import ablation, columns
 from rcvbench.ablation import jobs
 from rcvbench.ablation.adoption import all_adopted
 from rcvbench.config import preset, to_dict
@@ -268,6 +268,8 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert sorted(df["cell_id"]) == sorted(c.cell_id for c in cells)  # no loss, no duplicate
     assert df.groupby(["cell_id", "obj_id"]).size().eq(1).all()
     assert set(df["model.architecture"]) == {"parallel", "cascade"}
+    declared = {*columns.GATHERED_COLUMNS, *columns.SUMMARY_COLUMNS, "model.architecture"}
+    assert set(df.columns) == declared
     assert (df["params"] > 0).all() and (df["n"] == 2).all()
     assert df["symmetric"].tolist() == [False, False]  # synth's obj 1 is asymmetric: ADD
     # results.parquet on disk is the returned table, and a third run changes nothing

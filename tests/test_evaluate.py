@@ -44,6 +44,18 @@ def test_oracle_radii_give_correct_poses_on_noise_free_frames(clean_dataset, tmp
     assert (rows["add"] < 0.1 * rows["diameter"]).all()
 
 
+def test_rows_and_summary_have_exactly_the_declared_columns(clean_dataset, tmp_path):
+    from rcvbench import columns
+
+    cfg = _cfg(eval={"icp": True})
+    summary = evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    assert not rows["failed"].any()  # every row posed and refined: every column is there
+    assert list(rows.columns) == list(columns.FRAME_COLUMNS)
+    for per_object in summary["objects"].values():
+        assert list(per_object) == list(columns.SUMMARY_COLUMNS)
+
+
 def test_evaluation_gives_the_callers_thread_count_back(clean_dataset, tmp_path):
     import torch
 

@@ -9,31 +9,40 @@ import math
 from pathlib import Path
 from typing import Any
 
-from rcvbench import columns
+from rcvbench import columns as C
 from rcvbench.ablation.spec import Cell
 from rcvbench.config import atomic_write_bytes
 from rcvbench.store import Store
 
 # Timing and machine-dependent columns: excluded when comparing runs for equality.
 VOLATILE_PREFIXES = (
-    "t_",
-    "fps",
-    "memory",
+    "t_",  # every stage's time (rcvbench.columns.stage_seconds, stage_ms), t_total
+    C.FPS,
+    "memory",  # memory_mb, memory_kind
     "train_wall",
-    "train_seconds",
-    "converge_seconds",
+    C.TRAIN_SECONDS,
+    C.CONVERGE_SECONDS,
     "eval_seconds",
 )
+# The gathered training scores: column -> the networks whose best epoch gives it, in order.
+_TRAINING_SCORES = {
+    C.TRAIN_MIOU: ("ed_s", "ed_sm"),
+    C.TRAIN_VCS: ("ed_m", "ed_sm"),
+    C.TRAIN_RADIUS_ERR_MM: ("ed_m", "ed_sm"),
+    C.TRAIN_VCS_CONST: ("ed_m", "ed_sm"),
+    C.TRAIN_VCS_FRAME_MEAN: ("ed_m", "ed_sm"),
+}
 
 
 def gather(store: Store, cells: list[Cell]) -> Any:
     """One row per (done cell, object), in cell order; written atomically to results.parquet.
 
-    Columns: matrix-independent ``cell_id``, ``group``, the axis keys (dotted), ``seed``,
-    ``icp``, ``obj_id``, ``symmetric`` (the object is scored with ADD-S; None when the
-    cell kept no per-frame results), every per-object summary metric, ``score_*`` (the cell's ICP
-    setting applied), ``train_miou``/``train_vcs`` (best-epoch validation on held-out
-    training frames), ``params*``, ``memory_mb``, ``train_seconds``, ``converge_seconds``.
+    Columns (:data:`rcvbench.columns.GATHERED_COLUMNS` and the summary's): matrix-independent
+    ``cell_id``, ``group``, the axis keys (dotted), ``seed``, ``icp``, ``obj_id``,
+    ``symmetric`` (the object is scored with ADD-S; None when the cell kept no per-frame
+    results), every per-object summary metric, ``score_*`` (the cell's ICP setting applied),
+    ``train_miou``/``train_vcs`` (best-epoch validation on held-out training frames),
+    ``params*``, ``memory_mb``, ``train_seconds``, ``converge_seconds``.
     """
     import pandas as pd
 
@@ -47,7 +56,7 @@ def gather(store: Store, cells: list[Cell]) -> Any:
         symmetric = _symmetric_flags(cell_dir)
         for obj, metrics in summary["objects"].items():
             row = _row(cell, meta, int(obj), metrics)
-            row["symmetric"] = symmetric.get(int(obj))
+            row[C.SYMMETRIC] = symmetric.get(int(obj))
             rows.append(row)
     df = pd.DataFrame(rows)
     buf = io.BytesIO()
@@ -63,43 +72,36 @@ def _symmetric_flags(cell_dir: Path) -> dict[int, bool]:
     frames = cell_dir / "results.parquet"
     if not frames.exists():
         return {}
-    rows = pd.read_parquet(frames, columns=["obj_id", "symmetric"])
-    return {int(o): bool(v) for o, v in rows.groupby("obj_id")["symmetric"].first().items()}
+    rows = pd.read_parquet(frames, columns=[C.OBJ_ID, C.SYMMETRIC])
+    return {int(o): bool(v) for o, v in rows.groupby(C.OBJ_ID)[C.SYMMETRIC].first().items()}
 
 
 def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float]):
     icp = cell.config.eval.icp
-    sfx = columns.ICP if icp else ""
-    metrics = columns.upgrade(metrics)  # a cell evaluated by an older rcvbench
-    hist = meta.get("history", {}).get(str(obj_id), {})
+    sfx = C.ICP if icp else ""
+    metrics = C.upgrade(metrics)  # a cell evaluated by an older rcvbench
+    hist = meta.get("history", {}).get(str(obj_id), {})  # its training's, per object
     values = {
         k: (json.dumps(v) if isinstance(v, list | tuple) else v) for k, v in cell.values.items()
     }
     row = {
-        "cell_id": cell.cell_id,
-        "group": cell.group,
+        C.CELL_ID: cell.cell_id,
+        C.GROUP: cell.group,
         **values,
-        "seed": cell.config.seed,
-        "icp": icp,
-        "obj_id": obj_id,
+        C.SEED: cell.config.seed,
+        C.ICP_RAN: icp,
+        C.OBJ_ID: obj_id,
         **metrics,
-        **{columns.score(k): metrics[k + sfx] for k in columns.ACCURACY},
-        "train_miou": _first(hist, "train_miou_ed_s", "train_miou_ed_sm"),
-        "train_vcs": _first(hist, "train_vcs_ed_m", "train_vcs_ed_sm"),
-        "train_radius_err_mm": _first(
-            hist, "train_radius_err_mm_ed_m", "train_radius_err_mm_ed_sm"
-        ),
-        "train_vcs_const": _first(hist, "train_vcs_const_ed_m", "train_vcs_const_ed_sm"),
-        "train_vcs_frame_mean": _first(
-            hist, "train_vcs_frame_mean_ed_m", "train_vcs_frame_mean_ed_sm"
-        ),
-        "train_seconds": hist.get("train_seconds", math.nan),
-        "converge_seconds": hist.get("converge_seconds", math.nan),
+        **{C.score(k): metrics[k + sfx] for k in C.ACCURACY},
+        **{col: _first(hist, col, nets) for col, nets in _TRAINING_SCORES.items()},
+        C.TRAIN_SECONDS: hist.get(C.TRAIN_SECONDS, math.nan),
+        C.CONVERGE_SECONDS: hist.get(C.CONVERGE_SECONDS, math.nan),
     }
-    for key in ("params", "params_ed_s", "params_ed_m", "params_ed_sm", "memory_mb"):
+    for key in C.SIZE_COLUMNS:
         row[key] = meta.get(key, math.nan)
     return row
 
 
-def _first(d: dict[str, float], *keys: str) -> float:
-    return next((d[k] for k in keys if k in d), math.nan)
+def _first(facts: dict[str, float], column: str, networks: tuple[str, ...]) -> float:
+    """``column`` of the first of ``networks`` that ``facts`` has (``<column>_<network>``)."""
+    return next((facts[k] for n in networks if (k := f"{column}_{n}") in facts), math.nan)

@@ -41,28 +41,12 @@ FIXED_PREFIXES = ("data.root", "name", "preset", "train.device", "train.threads"
 FIGURES = ("per_object", "runtime", "votes", "training_curves", "snapshots", "learning_curve")
 # Columns of results.parquet a matrix may list under ``metrics`` (the report's cells table).
 METRICS = (
-    *columns.SUMMARY_ACCURACY,  # acc_add_or_adds, auc_adds, auc_add_or_adds (+ _icp)
-    "miou",
-    "vcs",
-    "kp_err_mm",
-    "failed",
-    "fps",
-    "t_segment_ms",
-    "t_sample_ms",
-    "t_regress_ms",
-    "t_vote_ms",
-    "t_fit_ms",
-    "t_icp_ms",
+    # the summary's: acc_add_or_adds, auc_adds, auc_add_or_adds (+ _icp), miou, vcs, ...
+    *(k for k in columns.SUMMARY_COLUMNS if k != columns.N),
     *columns.SCORES,  # the same with the cell's ICP setting: score_acc_add_or_adds, ...
-    "train_miou",
-    "train_vcs",
-    "train_radius_err_mm",
-    "train_vcs_const",
-    "train_vcs_frame_mean",
-    "train_seconds",
-    "converge_seconds",
-    "params",
-    "memory_mb",
+    *columns.TRAINING_COLUMNS,  # train_miou, train_vcs, ..., train_seconds, converge_seconds
+    columns.PARAMS,
+    columns.MEMORY_MB,
 )
 
 

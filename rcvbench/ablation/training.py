@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench.ablation.adoption import adopted_notes, covers, donor_memory
 from rcvbench.config import Config, atomic_write_text
 from rcvbench.store import TRAINED
@@ -57,9 +58,9 @@ def ensure_trained(
         donors = {s for nets in notes.values() for s in nets.values()}
         memory, memory_kind = donor_memory(train_dir.parents[2], donors) or (memory, memory_kind)
     facts = {
-        "params": sum(count_parameters(n) for n in networks.values()),
-        **{f"params_{name}": count_parameters(n) for name, n in networks.items()},
-        "memory_mb": memory,
+        C.PARAMS: sum(count_parameters(n) for n in networks.values()),
+        **{C.params_of(name): count_parameters(n) for name, n in networks.items()},
+        C.MEMORY_MB: memory,
         "memory_kind": memory_kind,
         "train_wall_seconds": seconds,
         "adopted_ed_s": adopted,
@@ -76,13 +77,14 @@ def _peak_rss_mb() -> float:
 
 
 # Validation numbers of each network's best epoch kept per object (as % where a ratio):
-# mIoU, VCS, ED_M's median radius error in mm and its two no-shape baselines.
+# mIoU, VCS, ED_M's median radius error in mm and its two no-shape baselines, each as
+# <gathered column>_<network> (rcvbench.ablation.gathering picks the network).
 _BEST_EPOCH_FACTS = {
-    "val_miou": 100.0,
-    "val_vcs": 100.0,
-    "val_radius_err_mm": 1.0,
-    "val_vcs_const": 100.0,
-    "val_vcs_frame_mean": 100.0,
+    "val_miou": (C.TRAIN_MIOU, 100.0),
+    "val_vcs": (C.TRAIN_VCS, 100.0),
+    "val_radius_err_mm": (C.TRAIN_RADIUS_ERR_MM, 1.0),
+    "val_vcs_const": (C.TRAIN_VCS_CONST, 100.0),
+    "val_vcs_frame_mean": (C.TRAIN_VCS_FRAME_MEAN, 100.0),
 }
 
 
@@ -98,18 +100,18 @@ def _history_facts(train_dir: Path) -> dict[str, dict[str, float]]:
     history = json.loads(path.read_text()) if path.exists() else {}
     out = {}
     for obj_key, nets in history.items():
-        facts = {"train_seconds": 0.0, "converge_seconds": 0.0}
+        facts = {C.TRAIN_SECONDS: 0.0, C.CONVERGE_SECONDS: 0.0}
         for network, rows in nets.items():
             rows = [{k: (math.nan if v is None else v) for k, v in r.items()} for r in rows]
             best = best_row(rows)
-            facts["train_seconds"] += sum(r["seconds"] for r in rows)
+            facts[C.TRAIN_SECONDS] += sum(r["seconds"] for r in rows)
             if best is None:
                 continue
-            facts["converge_seconds"] += sum(
+            facts[C.CONVERGE_SECONDS] += sum(
                 r["seconds"] for r in rows if r["epoch"] <= best["epoch"]
             )
-            for metric, scale in _BEST_EPOCH_FACTS.items():
+            for metric, (column, scale) in _BEST_EPOCH_FACTS.items():
                 if metric in best:
-                    facts[f"train_{metric[4:]}_{network}"] = scale * best[metric]
+                    facts[f"{column}_{network}"] = scale * best[metric]
         out[str(int(obj_key.split("_")[-1]))] = facts
     return out

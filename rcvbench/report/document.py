@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench import paper
 from rcvbench.config import atomic_write_text, to_dict
 from rcvbench.report import learning_curve
@@ -28,7 +29,7 @@ def cells_markdown(m: Any, results: Any) -> str:
         "| cell | " + " | ".join(axes + metrics) + " |",
         "|" + "|".join("---" for _ in range(1 + len(axes) + len(metrics))) + "|",
     ]
-    for cid, rows in results.groupby("cell_id", sort=False):
+    for cid, rows in results.groupby(C.CELL_ID, sort=False):
         vals = [str(rows.iloc[0][k]) for k in axes]
         vals += [f"{rows[k].mean():.4g}" for k in metrics]
         out.append(f"| {cid} | " + " | ".join(vals) + " |")
@@ -39,11 +40,11 @@ def header_lines(m: Any, results: Any, cells_total: int | None = None) -> list[s
     """The report's preamble; cells_total: the matrix's cell count, to say when a run is
     partial (None: not known, nothing said)."""
     base = m.base_config()
-    objects = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
+    objects = sorted(int(o) for o in results[C.OBJ_ID].unique()) if len(results) else []
     bench = "LM-O" if m.benchmark == "lmo" else "YCB-V"
     names = paper.LMO_OBJECTS if m.benchmark == "lmo" else paper.YCB_OBJECTS
-    cells = results["cell_id"].nunique() if len(results) else 0
-    seeds = sorted(results["seed"].unique().tolist()) if len(results) else []
+    cells = results[C.CELL_ID].nunique() if len(results) else 0
+    seeds = sorted(results[C.SEED].unique().tolist()) if len(results) else []
     compared = f"compared with the paper's {bench} numbers" if m.tables else "no paper table"
     lines = [
         f"Matrix `{m.name}` ({Path(m.path).name}): {m.description}".rstrip(": "),

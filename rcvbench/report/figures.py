@@ -68,7 +68,7 @@ def per_object_figure(m: Any, results: Any, axes: list[str]) -> Any:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    objects = sorted(results["obj_id"].unique())
+    objects = sorted(results[C.OBJ_ID].unique())
     series = per_object_series(results, axes)
     width = 0.8 / max(len(series), 1)
     fig, ax = plt.subplots(figsize=(min(max(6, len(objects) * 1.2), 24), 3.5))
@@ -111,7 +111,7 @@ def per_object_series(results: Any, axes: list[str]) -> dict[str, dict[int, floa
     """
     series_axes = [a for a in axes if a != "data.objects"]
     labels = [_variant_label(row, series_axes) for _, row in results.iterrows()]
-    scores = results.assign(_label=labels).groupby(["_label", "obj_id"], sort=False)
+    scores = results.assign(_label=labels).groupby(["_label", C.OBJ_ID], sort=False)
     means = scores[C.SCORE_ACC_ADD_OR_ADDS].mean()
     out: dict[str, dict[int, float]] = {}
     for (label, obj_id), value in means.items():
@@ -135,7 +135,7 @@ def runtime_series(results: Any, axes: list[str]) -> Any:
     sweeps the objects averages over them, as per_object does), in first-seen order."""
     series_axes = [a for a in axes if a != "data.objects"]
     labels = [_variant_label(row, series_axes) for _, row in results.iterrows()]
-    cols = [f"t_{s}_ms" for s in STAGES if f"t_{s}_ms" in results.columns]
+    cols = [C.stage_ms(s) for s in STAGES if C.stage_ms(s) in results.columns]
     frame = results.assign(_label=labels)
     return frame.groupby("_label", sort=False)[cols].mean()
 
@@ -157,7 +157,7 @@ def runtime_figure(results: Any, axes: list[str]) -> Any:
         y = list(range(len(chunk)))  # numeric positions: category axes are slow at scale
         left = [0.0] * len(chunk)
         for stage in STAGES:
-            col = f"t_{stage}_ms"
+            col = C.stage_ms(stage)
             if col in chunk.columns:
                 vals = chunk[col].fillna(0).tolist()
                 ax.barh(y, vals, left=left, label=stage, color=f"C{STAGES.index(stage)}")
@@ -182,8 +182,8 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
     g = results.groupby("data.n_foreground").mean(numeric_only=True).sort_index()
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for col, label in (
-        ("train_vcs", "VCS train"),
-        ("vcs", "VCS test"),
+        (C.TRAIN_VCS, "VCS train"),
+        (C.VCS, "VCS test"),
         (C.SCORE_ACC_ADD_OR_ADDS, "ADD(S)"),
     ):
         ax.plot(g.index, g[col], "o-", label=label)

@@ -76,10 +76,10 @@ def _icp(flag: bool) -> str:
 
 def _e2e_combined() -> Layout:
     cols = (
-        Col("mIoU train", "miou_train", "train_miou"),
-        Col("mIoU test", "miou_test", "miou"),
-        Col("VCS train", "vcs_train", "train_vcs"),
-        Col("VCS test", "vcs_test", "vcs"),
+        Col("mIoU train", "miou_train", C.TRAIN_MIOU),
+        Col("mIoU test", "miou_test", C.MIOU),
+        Col("VCS train", "vcs_train", C.TRAIN_VCS),
+        Col("VCS test", "vcs_test", C.VCS),
     )
     rows = tuple(
         Row(
@@ -103,7 +103,7 @@ def _e2e_lmo() -> Layout:
         Col(
             "memory",
             "memory_gb",
-            "memory_mb",
+            C.MEMORY_MB,
             rank=0,
             scale=1 / 1024,
             digits=2,
@@ -113,14 +113,14 @@ def _e2e_lmo() -> Layout:
         Col(
             "capacity",
             "params_m",
-            "params",
+            C.PARAMS,
             rank=0,
             scale=1e-6,
             digits=3,
             suffix="M",
             paper_suffix="M",
         ),
-        Col("fps", "fps", "fps", rank=0),
+        Col("fps", "fps", C.FPS, rank=0),
     )
     rows = []
     for arch, loss, icp in paper.E2E_VS_S2S_LMO.rows:
@@ -172,12 +172,12 @@ def _geo_loss() -> Layout:
         Col(
             "convergence time",
             "convergence_h",
-            "converge_seconds",
+            C.CONVERGE_SECONDS,
             rank=-1,
             suffix=" s",
             paper_suffix="h",
         ),
-        Col("VCS", "vcs", "vcs", paper_suffix="%"),
+        Col("VCS", "vcs", C.VCS, paper_suffix="%"),
         Col("ADD(S)", "acc_add_or_adds", C.SCORE_ACC_ADD_OR_ADDS),
     )
     rows = tuple(
@@ -201,11 +201,11 @@ def _geo_loss() -> Layout:
 
 def _convergence_params() -> Layout:
     cols = (
-        Col("Time", "time_h", "train_seconds", rank=-1, suffix=" s", paper_suffix="h"),
+        Col("Time", "time_h", C.TRAIN_SECONDS, rank=-1, suffix=" s", paper_suffix="h"),
         Col(
             "# Parameters",
             "params_m",
-            "params",
+            C.PARAMS,
             rank=-1,
             scale=1e-6,
             digits=3,
@@ -354,8 +354,8 @@ def _results_mean() -> Layout:
 def _num_votes() -> Layout:
     fig = paper.NUM_VOTES
     cols = (
-        Col("VCS train", None, "train_vcs"),
-        Col("VCS test", None, "vcs"),
+        Col("VCS train", None, C.TRAIN_VCS),
+        Col("VCS test", None, C.VCS),
         Col("ADD(S)", None, C.SCORE_ACC_ADD_OR_ADDS),
     )
     rows = tuple(

@@ -64,10 +64,10 @@ def points(df: Any, metric: str) -> tuple[list[float], list[float]]:
 def trend_of(df: Any) -> tuple[curves.Trend | None, list[curves.Reach]]:
     """The logit-log trend of validation VCS (fraction) over every (object, seed, budget)
     point of ``df``, and the steps it needs for each of TARGETS; (None, []) if unfit."""
-    d = df[[STEPS, "train_vcs"]].dropna()
+    d = df[[STEPS, columns.TRAIN_VCS]].dropna()
     if d[STEPS].nunique() < 2:
         return None, []
-    trend = curves.fit_trend(d[STEPS].to_numpy(), d["train_vcs"].to_numpy() / 100.0)
+    trend = curves.fit_trend(d[STEPS].to_numpy(), d[columns.TRAIN_VCS].to_numpy() / 100.0)
     return trend, [curves.steps_to_reach(trend, t) for t in TARGETS]
 
 
@@ -104,10 +104,10 @@ def curve_markdown(results: Any) -> str:
             sub = _of_frames(df, frames)
             label = "all" if frames in (None, 0) else f"{frames:,}"
             for name, col, fmt in (
-                ("val VCS %", "train_vcs", ".1f"),
-                ("val radius error mm", "train_radius_err_mm", ".1f"),
-                ("test VCS %", "vcs", ".1f"),
-                ("keypoint error mm", "kp_err_mm", ".0f"),
+                ("val VCS %", columns.TRAIN_VCS, ".1f"),
+                ("val radius error mm", columns.TRAIN_RADIUS_ERR_MM, ".1f"),
+                ("test VCS %", columns.VCS, ".1f"),
+                ("keypoint error mm", columns.KP_ERR_MM, ".0f"),
                 ("ADD(S) %", acc, ".1f"),
             ):
                 if col not in sub.columns:
@@ -118,8 +118,8 @@ def curve_markdown(results: Any) -> str:
         base = [
             f"{name} {_num(df[col].mean())} %"
             for name, col in (
-                ("constant", "train_vcs_const"),
-                ("frame mean", "train_vcs_frame_mean"),
+                ("constant", columns.TRAIN_VCS_CONST),
+                ("frame mean", columns.TRAIN_VCS_FRAME_MEAN),
             )
             if col in df.columns
         ]
@@ -151,9 +151,9 @@ def fig_learning_curve(results: Any, out: Path, save) -> list[Path]:
 
     acc = columns.score(columns.ACC_ADD_OR_ADDS)
     panels = [
-        ("VCS %", [("train_vcs", "-", "val"), ("vcs", ":", "test")]),
+        ("VCS %", [(columns.TRAIN_VCS, "-", "val"), (columns.VCS, ":", "test")]),
         ("ADD(S) %", [(acc, "-", "")]),
-        ("keypoint error mm", [("kp_err_mm", "-", "")]),
+        ("keypoint error mm", [(columns.KP_ERR_MM, "-", "")]),
     ]
     fig, axs = plt.subplots(1, 3, figsize=(13, 3.8))
     colours = dict(zip(_levels(results), plt.get_cmap("tab10").colors))

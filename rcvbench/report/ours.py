@@ -71,10 +71,10 @@ def our_value(df: Any, metric: str, obj_id: int | None = None) -> Stat | None:
     if df is None or len(df) == 0 or metric not in df.columns:
         return None
     if obj_id is not None:
-        df = df[df["obj_id"] == obj_id]
+        df = df[df[C.OBJ_ID] == obj_id]
     per_seed = []
-    for _, seed_rows in df.groupby("seed", sort=True):
-        per_obj = seed_rows.groupby("obj_id")[metric].mean()
+    for _, seed_rows in df.groupby(C.SEED, sort=True):
+        per_obj = seed_rows.groupby(C.OBJ_ID)[metric].mean()
         per_obj = per_obj[per_obj.notna()]
         if len(per_obj):
             per_seed.append(float(per_obj.mean()))
@@ -91,16 +91,16 @@ def column_objects(m: Any, results: Any) -> list[int | None]:
     ids = paper.LMO_OBJ_IDS if m.benchmark == "lmo" else paper.YCB_OBJ_IDS
     if m.dataset != "synthetic":
         return [ids[n] for n in names]
-    ours = sorted(int(o) for o in results["obj_id"].unique()) if len(results) else []
+    ours = sorted(int(o) for o in results[C.OBJ_ID].unique()) if len(results) else []
     return [ours[i] if i < len(ours) else None for i in range(len(names))]
 
 
 def symmetric_objects(results: Any) -> frozenset[int]:
     """Our obj_ids scored with ADD-S (the ``symmetric`` column; none when it is absent)."""
-    if not len(results) or "symmetric" not in results.columns:
+    if not len(results) or C.SYMMETRIC not in results.columns:
         return frozenset()
-    flags = results["symmetric"].fillna(False).astype(bool)
-    return frozenset(int(o) for o in results.loc[flags, "obj_id"].unique())
+    flags = results[C.SYMMETRIC].fillna(False).astype(bool)
+    return frozenset(int(o) for o in results.loc[flags, C.OBJ_ID].unique())
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def store_results(m: Any, runs: str | os.PathLike[str]) -> StoreResults:
         raise AblationError(f"{store.results}: no results; run `rcvbench ablate {m.path}` first")
     results = read_results(store.results)  # old names upgraded
     cell_ids = [c.cell_id for c in expand(m)]
-    stale = sorted(set(results["cell_id"]) - set(cell_ids)) if len(results) else []
+    stale = sorted(set(results[C.CELL_ID]) - set(cell_ids)) if len(results) else []
     if stale:
-        results = results[results["cell_id"].isin(cell_ids)]
+        results = results[results[C.CELL_ID].isin(cell_ids)]
     return StoreResults(store, results, stale, len(cell_ids))

@@ -6,9 +6,10 @@ import io
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench.config import atomic_write_bytes
 
-STAGES = ("segment", "sample", "regress", "vote", "fit", "icp")
+STAGES = C.STAGES
 # Readability limits, for every matrix however large: a legend lists at most MAX_LEGEND
 # series (the rest drawn grey, counted in one entry), a bar chart holds MAX_BARS bars per
 # panel in up to MAX_BAR_COLUMNS panels, and no figure is taller than MAX_HEIGHT_IN inches.

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench.config import RecordConfig
 from rcvbench.errors import RecordingError
 from rcvbench.store import Store
@@ -23,18 +24,19 @@ def snapshot_picks(store_root: Path, results: Any) -> dict[str, tuple[str, int]]
     store = Store(Path(store_root))
     records = {c["cell_id"]: c["config"].get("record", {}) for c in store.manifest()}
     picks: dict[str, tuple[str, int]] = {}
-    for cell_id in results["cell_id"].unique():
+    for cell_id in results[C.CELL_ID].unique():
         cell = store.cell_dir(cell_id)
         if not ((cell / "recording.rrd").exists() and (cell / "results.parquet").exists()):
             continue
         rows = pd.read_parquet(cell / "results.parquet").reset_index(drop=True)
-        adds = rows["add"].replace(math.inf, math.nan).tolist()
-        if "failed" not in picks:
-            picks["failed"] = (cell_id, int(rows["add"].replace(math.inf, 1e30).idxmax()))
+        adds = rows[C.ERR_ADD].replace(math.inf, math.nan).tolist()
+        if "failed" not in picks:  # the kinds of snapshot: "failed" and "good"
+            picks["failed"] = (cell_id, int(rows[C.ERR_ADD].replace(math.inf, 1e30).idxmax()))
         detailed = select_detail_frames(
             adds, *_detail_counts(records.get(cell_id, {})), scores=_scores(rows)
         )
-        good = [i for i in rows.index[rows["correct_icp"] | rows["correct"]] if i in detailed]
+        correct = rows[C.CORRECT + C.ICP] | rows[C.CORRECT]
+        good = [i for i in rows.index[correct] if i in detailed]
         if good:
             picks["good"] = (cell_id, int(good[0]))
             break
@@ -53,10 +55,11 @@ def _detail_counts(record: dict[str, Any]) -> tuple[int, int, int]:
 
 def _scores(rows: Any) -> list[float] | None:
     """Each frame's ADD(S) error with its cell's ICP setting, as evaluate ranks the best."""
-    if "add_s" not in rows.columns:
+    add_s = C.ERR_ADD_OR_ADDS
+    if add_s not in rows.columns:
         return None
-    icp = bool(rows["icp"].iloc[0]) if "icp" in rows.columns and len(rows) else False
-    col = rows["add_s_icp"] if icp and "add_s_icp" in rows.columns else rows["add_s"]
+    icp = bool(rows[C.ICP_RAN].iloc[0]) if C.ICP_RAN in rows.columns and len(rows) else False
+    col = rows[add_s + C.ICP] if icp and add_s + C.ICP in rows.columns else rows[add_s]
     return col.replace(math.inf, math.nan).tolist()
 
 

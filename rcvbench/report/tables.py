@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from rcvbench import columns as C
 from rcvbench import paper
 from rcvbench.report.layouts import Col, Layout
 from rcvbench.report.ours import Stat, our_value, select, symmetric_objects
@@ -68,7 +69,7 @@ def build_table(
             line = Line(list(row.labels), "ours")
             by_row[-1]["ours"] = line
             df = row_dfs[i]
-            mean_df = df if common is None else df[df["obj_id"].isin(common)]
+            mean_df = df if common is None else df[df[C.OBJ_ID].isin(common)]
             stats = []
             for c in lay.columns:
                 metric = c.metric or row.metric
@@ -93,7 +94,7 @@ def build_table(
 def _common_objects(row_dfs: Any) -> tuple[set[int] | None, list[str]]:
     """The objects every row of ours with results has, when the rows differ (a partial run:
     a mean over other objects would not compare), with the note saying so; else None."""
-    sets = [set(int(o) for o in df["obj_id"].unique()) for df in row_dfs if len(df)]
+    sets = [set(int(o) for o in df[C.OBJ_ID].unique()) for df in row_dfs if len(df)]
     if not sets or all(s_ == sets[0] for s_ in sets):
         return None, []
     common = set.intersection(*sets)

@@ -74,7 +74,7 @@ def _run_info(args: argparse.Namespace) -> int:
 
     dataset = bop.BopDataset(args.dataset)
     print(bop.format_info(dataset.info()))
-    n, bad = _check_pngs(dataset)
+    n, bad = bop.truncated_pngs(dataset)
     if bad:
         from rcvbench.errors import DatasetError
 
@@ -84,30 +84,6 @@ def _run_info(args: argparse.Namespace) -> int:
         )
     print(f"\nimages: {n} depth and mask PNGs, each complete")
     return 0
-
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # an IEND chunk: length 0, type, CRC
-
-
-def _check_pngs(dataset) -> tuple[int, list[Path]]:
-    """(PNGs looked at, those truncated) among every scene's depth/ and mask_visib/ images
-    (BOP's scenewise layout). Reads 8 bytes at each end of a file, not the image, so it
-    stays fast on a large dataset; training decodes them and stops at a bad one."""
-    n, bad = 0, []
-    for split in dataset.splits():
-        for scene_id in dataset.scenes(split):
-            d = dataset.scene_dir(split, scene_id)
-            for png in sorted([*d.glob("depth/*.png"), *d.glob("mask_visib/*.png")]):
-                n += 1
-                with open(png, "rb") as f:
-                    head = f.read(8)
-                    size = f.seek(0, 2)
-                    f.seek(max(size - len(_PNG_END), 0))
-                    tail = f.read()
-                if head != _PNG_SIGNATURE or tail != _PNG_END:
-                    bad.append(png)
-    return n, bad
 
 
 # --- view / rrd-summary / snapshot (rcvbench.recording) ------------------------------------
@@ -295,44 +271,13 @@ def _args_backends(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
 
 
-def _backend_cloud(n_points: int):
-    """A fixed 2.5-D depth-like surface in [-1, 1]^3 (a wavy plane, a raised disc on it):
-    xyz (1, N, 3), seed 0."""
-    import torch
-
-    gen = torch.Generator().manual_seed(0)
-    uv = torch.rand(n_points, 2, generator=gen) * 2 - 1
-    z = 0.3 * torch.sin(2 * uv[:, :1]) * torch.cos(3 * uv[:, 1:])
-    z = z + 0.2 * (uv.norm(dim=1, keepdim=True) < 0.4)
-    return torch.cat([uv, z], dim=1)[None]
-
-
-def _time_forward_ms(model, xyz, repeats: int) -> float:
-    """Median wall time of ``repeats`` eval-mode forward passes, after one untimed warm-up."""
-    import statistics
-    import time
-
-    import torch
-
-    times = []
-    with torch.no_grad():
-        model(xyz)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            model(xyz)
-            times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
-
-
 @command(
     "backends",
     "the six feature backends: parameters (ours beside the paper's) and forward ms on this CPU",
     _args_backends,
 )
 def _run_backends(args: argparse.Namespace) -> int:
-    import torch
-
-    from rcvbench.backends import PAPER_PARAMS, REGISTRY, SIZES, build_backend, count_parameters
+    from rcvbench.backends import REGISTRY, SIZES, timing
     from rcvbench.errors import ConfigError
 
     names = args.backend or list(REGISTRY)
@@ -353,24 +298,11 @@ def _run_backends(args: argparse.Namespace) -> int:
     ):
         if value is not None and value < 1:
             raise ConfigError(f"backends: {option} = {value} must be >= 1")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-
-    xyz = _backend_cloud(args.n_points)
-    print(
-        f"size {args.size}, N = {args.n_points}, batch 1, eval mode, CPU, "
-        f"{torch.get_num_threads()} torch threads, median of {args.repeats}"
+    lines = timing.forward_table(
+        names, args.size, args.n_points, args.repeats, args.out_channels, args.threads
     )
-    header = f"{'backend':<18} {'params':>11} {'paper':>7} {'ratio':>6} {'forward ms':>11}"
-    print(header)
-    print("-" * len(header))
-    for name in names:
-        torch.manual_seed(0)
-        model = build_backend(name, 0, args.out_channels, args.size).eval()
-        params = count_parameters(model)
-        paper = PAPER_PARAMS[name]
-        ms = _time_forward_ms(model, xyz, args.repeats)
-        print(f"{name:<18} {params:>11,} {paper / 1e6:>6.1f}M {params / paper:>6.2f} {ms:>11.1f}")
+    for line in lines:
+        print(line)
     return 0
 
 

@@ -731,4 +731,36 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["BopDataset", "format_info", "read_ply", "read_png", "load_json", "MM"]
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # an IEND chunk: length 0, type, CRC
+
+
+def truncated_pngs(dataset: BopDataset) -> tuple[int, list[Path]]:
+    """(PNGs looked at, those truncated) among every scene's depth/ and mask_visib/ images
+    (BOP's scenewise layout). Reads 8 bytes at each end of a file, not the image, so it
+    stays fast on a large dataset; training decodes them and stops at a bad one."""
+    n, bad = 0, []
+    for split in dataset.splits():
+        for scene_id in dataset.scenes(split):
+            d = dataset.scene_dir(split, scene_id)
+            for png in sorted([*d.glob("depth/*.png"), *d.glob("mask_visib/*.png")]):
+                n += 1
+                with open(png, "rb") as f:
+                    head = f.read(8)
+                    size = f.seek(0, 2)
+                    f.seek(max(size - len(_PNG_END), 0))
+                    tail = f.read()
+                if head != _PNG_SIGNATURE or tail != _PNG_END:
+                    bad.append(png)
+    return n, bad
+
+
+__all__ = [
+    "BopDataset",
+    "format_info",
+    "truncated_pngs",
+    "read_ply",
+    "read_png",
+    "load_json",
+    "MM",
+]

@@ -19,7 +19,7 @@ from rcvbench import devicecheck as dc
 from rcvbench import train
 from rcvbench.config import preset
 
-ROOT = Path(dc.__file__).resolve().parents[1]
+ROOT = Path(dc.__file__).resolve().parents[2]  # rcvbench/devicecheck/__init__.py
 NEEDS_CUDA = pytest.mark.skipif(
     not torch.cuda.is_available(), reason="needs CUDA (the GPU check runs these on the device)"
 )
@@ -149,7 +149,7 @@ def test_gpu_check_without_a_dataset_exits_2_naming_prepare_data(tmp_path, capsy
 @NEEDS_CUDA
 @pytest.mark.parametrize("name", list(dc.CHECKS))
 def test_cuda_matches_cpu(name):
-    with dc._NoTF32():
+    with dc.NoTF32():
         check = dc.CHECKS[name](torch.device("cuda"), dc.GPU.check_points)
     assert check.passed, check.detail
 

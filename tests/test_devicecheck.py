@@ -94,6 +94,7 @@ def test_dry_run_runs_every_phase_without_open3d_or_rerun(dry_dataset, tmp_path)
         assert nets[net]["steps"] >= dc.DRY.min_steps and nets[net]["steps_per_s"] > 0
     ev = result["phases"]["eval"]
     assert ev["icp"] is False and ev["frames"] > 0 and ev["paper_fps"] == 15
+    assert 0 <= ev["add_s_acc"] <= 100 and 0 <= ev["add_s_auc"] <= 100  # summary's own keys
     hours = result["phases"]["extrapolation"]["training_loop"]["hours"]
     assert hours["total"] == pytest.approx(hours["ed_s"] + hours["ed_m"]) and hours["total"] > 0
     md = (out / dc.OUTPUT_MD).read_text()

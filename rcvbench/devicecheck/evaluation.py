@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rcvbench import columns as C
 from rcvbench.config import Config, validate
 from rcvbench.devicecheck.settings import EVAL_GRID_DIAMETERS, PAPER_FPS, budgeted_config
 
@@ -69,31 +70,33 @@ def evaluate_object(
             break
         rows.append(evaluate.evaluate_sample(samples[i], model, obj, cfg, gen).row)
     summary = evaluate.summarise(rows)["mean"]
-    posed = [r for r in rows if not r["failed"]]
+    posed = [r for r in rows if not r[C.FAILED]]
 
     def mean_ms(rs, key):
         return 1000 * float(np.mean([r[key] for r in rs])) if rs else math.nan
 
-    total_posed = mean_ms(posed, "t_total")
+    total_posed = mean_ms(posed, C.T_TOTAL)
     return {
         "frames": len(rows),
         "frames_available": len(samples),
         "icp": cfg.eval.icp,
         "voxel_budget": cfg.voting.voxel_budget,
         "warmup_frame_ms": 1000 * warm_s,
-        "warmup_t_total_ms": 1000 * warm["t_total"],
-        "stage_ms": {s: summary.get(f"t_{s}_ms") for s in evaluate.STAGES},
-        "stage_ms_posed": {s: mean_ms(posed, f"t_{s}") for s in evaluate.STAGES},
-        "t_total_ms": mean_ms(rows, "t_total"),
+        "warmup_t_total_ms": 1000 * warm[C.T_TOTAL],
+        "stage_ms": {s: summary.get(C.stage_ms(s)) for s in C.STAGES},
+        "stage_ms_posed": {s: mean_ms(posed, C.stage_seconds(s)) for s in C.STAGES},
+        "t_total_ms": mean_ms(rows, C.T_TOTAL),
         "t_total_ms_posed": total_posed,
-        "fps": summary.get("fps"),
+        "fps": summary.get(C.FPS),
         "fps_posed": 1000 / total_posed if posed else math.nan,
         "paper_fps": PAPER_FPS,
-        "miou": summary.get("miou"),
-        "vcs": summary.get("vcs"),
-        "add_s_acc": summary.get("add_s_acc"),
-        "add_s_auc": summary.get("add_s_auc"),
-        "kp_err_mm": summary.get("kp_err_mm"),
-        "failed": summary.get("failed"),
-        "failures": dict(Counter(r["failure"].split(":")[0] for r in rows if r["failed"])),
+        "miou": summary.get(C.MIOU),
+        "vcs": summary.get(C.VCS),
+        # ADD(S) accuracy and AUC before ICP (this check runs none), under the keys this
+        # file has always had
+        "add_s_acc": summary.get(C.ACC_ADD_OR_ADDS),
+        "add_s_auc": summary.get(C.AUC_ADD_OR_ADDS),
+        "kp_err_mm": summary.get(C.KP_ERR_MM),
+        "failed": summary.get(C.FAILED),
+        "failures": dict(Counter(r[C.FAILURE].split(":")[0] for r in rows if r[C.FAILED])),
     }

@@ -8,12 +8,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import wait_for_exit, wait_until
 
 from rcvbench import ablation, columns
 from rcvbench.ablation import jobs
@@ -244,12 +244,17 @@ def killed_then_resumed(tmp_path_factory, dataset_root):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
-    deadline = time.monotonic() + 240
-    while not any(store.is_done(c.cell_id) for c in cells):
-        assert proc.poll() is None, proc.stdout.read().decode()
-        assert time.monotonic() < deadline, "the first cell never finished"
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker, mid-run
+    try:
+        wait_until(
+            lambda: any(store.is_done(c.cell_id) for c in cells),
+            watch=tmp,
+            timeout=240,
+            proc=proc,
+            what="the first cell finishing",
+        )
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # gone already if it failed
+            os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker, mid-run
     proc.wait()
     # the driver gathers after each job returns: killed before that, there is no file yet
     after_kill = pd.read_parquet(store.results) if store.results.exists() else None
@@ -285,14 +290,10 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert [c["cell_id"] for c in manifest] == [c.cell_id for c in cells]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
-
-
-@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+@pytest.mark.skipif(
+    not Path("/proc/self/task").exists() or not hasattr(os, "pidfd_open"),
+    reason="reads /proc and waits on pidfds (Linux)",
+)
 def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
     body = tiny_base(epochs=500)  # trains for minutes
     body += '[axes]\n"model.architecture" = ["cascade"]\n'
@@ -300,26 +301,29 @@ def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
     cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
     driver = subprocess.Popen([*cmd, "--workers", "1", "--quiet"], start_new_session=True)
     children = Path(f"/proc/{driver.pid}/task/{driver.pid}/children")
-    deadline = time.monotonic() + 120
-    while not list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt")):
-        assert driver.poll() is None and time.monotonic() < deadline, "no worker ever trained"
-        time.sleep(0.1)
-    workers = [int(p) for p in children.read_text().split()]
-    assert workers
     try:
+        wait_until(
+            lambda: bool(list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt"))),
+            watch=tmp_path,
+            timeout=120,
+            proc=driver,
+            what="a pool worker writing its first checkpoint",
+        )
+        workers = [int(p) for p in children.read_text().split()]
+        assert workers
         driver.kill()  # the driver alone, not its process group
         driver.wait()
-        deadline = time.monotonic() + 10
-        while any(_pid_alive(p) for p in workers) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(_pid_alive(p) for p in workers), "a pool worker outlived its driver"
+        # the worker notices within its poll_s (0.5 s); 10 s is the bound, not the wait
+        assert wait_for_exit(workers, timeout=10) == [], "a pool worker outlived its driver"
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
 
 
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):
-    import ray  # in the dev extra: the test session has it
+    ray = pytest.importorskip(
+        "ray", reason="the Ray executor needs ray (pip install ray; CI has it)"
+    )
 
     cells, _, _, local = killed_then_resumed
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))

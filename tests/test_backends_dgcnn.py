@@ -1,18 +1,9 @@
-"""DGCNN backend: the shared backend checks plus EdgeConv and the feature-space kNN."""
+"""DGCNN backend: EdgeConv, the feature-space kNN, its sizes (contract: tests/test_backends.py)."""
 
 from __future__ import annotations
 
 import torch
-from backend_checks import (
-    check_bad_inputs,
-    check_gradients_reach_every_parameter,
-    check_output_shapes,
-    check_overfit,
-    check_permutation_equivariance,
-    check_unknown_size,
-    one_thread,
-    random_cloud,
-)
+from conftest import one_thread, random_cloud
 
 from rcvbench.backends import build_backend, count_parameters
 from rcvbench.backends.dgcnn import EdgeConv, knn_features, knn_features_reference
@@ -20,30 +11,15 @@ from rcvbench.backends.dgcnn import EdgeConv, knn_features, knn_features_referen
 NAME = "dgcnn"
 
 
-def test_output_shapes_with_and_without_features():
-    check_output_shapes(NAME)
-    check_output_shapes(NAME, size="standard", n_points=64, batch=1)
-
-
-def test_any_permutation_permutes_the_output():
-    # No sampling anywhere: every permutation, point 0 included, must carry through.
-    check_permutation_equivariance(NAME, fix_first=False)
-
-
-def test_gradients_reach_every_parameter():
-    check_gradients_reach_every_parameter(NAME)
-
-
-def test_overfits_a_toy_scene():
-    check_overfit(NAME)
-
-
-def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
-    check_bad_inputs(NAME)
-
-
-def test_unknown_size_is_a_config_error():
-    check_unknown_size(NAME)
+@one_thread
+def test_the_standard_size_maps_every_point_with_and_without_features():
+    torch.manual_seed(0)
+    for channels in (0, 4):
+        model = build_backend(NAME, channels, 5, "standard").eval()
+        xyz, features = random_cloud(1, 64, channels)
+        with torch.no_grad():
+            out = model(xyz, features)
+        assert out.shape == (1, 64, 5) and torch.isfinite(out).all(), channels
 
 
 @one_thread

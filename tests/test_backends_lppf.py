@@ -1,50 +1,16 @@
-"""L-PPF and L-FPFH backends: the kernel-f descriptor convolution and the shared backend checks."""
+"""L-PPF and L-FPFH: the kernel-f descriptor convolution (contract: tests/test_backends.py)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from backend_checks import (
-    check_bad_inputs,
-    check_gradients_reach_every_parameter,
-    check_output_shapes,
-    check_overfit,
-    check_permutation_equivariance,
-    random_cloud,
-)
+from conftest import random_cloud
 
 from rcvbench.backends import PAPER_PARAMS, build_backend, count_parameters, lppf
 from rcvbench.errors import ConfigError
 from rcvbench.ops import fpfh, gather, knn
 
 NAMES = ["lppf", "lfpfh"]
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_output_shapes(name):
-    check_output_shapes(name)
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_permutation_equivariance_for_any_permutation(name):
-    # FPS starts at the point farthest from the centroid, not at index 0, so moving point 0
-    # changes nothing either (random points: no distance ties).
-    check_permutation_equivariance(name, fix_first=False)
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_gradients_reach_every_parameter(name):
-    check_gradients_reach_every_parameter(name)
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_overfits_toy_scene(name):
-    check_overfit(name)
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_bad_inputs_raise_and_small_clouds_adapt(name):
-    check_bad_inputs(name)
 
 
 @pytest.mark.parametrize("descriptor", ["ppf", "fpfh"])

@@ -1,48 +1,15 @@
-"""Point Transformer backend: the shared backend checks plus its attention layer's maths."""
+"""Point Transformer backend: its attention layer's maths (the contract: tests/test_backends.py)."""
 
 from __future__ import annotations
 
 import torch
-from backend_checks import (
-    check_bad_inputs,
-    check_gradients_reach_every_parameter,
-    check_output_shapes,
-    check_overfit,
-    check_permutation_equivariance,
-    check_unknown_size,
-    one_thread,
-    random_cloud,
-)
+from conftest import one_thread, random_cloud
 
 from rcvbench.backends import build_backend, count_parameters
 from rcvbench.backends.point_transformer import PointTransformerLayer, TransitionDown
 from rcvbench.ops import knn
 
 NAME = "point_transformer"
-
-
-def test_output_shapes_with_and_without_features():
-    check_output_shapes(NAME)
-
-
-def test_permutation_keeping_the_fps_start_permutes_the_output():
-    check_permutation_equivariance(NAME, fix_first=True)
-
-
-def test_gradients_reach_every_parameter():
-    check_gradients_reach_every_parameter(NAME)
-
-
-def test_overfits_a_toy_scene():
-    check_overfit(NAME)
-
-
-def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
-    check_bad_inputs(NAME)
-
-
-def test_unknown_size_is_a_config_error():
-    check_unknown_size(NAME)
 
 
 def _attention_loop(layer: PointTransformerLayer, xyz, x, idx) -> torch.Tensor:

@@ -1,50 +1,14 @@
-"""PointNet++ MSG backend: the shared backend checks plus its own documented choices."""
+"""PointNet++ MSG backend: its own documented choices (the contract: tests/test_backends.py)."""
 
 from __future__ import annotations
 
 import torch
-from backend_checks import (
-    check_bad_inputs,
-    check_gradients_reach_every_parameter,
-    check_output_shapes,
-    check_overfit,
-    check_permutation_equivariance,
-    check_unknown_size,
-    one_thread,
-    random_cloud,
-)
+from conftest import one_thread, random_cloud
 
 from rcvbench.backends import build_backend, count_parameters
 from rcvbench.backends.pointnet2 import PAPER, SetAbstractionMSG, canonical_order
 
 NAME = "pointnet2"
-
-
-def test_output_shapes_with_and_without_features():
-    check_output_shapes(NAME)
-
-
-def test_any_permutation_permutes_the_output():
-    # canonical_order makes FPS start and ball-query subsets independent of input order, so
-    # even a permutation that moves point 0 must permute the output exactly; the cloud is
-    # shrunk so that balls hold more points than the k they keep.
-    check_permutation_equivariance(NAME, fix_first=False, extent=0.1)
-
-
-def test_gradients_reach_every_parameter():
-    check_gradients_reach_every_parameter(NAME)
-
-
-def test_overfits_a_toy_scene():
-    check_overfit(NAME)
-
-
-def test_bad_inputs_raise_input_error_and_small_clouds_adapt():
-    check_bad_inputs(NAME)
-
-
-def test_unknown_size_is_a_config_error():
-    check_unknown_size(NAME)
 
 
 @one_thread

@@ -1,49 +1,14 @@
-"""SubdivNet backend: Eq. subdivnet, the Delaunay mesh hierarchy, and the shared backend checks."""
+"""SubdivNet: Eq. subdivnet, the Delaunay mesh hierarchy (contract: tests/test_backends.py)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from backend_checks import (
-    check_bad_inputs,
-    check_gradients_reach_every_parameter,
-    check_output_shapes,
-    check_overfit,
-    check_permutation_equivariance,
-    random_cloud,
-)
+from conftest import random_cloud
 
 from rcvbench.backends import build_backend, subdivnet
-from rcvbench.errors import ConfigError
 
 NAME = "subdivnet"
-
-
-def test_output_shapes():
-    check_output_shapes(NAME)
-
-
-def test_permutation_equivariance_for_any_permutation():
-    # FPS starts at the vertex farthest from the centroid and Delaunay is unique for points
-    # in general position, so even moving point 0 leaves the output rows unchanged.
-    check_permutation_equivariance(NAME, fix_first=False)
-
-
-def test_gradients_reach_every_parameter():
-    check_gradients_reach_every_parameter(NAME)
-
-
-def test_overfits_toy_scene():
-    check_overfit(NAME)
-
-
-def test_bad_inputs_raise_and_small_clouds_adapt():
-    check_bad_inputs(NAME)
-
-
-def test_unknown_size_is_a_config_error():
-    with pytest.raises(ConfigError, match="size"):
-        build_backend(NAME, 0, 2, "huge")
 
 
 @pytest.mark.parametrize("wrap", [True, False])

@@ -7,29 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from conftest import PointMLP
 from torch import nn
 
 from rcvbench import models
 from rcvbench.backends import REGISTRY
 from rcvbench.config import preset
 from rcvbench.data.cloud import normalise
-
-
-class PointMLP(nn.Module):
-    """Test stand-in for a backend: per-point MLP plus a max-pooled global feature."""
-
-    def __init__(self, in_channels: int, out_channels: int, width: int = 16):
-        super().__init__()
-        self.local = nn.Sequential(nn.Linear(3 + in_channels, width), nn.ReLU())
-        self.head = nn.Sequential(
-            nn.Linear(2 * width, width), nn.ReLU(), nn.Linear(width, out_channels)
-        )
-
-    def forward(self, xyz, features=None):
-        x = xyz if features is None else torch.cat([xyz, features], -1)
-        h = self.local(x)
-        g = h.amax(dim=1, keepdim=True).expand_as(h)
-        return self.head(torch.cat([h, g], -1))
 
 
 class Constant(nn.Module):

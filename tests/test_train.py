@@ -13,7 +13,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from torch import nn
 from torch.utils.data import Dataset
 
 from rcvbench import config, models, runs, train
@@ -22,22 +21,6 @@ from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
 
 N, M, K = 96, 24, 3
-
-
-class PointMLP(nn.Module):
-    """Test stand-in for a backend: per-point MLP plus a max-pooled global feature."""
-
-    def __init__(self, in_channels: int, out_channels: int, width: int = 16):
-        super().__init__()
-        self.local = nn.Sequential(nn.Linear(3 + in_channels, width), nn.ReLU())
-        self.head = nn.Sequential(
-            nn.Linear(2 * width, width), nn.ReLU(), nn.Linear(width, out_channels)
-        )
-
-    def forward(self, xyz, features=None):
-        h = self.local(xyz)
-        g = h.amax(dim=1, keepdim=True).expand_as(h)
-        return self.head(torch.cat([h, g], -1))
 
 
 def fake_sample(i: int) -> dict[str, torch.Tensor]:
@@ -112,14 +95,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-@pytest.fixture
-def mlp_backend(monkeypatch):
-    """Every network built by build_model is a PointMLP (a backend stand-in)."""
-    monkeypatch.setattr(
-        models, "build_backend", lambda name, cin, cout, *a, **k: PointMLP(cin, cout)
-    )
 
 
 def small_cfg(**train_overrides) -> config.Config:

@@ -11,33 +11,31 @@ earlier processes are kept from the previous recording, or else taken from
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rcvbench.config import Config
+
+if TYPE_CHECKING:
+    from rcvbench.recording.protocol import RunRecorder
 
 
 def run_id(cfg: Config) -> str:
     """The recording id of a run: its name and the id of what shaped its weights, so a
     re-evaluation with other settings (ICP, threshold) keeps the recording's training."""
-    from rcvbench.train import training_id
+    from rcvbench.runs import training_id
 
     return f"{cfg.name}-{training_id(cfg)}"
 
 
-def load_history(run_dir: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """``run_dir/history.json`` ({obj_<id>: {network: [per-epoch rows]}}); {} without one."""
-    path = Path(run_dir) / "history.json"
-    return json.loads(path.read_text()) if path.exists() else {}
-
-
-def record_history(recorder: Any, history: dict[Any, dict[str, list[dict[str, Any]]]]) -> int:
+def record_history(
+    recorder: RunRecorder, history: dict[Any, dict[str, list[dict[str, Any]]]]
+) -> int:
     """Give ``recorder`` every epoch of ``history`` it lacks (:meth:`Recorder.log_history`),
     under the names training logs them (``obj_<id:06d>/<network>``); how many it added.
 
     history: :attr:`rcvbench.train.TrainResult.history` (int obj ids) or history.json's
-    (``"obj_000001"`` keys)."""
+    (``"obj_000001"`` keys: :func:`rcvbench.runs.load_history`)."""
     added = 0
     for obj, nets in history.items():
         obj_id = int(str(obj).rsplit("_", 1)[-1])
@@ -54,8 +52,11 @@ def run(
     progress: bool = True,
     resume: bool = True,
 ) -> dict[str, Any]:
-    """Train every network of ``cfg`` and evaluate them on the test split; the summary."""
-    from rcvbench import evaluate, train
+    """Train every network of ``cfg`` and evaluate them on the test split; the summary.
+
+    Both run on ``train.threads`` torch threads (:func:`rcvbench.runs.threads_of`), the
+    caller's count restored after."""
+    from rcvbench import evaluate, runs, train
     from rcvbench.recording import open_recorder  # rerun itself loads only if recording
 
     run_dir = Path(run_dir)
@@ -66,7 +67,7 @@ def run(
         config=cfg.record,
         keep_training=resume,  # starting over (resume=False) drops the old curves too
     )
-    with rec:
+    with rec, runs.torch_threads(runs.threads_of(cfg)):
         result = train.train(
             cfg, run_dir, dataset=dataset, resume=resume, progress=progress, recorder=rec
         )

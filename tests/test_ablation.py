@@ -8,14 +8,16 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import wait_for_exit, wait_until
 
-from rcvbench import ablation
+from rcvbench import ablation, columns
+from rcvbench.ablation import jobs
+from rcvbench.ablation.adoption import all_adopted
 from rcvbench.config import preset, to_dict
 from rcvbench.errors import AblationError
 
@@ -242,12 +244,17 @@ def killed_then_resumed(tmp_path_factory, dataset_root):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
-    deadline = time.monotonic() + 240
-    while not any(store.is_done(c.cell_id) for c in cells):
-        assert proc.poll() is None, proc.stdout.read().decode()
-        assert time.monotonic() < deadline, "the first cell never finished"
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker, mid-run
+    try:
+        wait_until(
+            lambda: any(store.is_done(c.cell_id) for c in cells),
+            watch=tmp,
+            timeout=240,
+            proc=proc,
+            what="the first cell finishing",
+        )
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # gone already if it failed
+            os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker, mid-run
     proc.wait()
     # the driver gathers after each job returns: killed before that, there is no file yet
     after_kill = pd.read_parquet(store.results) if store.results.exists() else None
@@ -266,6 +273,8 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert sorted(df["cell_id"]) == sorted(c.cell_id for c in cells)  # no loss, no duplicate
     assert df.groupby(["cell_id", "obj_id"]).size().eq(1).all()
     assert set(df["model.architecture"]) == {"parallel", "cascade"}
+    declared = {*columns.GATHERED_COLUMNS, *columns.SUMMARY_COLUMNS, "model.architecture"}
+    assert set(df.columns) == declared
     assert (df["params"] > 0).all() and (df["n"] == 2).all()
     assert df["symmetric"].tolist() == [False, False]  # synth's obj 1 is asymmetric: ADD
     # results.parquet on disk is the returned table, and a third run changes nothing
@@ -281,14 +290,10 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     assert [c["cell_id"] for c in manifest] == [c.cell_id for c in cells]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
-
-
-@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+@pytest.mark.skipif(
+    not Path("/proc/self/task").exists() or not hasattr(os, "pidfd_open"),
+    reason="reads /proc and waits on pidfds (Linux)",
+)
 def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
     body = tiny_base(epochs=500)  # trains for minutes
     body += '[axes]\n"model.architecture" = ["cascade"]\n'
@@ -296,26 +301,29 @@ def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
     cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
     driver = subprocess.Popen([*cmd, "--workers", "1", "--quiet"], start_new_session=True)
     children = Path(f"/proc/{driver.pid}/task/{driver.pid}/children")
-    deadline = time.monotonic() + 120
-    while not list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt")):
-        assert driver.poll() is None and time.monotonic() < deadline, "no worker ever trained"
-        time.sleep(0.1)
-    workers = [int(p) for p in children.read_text().split()]
-    assert workers
     try:
+        wait_until(
+            lambda: bool(list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt"))),
+            watch=tmp_path,
+            timeout=120,
+            proc=driver,
+            what="a pool worker writing its first checkpoint",
+        )
+        workers = [int(p) for p in children.read_text().split()]
+        assert workers
         driver.kill()  # the driver alone, not its process group
         driver.wait()
-        deadline = time.monotonic() + 10
-        while any(_pid_alive(p) for p in workers) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(_pid_alive(p) for p in workers), "a pool worker outlived its driver"
+        # the worker notices within its poll_s (0.5 s); 10 s is the bound, not the wait
+        assert wait_for_exit(workers, timeout=10) == [], "a pool worker outlived its driver"
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
 
 
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):
-    import ray  # in the dev extra: the test session has it
+    ray = pytest.importorskip(
+        "ray", reason="the Ray executor needs ray (pip install ray; CI has it)"
+    )
 
     cells, _, _, local = killed_then_resumed
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))
@@ -335,7 +343,7 @@ def test_regression_variants_adopt_the_segmentation_network(
 ):
     import torch
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     _, _, _, reference = killed_then_resumed
     body = TINY_BASE + '[axes]\n"loss.name" = ["Leps+Lbce", "Lr+Lbce"]\n'
@@ -368,7 +376,7 @@ def test_regression_variants_adopt_the_segmentation_network(
 def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path):
     import torch
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     def ed_s_weights(run, cell):
         path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_s", "best")
@@ -527,7 +535,7 @@ def test_another_matrix_adopts_an_identical_training_instead_of_retraining(
     err = capsys.readouterr().err
     assert line in err
     # a job that trained nothing does not set the bar's rate
-    assert ablation._all_adopted(run.store, _job(run, group))
+    assert all_adopted(run.store, _job(run, group))
     assert "1 jobs left, ETA after the first training" in err and "0 jobs left" in err
     # the copies carry the donor's history: its real training seconds, not ~0
     history = json.loads((a.train_dir(group) / "history.json").read_text())
@@ -552,7 +560,7 @@ def test_no_share_trains_again(donor_runs, dataset_root, tmp_path, epochs):
     _copy_donor(donor_runs, tmp_path)
     run = _run_b(tmp_path, dataset_root, progress=False, share=False)
     assert epochs == ["ed_s", "ed_s", "ed_m", "ed_m"]
-    assert not ablation._all_adopted(run.store, _job(run, run.cells[0].group))
+    assert not all_adopted(run.store, _job(run, run.cells[0].group))
     assert _facts(run.store, run.cells[0].group)["adopted"] == {}
 
 
@@ -560,7 +568,7 @@ def _rewind(path: Path) -> None:
     """Make a finished checkpoint look like one interrupted after its first epoch."""
     import torch
 
-    from rcvbench.train import save_checkpoint
+    from rcvbench.runs import save_checkpoint
 
     state = torch.load(path, weights_only=True)
     state["epoch"], state["history"] = 0, state["history"][:1]
@@ -582,7 +590,7 @@ def test_a_donor_that_is_unfinished_unreadable_busy_or_foreign_is_skipped(
 ):
     import socket
 
-    from rcvbench.train import checkpoint_path
+    from rcvbench.runs import checkpoint_path
 
     a = _copy_donor(donor_runs, tmp_path)
     (group,) = (p.name for p in (a.root / "train").iterdir())
@@ -661,14 +669,14 @@ def test_a_failed_job_does_not_stop_the_next_phase(dataset_root, tmp_path, monke
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
     m = ablation.load_matrix(path)
     first, second = ablation.expand(m)
-    real = ablation.run_job
+    real = jobs.run_job
 
     def run_job(job):
         if job.group == first.group:  # the phase-0 job, whose ED_S phase 1 would adopt
             raise RuntimeError("boom")
         return real(job)
 
-    monkeypatch.setattr(ablation, "run_job", run_job)
+    monkeypatch.setattr(jobs, "run_job", run_job)  # where the executors look it up
     with pytest.raises(RuntimeError, match="boom"):
         ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, progress=False)
     store = ablation.Store(tmp_path / "runs" / "m")

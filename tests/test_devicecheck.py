@@ -19,7 +19,7 @@ from rcvbench import devicecheck as dc
 from rcvbench import train
 from rcvbench.config import preset
 
-ROOT = Path(dc.__file__).resolve().parents[1]
+ROOT = Path(dc.__file__).resolve().parents[2]  # rcvbench/devicecheck/__init__.py
 NEEDS_CUDA = pytest.mark.skipif(
     not torch.cuda.is_available(), reason="needs CUDA (the GPU check runs these on the device)"
 )
@@ -94,6 +94,7 @@ def test_dry_run_runs_every_phase_without_open3d_or_rerun(dry_dataset, tmp_path)
         assert nets[net]["steps"] >= dc.DRY.min_steps and nets[net]["steps_per_s"] > 0
     ev = result["phases"]["eval"]
     assert ev["icp"] is False and ev["frames"] > 0 and ev["paper_fps"] == 15
+    assert 0 <= ev["add_s_acc"] <= 100 and 0 <= ev["add_s_auc"] <= 100  # summary's own keys
     hours = result["phases"]["extrapolation"]["training_loop"]["hours"]
     assert hours["total"] == pytest.approx(hours["ed_s"] + hours["ed_m"]) and hours["total"] > 0
     md = (out / dc.OUTPUT_MD).read_text()
@@ -149,7 +150,7 @@ def test_gpu_check_without_a_dataset_exits_2_naming_prepare_data(tmp_path, capsy
 @NEEDS_CUDA
 @pytest.mark.parametrize("name", list(dc.CHECKS))
 def test_cuda_matches_cpu(name):
-    with dc._NoTF32():
+    with dc.NoTF32():
         check = dc.CHECKS[name](torch.device("cuda"), dc.GPU.check_points)
     assert check.passed, check.detail
 

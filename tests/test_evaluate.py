@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rcvbench import cli, config, evaluate, export, pipeline
+from rcvbench import cli, config, evaluate, export, pipeline, runs
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 
@@ -42,6 +42,31 @@ def test_oracle_radii_give_correct_poses_on_noise_free_frames(clean_dataset, tmp
     assert mean["failed"] == 0
     rows = pd.read_parquet(tmp_path / "results.parquet")
     assert (rows["add"] < 0.1 * rows["diameter"]).all()
+
+
+def test_rows_and_summary_have_exactly_the_declared_columns(clean_dataset, tmp_path):
+    from rcvbench import columns
+
+    cfg = _cfg(eval={"icp": True})
+    summary = evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    assert not rows["failed"].any()  # every row posed and refined: every column is there
+    assert list(rows.columns) == list(columns.FRAME_COLUMNS)
+    for per_object in summary["objects"].values():
+        assert list(per_object) == list(columns.SUMMARY_COLUMNS)
+
+
+def test_evaluation_gives_the_callers_thread_count_back(clean_dataset, tmp_path):
+    import torch
+
+    before = torch.get_num_threads()
+    cfg = _cfg(eval={"icp": False}, train={"threads": before + 1})
+    try:
+        torch.set_num_threads(before)
+        evaluate.evaluate(tmp_path, cfg, dataset=clean_dataset, oracle=True, progress=False)
+        assert torch.get_num_threads() == before
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -257,7 +282,7 @@ def test_a_recording_lost_with_its_process_is_rebuilt_from_history(ci_run, clean
     part = run_dir / ".recording.rrd.4194305.deadbeef.part"  # above Linux's pid_max: dead
     part.write_bytes(b"a killed recorder's data")
     pipeline.run(cfg, run_dir, dataset=clean_dataset, progress=False)
-    history = pipeline.load_history(run_dir)
+    history = runs.load_history(run_dir)
     assert history and not part.exists()
     for obj, nets in history.items():
         for network, rows in nets.items():

@@ -472,6 +472,23 @@ def _run_ablate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _args_claims(p: argparse.ArgumentParser) -> None:
+    from rcvbench import claims
+
+    claims.add_arguments(p)
+
+
+@command(
+    "claims",
+    "the paper's claims on the matrices' results: supported / contradicted / inconclusive",
+    _args_claims,
+)
+def _run_claims(args: argparse.Namespace) -> int:
+    from rcvbench import claims
+
+    return claims.run(args)
+
+
 def _args_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", type=Path, nargs="+", help="matrix file(s) already run by ablate")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run store root")

@@ -808,3 +808,20 @@ def test_cell_ids_are_the_same_on_every_machine_until_the_scheme_changes():
     ]
     more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
     assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id
+
+
+def test_the_learning_curve_matrix_expands_as_declared():
+    from rcvbench.runs import network_id
+
+    m = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "learning_curve.toml")
+    cells = ablation.expand(m)
+    levels = {"easy": (3, 2), "medium": (5, 4), "lmo": (5, 4)}  # each with its clutter
+    assert len(cells) == len(levels) * 2 * 3
+    for c in cells:
+        s = c.config.synth
+        assert (s.objects_per_scene, s.distractors_per_scene) == levels[s.level]
+    budgets = {(c.config.train.reg_frames, c.config.train.reg_steps) for c in cells}
+    assert budgets == {(f, s) for f in (600, 4800) for s in (250, 1000, 4000)}
+    # one ED_S per level, shared by its budgets; every cell its own ED_M
+    assert len({network_id(c.config, "ed_s") for c in cells}) == len(levels)
+    assert len({network_id(c.config, "ed_m") for c in cells}) == len(cells)

@@ -52,9 +52,9 @@ def bench(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def demo(session: nox.Session) -> None:
-    """The main job on the built-in synthetic dataset, at the smoke preset, under demo/."""
+    """The main job on the built-in synthetic dataset: the easy level and preset, in demo/."""
     _install(session)
-    args = session.posargs or ["--preset", "smoke", "--out", "demo"]
+    args = session.posargs or ["--preset", "easy", "--out", "demo"]
     session.run("rcvbench", "demo", *args, env={"OMP_WAIT_POLICY": "PASSIVE"})
 
 

@@ -35,7 +35,7 @@ def command(name: str, help: str, add_args: Callable[[argparse.ArgumentParser], 
 
 def _args_synth(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset root to write")
-    p.add_argument("--preset", default="smoke", help="size preset: ci | smoke | paper")
+    p.add_argument("--preset", default="easy", help="size preset: ci | easy | medium | lmo | paper")
     p.add_argument("--level", help="easy | medium | lmo (default: the preset's synth.level)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same files)")
     p.add_argument("--no-noise", action="store_true", help="exact ray-cast depth, no sensor model")
@@ -156,7 +156,7 @@ def _args_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="TOML config (names a preset, overrides fields)")
     p.add_argument(
         "--preset",
-        help="ci | smoke | paper: the preset to start from (replaces "
+        help="ci | easy | medium | lmo | paper: the preset to start from (replaces "
         "the config file's; without --config, the preset alone)",
     )
     p.add_argument("--out", type=Path, help="run directory (default runs/<config name>)")
@@ -383,7 +383,9 @@ def _run_eval(args: argparse.Namespace) -> int:
 
 
 def _args_demo(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="smoke", help="ci (seconds) | smoke (minutes) | paper")
+    p.add_argument(
+        "--preset", default="easy", help="ci (seconds) | easy (~15 min) | medium | lmo | paper"
+    )
     p.add_argument("--out", type=Path, default=Path("demo"), help="everything goes here")
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")
     p.add_argument("--no-record", action="store_true", help="no recording.rrd")

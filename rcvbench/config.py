@@ -1,12 +1,15 @@
-"""Typed configuration, the three presets, and TOML loading with validation.
+"""Typed configuration, the presets, and TOML loading with validation.
 
 A run is described by one :class:`Config`: nested frozen dataclasses, one per pipeline
-stage. Presets (``ci``, ``smoke``, ``paper``) differ only in sizes (points, epochs, widths,
-dataset size), never in semantics; ``paper`` holds the paper's defaults (Sec. 5.2).
+stage. Presets differ in sizes and budgets (points, steps, widths, dataset size and level),
+never in semantics: ``paper`` holds the paper's defaults (Sec. 5.2) on the LM-O-like level;
+``easy``, ``medium`` and ``lmo`` are the CPU presets of the built-in dataset's levels; ``ci``
+exercises every stage in seconds. A departure from the paper a CPU preset needs is an
+option (e.g. ``model.reg_radius_scale``), at the paper's value in ``paper``.
 
 A TOML file names a preset and overrides any field::
 
-    preset = "smoke"
+    preset = "medium"
     seed = 1
     [model]
     backend = "dgcnn"
@@ -39,7 +42,7 @@ from typing import Any
 
 from rcvbench.errors import ConfigError
 
-PRESETS = ("ci", "easy", "smoke", "paper")
+PRESETS = ("ci", "easy", "medium", "lmo", "paper")
 ARCHITECTURES = ("cascade", "parallel")
 BACKENDS = ("pointnet2", "point_transformer", "dgcnn", "subdivnet", "lppf", "lfpfh")
 KEYPOINT_STRATEGIES = ("disperse", "fps", "bbox")
@@ -297,53 +300,75 @@ def _paper() -> Config:
     return Config(preset="paper")
 
 
-def _smoke() -> Config:
-    # CPU-sized: about ten minutes of training for one object on 2 cores. 30 epochs of 128
-    # samples instead of 250 of the whole split, so the learning rate starts 10x higher and
-    # the step decay and alpha/beta switch keep the paper's proportions (2/5 of training).
+def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Config:
+    """A CPU preset: the paper's networks and losses at CPU sizes, budgets in steps.
+
+    N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
+    many), M = 128 voters, the narrow ``smoke`` widths, ED_M's ball radii x3 (pointnet2's
+    radii assume a unit scene; ED_M's voters are in object radii, where the first balls
+    held about two voters: docs/decisions.md). 20 epochs of validation and checkpoints;
+    lr 1e-3 (the short budget starts 10x above the paper's 1e-4), x0.1 at 2/5 and 4/5;
+    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs.
+    """
     return Config(
-        preset="smoke",
-        # 40 scenes of 15 views: each scene rests every object in one pose, so many short
-        # scenes show the networks many poses (600 frames, ~30 s to generate).
-        synth=SynthConfig(
-            train_scenes=40, train_frames_per_scene=15, test_scenes=2, test_frames_per_scene=20
-        ),
-        data=DataConfig(n_points=2048, n_foreground=128),
-        model=ModelConfig(size="smoke"),
-        loss=LossConfig(alpha_beta_switch_epoch=12),
+        preset=name,
+        synth=synth,
+        data=DataConfig(n_points=4096, n_foreground=128),
+        model=ModelConfig(size="smoke", reg_radius_scale=3.0),
+        loss=LossConfig(alpha_beta_switch_epoch=8),
         train=TrainConfig(
-            epochs=30,
+            epochs=20,
             lr=1e-3,
-            lr_step_epochs=12,
+            lr_step_epochs=8,
             batch_seg=8,
             batch_reg=16,
-            seg_steps=480,
-            reg_steps=240,
+            seg_steps=seg_steps,
+            reg_steps=reg_steps,
+            val_samples=48,
         ),
         voting=VotingConfig(rho=0.005),
     )
 
 
 def _easy() -> Config:
-    # The easy level on a 2-core CPU: does the pipeline learn (minutes). Sizes under study.
-    base = _smoke()
-    return replace(
-        base,
-        preset="easy",
-        synth=SynthConfig(
-            level="easy",
-            train_scenes=200,
-            train_frames_per_scene=12,
-            test_scenes=4,
-            test_frames_per_scene=20,
-            objects_per_scene=3,
-            distractors_per_scene=2,
-        ),
-        loss=LossConfig(alpha_beta_switch_epoch=8),
-        train=replace(
-            base.train, epochs=20, lr_step_epochs=8, seg_steps=200, reg_steps=1500, val_samples=48
-        ),
+    # Does the pipeline learn: about ten minutes of training on 2 cores. 2,400 training
+    # frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
+    synth = SynthConfig(
+        level="easy",
+        train_scenes=200,
+        train_frames_per_scene=12,
+        test_scenes=4,
+        test_frames_per_scene=20,
+        objects_per_scene=3,
+        distractors_per_scene=2,
     )
+    return _cpu("easy", synth, seg_steps=200, reg_steps=2000)
+
+
+def _medium() -> Config:
+    # CPU ablations: the easy budget x2 on LM-O's clutter (5 targets, 4 distractors) with
+    # some occlusion; every object is in the 80 test frames of 4 scenes.
+    synth = SynthConfig(
+        level="medium",
+        train_scenes=200,
+        train_frames_per_scene=12,
+        test_scenes=4,
+        test_frames_per_scene=20,
+    )
+    return _cpu("medium", synth, seg_steps=400, reg_steps=4000)
+
+
+def _lmo() -> Config:
+    # The LM-O-like level on a CPU: a learning curve's worth (ED_M ~1 h), not the paper's
+    # budget (which is the paper preset, on a GPU). 4,800 training frames.
+    synth = SynthConfig(
+        level="lmo",
+        train_scenes=400,
+        train_frames_per_scene=12,
+        test_scenes=4,
+        test_frames_per_scene=20,
+    )
+    return _cpu("lmo", synth, seg_steps=480, reg_steps=12000)
 
 
 def _ci() -> Config:
@@ -370,11 +395,17 @@ def _ci() -> Config:
     )
 
 
-_PRESET_FACTORIES = {"ci": _ci, "easy": _easy, "smoke": _smoke, "paper": _paper}
+_PRESET_FACTORIES = {
+    "ci": _ci,
+    "easy": _easy,
+    "medium": _medium,
+    "lmo": _lmo,
+    "paper": _paper,
+}
 
 
 def preset(name: str) -> Config:
-    """The named preset's config (``ci``, ``smoke`` or ``paper``)."""
+    """The named preset's config (one of :data:`PRESETS`)."""
     if name not in _PRESET_FACTORIES:
         raise ConfigError(f"preset: unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
     return _PRESET_FACTORIES[name]()

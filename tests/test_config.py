@@ -119,7 +119,7 @@ REG = {"ed_m", "ed_sm", "training", "group", "cell"}
 SEG = {"ed_s", "ed_sm", "training", "group", "cell"}
 # field -> (a new value, the ids that must move); what is not listed must stay.
 MOVES = {
-    "preset": ("smoke", set()),
+    "preset": ("medium", set()),
     "name": ("other", set()),
     "seed": (7, {"dataset", "samples"} | TRAINING),
     "synth.n_objects": (7, {"dataset"} | TRAINING),

@@ -376,10 +376,10 @@ def test_cli_preset_flag_replaces_the_files_preset(tmp_path):
 
     toml = tmp_path / "c.toml"
     toml.write_text('preset = "ci"\n[train]\nepochs = 7\n')
-    args = cli.build_parser().parse_args(["train", "--config", str(toml), "--preset", "smoke"])
+    args = cli.build_parser().parse_args(["train", "--config", str(toml), "--preset", "medium"])
     cfg = cli._train_config(args)
-    assert cfg.preset == "smoke" and cfg.train.epochs == 7
-    assert cfg.data.n_points == config.preset("smoke").data.n_points
+    assert cfg.preset == "medium" and cfg.train.epochs == 7
+    assert cfg.data.n_points == config.preset("medium").data.n_points
     args = cli.build_parser().parse_args(["train", "--preset", "ci"])
     assert cli._train_config(args) == config.preset("ci")
     assert cli.main(["train"]) == 2

@@ -7,7 +7,7 @@ to vary, excluded combinations, the metrics and the paper tables it regenerates:
     description = "..."
     dataset = "synthetic"                   # or a BOP root (LM-O, YCB-V)
     benchmark = "lmo"                       # lmo | ycbv: which paper columns ours sit beside
-    preset = "smoke"
+    preset = "medium"
     tables = ["e2evs2s_combined", "e2evs2s_occLINEMOD"]
     metrics = ["miou", "vcs", "score_acc_add_or_adds"]
     figures = ["per_object", "training_curves", "runtime"]

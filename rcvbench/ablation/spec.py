@@ -62,7 +62,7 @@ class Matrix:
     description: str = ""
     dataset: str = "synthetic"
     benchmark: str = "lmo"
-    preset: str = "smoke"
+    preset: str = "medium"
     tables: tuple[str, ...] = ()
     metrics: tuple[str, ...] = ()
     figures: tuple[str, ...] = ()
@@ -174,7 +174,7 @@ def parse_matrix(
         description=want("description", str, ""),
         dataset=dataset or want("dataset", str, "synthetic"),
         benchmark=bench,
-        preset=want("preset", str, "smoke"),
+        preset=want("preset", str, "medium"),
         tables=tables,
         metrics=tuple(want("metrics", list, [])),
         figures=tuple(want("figures", list, [])),

@@ -98,7 +98,7 @@ SHARES = {"bench": 0.30, "ed_s": 0.25, "ed_m": 0.10, "eval": 0.08}
 OVERRUN = 0.25  # past the budget by this share, the benchmark skips the backends left
 EVAL_GRID_DIAMETERS = 5.0  # the evaluation's accumulators: at most this many diameters a side
 BUDGET_EPOCHS = 5  # epochs a step budget is cut into: validation and the schedule run 5x
-BUDGET_LR = 1e-3  # as the smoke preset: a short run starts 10x above the paper's 1e-4
+BUDGET_LR = 1e-3  # as the CPU presets: a short run starts 10x above the paper's 1e-4
 
 
 def budgeted_config(cfg: Config, network: str, steps: int, epochs: int = BUDGET_EPOCHS) -> Config:

@@ -21,7 +21,7 @@ from rcvbench.recording import open_recorder
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    smoke = config.preset("smoke")
+    smoke = config.preset("medium")
     cfg = config.preset("ci")
     cfg = replace(
         cfg,

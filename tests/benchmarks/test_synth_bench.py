@@ -18,7 +18,7 @@ from rcvbench.data import synth
 
 @pytest.mark.parametrize("split", ["train", "test"])
 def test_synth_frames_per_second(benchmark, tmp_path, split):
-    base = preset("smoke").synth
+    base = preset("lmo").synth
     frames = 10
     cfg = replace(
         base,

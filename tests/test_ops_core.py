@@ -8,7 +8,14 @@ import pytest
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops import ball_query, fps, fps_reference, gather, group, interpolate, knn
+from rcvbench.ops import ball_query, cache, fps, fps_reference, gather, group, interpolate, knn
+
+
+@pytest.fixture(autouse=True)
+def no_cache():
+    """These tests check the computations themselves (``test_ops_cache.py`` checks the cache)."""
+    with cache.disabled():
+        yield
 
 
 def cloud(b: int, n: int, seed: int = 0, depth: float = 1.0) -> torch.Tensor:

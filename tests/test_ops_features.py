@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops import estimate_normals, fpfh, ppf
+from rcvbench.ops import cache, estimate_normals, fpfh, ppf
+
+
+@pytest.fixture(autouse=True)
+def no_cache():
+    """These tests check the computations themselves (``test_ops_cache.py`` checks the cache)."""
+    with cache.disabled():
+        yield
 
 
 def plane(n: int = 400, seed: int = 0) -> torch.Tensor:

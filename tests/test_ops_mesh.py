@@ -6,7 +6,20 @@ import pytest
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops import face_adjacency, faces_to_points, triangulate_delaunay, triangulate_grid
+from rcvbench.ops import (
+    cache,
+    face_adjacency,
+    faces_to_points,
+    triangulate_delaunay,
+    triangulate_grid,
+)
+
+
+@pytest.fixture(autouse=True)
+def no_cache():
+    """These tests check the computations themselves (``test_ops_cache.py`` checks the cache)."""
+    with cache.disabled():
+        yield
 
 
 def full_grid(h: int, w: int) -> torch.Tensor:

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from rcvbench.errors import InputError
+from rcvbench.ops import cache
 from rcvbench.ops._checks import check_impl, check_points, check_same_batch
 from rcvbench.ops.grouping import gather
 from rcvbench.ops.neighbors import knn
@@ -86,8 +87,18 @@ def estimate_normals(
         )
     vp = _viewpoint(viewpoint, b, xyz)
     impl = _resolve("estimate_normals", impl, xyz.device)
-    if impl == "open3d":
-        return _normals_open3d(xyz, k, vp)
+
+    def compute(x: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor]:
+        if impl == "open3d":
+            return (_normals_open3d(x, k, v),)
+        return (_normals_pca(x, k, v, impl, chunk),)
+
+    return cache.batched("estimate_normals", (k, impl), (xyz, vp), compute)[0]
+
+
+def _normals_pca(xyz: torch.Tensor, k: int, vp: torch.Tensor, impl: str, chunk: int):
+    """Our torch PCA normals (B, N, 3), neighbours by ``impl`` ("kdtree" or "torch")."""
+    b, n, _ = xyz.shape
     _, idx = knn(xyz, xyz, k, impl=impl)
     normals = torch.empty_like(xyz)
     rows = max(1, chunk // max(1, b))
@@ -202,19 +213,28 @@ def fpfh(
         raise InputError(f"fpfh: radius = {radius!r} must be > 0")
     if not isinstance(max_nn, int) or max_nn < 1:
         raise InputError(f"fpfh: max_nn = {max_nn!r} must be a positive int")
-    b, n, _ = xyz.shape
     impl = _resolve("fpfh", impl, xyz.device)
-    if impl == "open3d":
-        out = _fpfh_open3d(xyz, normals, float(radius), max_nn)
-        return out[0] if squeeze else out
+    radius = float(radius)
+
+    def compute(x: torch.Tensor, nrm: torch.Tensor) -> tuple[torch.Tensor]:
+        if impl == "open3d":
+            return (_fpfh_open3d(x, nrm, radius, max_nn),)
+        return (_fpfh_torch(x, nrm, radius, max_nn, impl, chunk_elems),)
+
+    out = cache.batched("fpfh", (radius, max_nn, impl), (xyz, normals), compute)[0]
+    return out[0] if squeeze else out
+
+
+def _fpfh_torch(xyz, normals, radius: float, max_nn: int, impl: str, chunk_elems: int):
+    """Our torch FPFH (B, N, 33) float32, neighbours by ``impl`` ("kdtree" or "torch")."""
+    n = xyz.shape[1]
     # Open3D's hybrid search: the max_nn nearest (the point itself first), then d^2 < r^2
     _, idx = knn(xyz, xyz, min(max_nn, n), impl=impl)  # (B, N, K)
     p, nrm = xyz.double(), normals.double()
     d2 = _exact_dist2_f64(p, idx)
-    inside = d2 < float(radius) ** 2
+    inside = d2 < radius**2
     spfh = _spfh(p, nrm, idx, inside, chunk_elems)
-    out = _fpfh_from_spfh(spfh, idx, d2, inside, chunk_elems).float()
-    return out[0] if squeeze else out
+    return _fpfh_from_spfh(spfh, idx, d2, inside, chunk_elems).float()
 
 
 def _exact_dist2_f64(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -18,6 +18,7 @@ import torch
 from scipy.spatial import Delaunay, QhullError
 
 from rcvbench.errors import InputError
+from rcvbench.ops import cache
 
 
 def _check_pairs(op: str, name: str, x: object, integer: bool) -> torch.Tensor:
@@ -71,9 +72,13 @@ def triangulate_delaunay(uv) -> torch.Tensor:
     duplicate positions are triangulated once (the extra copies belong to no face).
     """
     t = _check_pairs("triangulate_delaunay", "uv", uv, integer=False)
+    if len(t) < 3:
+        raise InputError(f"triangulate_delaunay: uv has {len(t)} points, expected >= 3")
+    return cache.single("triangulate_delaunay", (), (t,), _delaunay)[0]
+
+
+def _delaunay(t: torch.Tensor) -> tuple[torch.Tensor]:
     pts = t.detach().cpu().double().numpy()
-    if len(pts) < 3:
-        raise InputError(f"triangulate_delaunay: uv has {len(pts)} points, expected >= 3")
     try:
         faces = Delaunay(pts).simplices.astype(np.int64)
     except QhullError as e:
@@ -85,7 +90,7 @@ def triangulate_delaunay(uv) -> torch.Tensor:
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     flip = area > 0
     faces[flip] = faces[flip][:, [0, 2, 1]]
-    return torch.from_numpy(faces).to(t.device)
+    return (torch.from_numpy(faces).to(t.device),)
 
 
 def face_adjacency(faces) -> torch.Tensor:
@@ -100,10 +105,14 @@ def face_adjacency(faces) -> torch.Tensor:
         raise InputError(
             f"face_adjacency: faces must be a (F, 3) integer tensor, got {tuple(f.shape)} {f.dtype}"
         )
+    if len(f) == 0:
+        return torch.empty(0, 3, dtype=torch.long, device=f.device)
+    return cache.single("face_adjacency", (), (f,), _face_adjacency)[0]
+
+
+def _face_adjacency(f: torch.Tensor) -> tuple[torch.Tensor]:
     device, f = f.device, f.long().cpu()
     n_faces = len(f)
-    if n_faces == 0:
-        return torch.empty(0, 3, dtype=torch.long, device=device)
     lo = torch.minimum(f, f.roll(-1, dims=1))
     hi = torch.maximum(f, f.roll(-1, dims=1))
     key = (lo * (int(f.max()) + 1) + hi).reshape(-1)  # one key per half-edge
@@ -118,7 +127,7 @@ def face_adjacency(faces) -> torch.Tensor:
     adj = torch.full((3 * n_faces,), -1, dtype=torch.long)
     adj[order[i]] = order[i + 1] // 3
     adj[order[i + 1]] = order[i] // 3
-    return adj.reshape(n_faces, 3).to(device)
+    return (adj.reshape(n_faces, 3).to(device),)
 
 
 def faces_to_points(face_features: torch.Tensor, faces, n_points: int) -> torch.Tensor:

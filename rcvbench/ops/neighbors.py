@@ -23,6 +23,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from rcvbench.errors import InputError
+from rcvbench.ops import cache
 from rcvbench.ops._checks import check_count, check_impl, check_points, check_same_batch
 
 IMPLS = ("auto", "kdtree", "torch")
@@ -114,11 +115,17 @@ def knn(
         )
     check_count("knn", "k", k, ref.shape[1], "ref")
     impl = _resolve(check_impl("knn", impl, IMPLS), query.device, query.shape[-1])
-    with torch.no_grad():
+
+    @torch.no_grad()
+    def compute(q: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if impl == "kdtree":
-            dist2, idx = _knn_kdtree(query, ref, k)
-        else:
-            dist2, idx = _knn_torch(query, ref, k, chunk_elems)
+            return _knn_kdtree(q, r, k)
+        return _knn_torch(q, r, k, chunk_elems)
+
+    if query.shape[-1] == 3:  # coordinates (feature-space neighbours change every step)
+        dist2, idx = cache.batched("knn", (k, impl), (query, ref), compute)
+    else:
+        dist2, idx = compute(query, ref)
     if query.requires_grad or ref.requires_grad:
         dist2 = _exact_dist2(query, ref, idx)  # same values, now with a graph
     return dist2, idx
@@ -192,10 +199,15 @@ def ball_query(
     if not float(radius) > 0:
         raise InputError(f"ball_query: radius = {radius!r} must be > 0")
     impl = _resolve(check_impl("ball_query", impl, IMPLS), query.device)
-    with torch.no_grad():
+    radius = float(radius)
+
+    @torch.no_grad()
+    def compute(q: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor]:
         if impl == "kdtree":
-            return _ball_kdtree(query, ref, float(radius), k)
-        return _ball_torch(query, ref, float(radius), k, chunk_elems)
+            return (_ball_kdtree(q, r, radius, k),)
+        return (_ball_torch(q, r, radius, k, chunk_elems),)
+
+    return cache.batched("ball_query", (radius, k, impl), (query, ref), compute)[0]
 
 
 def _pad_first(first: torch.Tensor, count: torch.Tensor, nearest: torch.Tensor) -> torch.Tensor:

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from rcvbench.errors import InputError
+from rcvbench.ops import cache
 from rcvbench.ops._checks import check_count, check_impl, check_points
 
 IMPLS = ("auto", "numpy", "torch")
@@ -51,11 +52,17 @@ def fps(
     starts = _start_indices("fps", start, b, n, generator)
     if impl == "auto":
         impl = "numpy" if xyz.device.type == "cpu" else "torch"
-    if impl == "torch":
-        return _fps_torch(xyz, n_samples, starts.to(xyz.device))
-    pts = xyz.detach().to("cpu", torch.float32).numpy()
-    idx = _fps_numpy(pts, n_samples, starts.numpy())
-    return torch.from_numpy(idx).to(xyz.device)
+
+    def compute(x: torch.Tensor) -> tuple[torch.Tensor]:
+        s = starts[: x.shape[0]]  # a fixed start, the same for every element
+        if impl == "torch":
+            return (_fps_torch(x, n_samples, s.to(x.device)),)
+        pts = x.detach().to("cpu", torch.float32).numpy()
+        return (torch.from_numpy(_fps_numpy(pts, n_samples, s.numpy())).to(x.device),)
+
+    if start is None:  # random starts: nothing to reuse
+        return compute(xyz)[0]
+    return cache.batched("fps", (n_samples, start, impl), (xyz,), compute)[0]
 
 
 def fps_reference(

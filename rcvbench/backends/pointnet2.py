@@ -112,6 +112,34 @@ def canonical_order(xyz: torch.Tensor) -> torch.Tensor:
     return torch.argsort(key, dim=1, stable=True)
 
 
+class _NarrowLinear(torch.autograd.Function):
+    """``x @ weight.T`` for a narrow input (the 3 coordinates), with the weight gradient as
+    ``(x.T @ grad).T``: MKL computes the (C, 3) product ``grad.T @ x`` that autograd asks for
+    over 10^5 rows about 6x slower than this (3, C) one on the 2-core development CPU."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return x @ weight.T
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, weight = ctx.saved_tensors
+        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
+        grad_w = None
+        if ctx.needs_input_grad[1]:
+            rows = grad.reshape(-1, grad.shape[-1])
+            grad_w = (x.reshape(-1, x.shape[-1]).T @ rows).T
+        return grad_x, grad_w
+
+
+def _project(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """x: (..., C_in) @ weight.T, weight: (C_out, C_in); see :class:`_NarrowLinear`."""
+    if x.shape[-1] <= 4:
+        return _NarrowLinear.apply(x, weight)
+    return x @ weight.T
+
+
 class SharedMLP(nn.Module):
     """A shared MLP over the last axis: Linear -> BatchNorm -> ReLU per layer.
 
@@ -128,6 +156,30 @@ class SharedMLP(nn.Module):
         self.norms = nn.ModuleList(nn.BatchNorm1d(c) for c in widths[1:])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.after_first(self.linears[0](x))
+
+    def after_first(self, z: torch.Tensor, pool_dim: int | None = None) -> torch.Tensor:
+        """The MLP from the first linear layer's output ``z: (..., widths[1])`` on.
+
+        With ``pool_dim``, also the max over that axis: ``forward(x).amax(pool_dim)``,
+        computed as ReLU(max(BN(.))) (ReLU is monotone, so the two are equal) so that the
+        backward pass scatters into one element per group instead of masking every one.
+        """
+        last = len(self.linears) - 1
+        for i, norm in enumerate(self.norms):
+            if i > 0:
+                z = self.linears[i](z)
+            shape = z.shape
+            z = norm(z.reshape(-1, shape[-1]))
+            if i == last and pool_dim is not None:
+                return torch.relu(z.reshape(shape).max(dim=pool_dim).values)
+            # In place, on BatchNorm's own output (not a view of it, which autograd would
+            # have to copy back): its backward needs its input and statistics, not its output.
+            z = torch.relu_(z).reshape(shape)
+        return z
+
+    def reference(self, x: torch.Tensor) -> torch.Tensor:
+        """Linear -> BN -> ReLU layer by layer, as written (the oracle of the tests)."""
         for linear, norm in zip(self.linears, self.norms):
             x = linear(x)
             x = torch.relu(norm(x.reshape(-1, x.shape[-1])).reshape(x.shape))
@@ -164,10 +216,28 @@ class SetAbstractionMSG(nn.Module):
         scales = []
         for radius, k, mlp in zip(self.radii, self.neighbours, self.mlps):
             idx = ball_query(centres, xyz, radius, min(k, xyz.shape[1]))  # (B, S, k)
-            grouped = gather(xyz, idx) - centres[:, :, None]  # (B, S, k, 3)
+            rel = gather(xyz, idx) - centres[:, :, None]  # (B, S, k, 3)
+            weight = mlp.linears[0].weight  # (C_1, 3 + C_in) on [rel, features]
+            z = _project(rel, weight[:, :3])
+            if features is not None:
+                # The first layer is linear: project each point's features once, then gather
+                # the projections (k times fewer rows than projecting the gathered features).
+                z = z + gather(_project(features, weight[:, 3:]), idx)
+            scales.append(mlp.after_first(z, pool_dim=2))  # max pool over the group
+        return centres, torch.cat(scales, dim=-1)
+
+    def forward_reference(
+        self, xyz: torch.Tensor, features: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same layer as written in PointNet++: group [p_j - c, f_j], MLP, max pool."""
+        centres = gather(xyz, fps(xyz, self.n_centres(xyz.shape[1]), start=0))
+        scales = []
+        for radius, k, mlp in zip(self.radii, self.neighbours, self.mlps):
+            idx = ball_query(centres, xyz, radius, min(k, xyz.shape[1]))
+            grouped = gather(xyz, idx) - centres[:, :, None]
             if features is not None:
                 grouped = torch.cat([grouped, gather(features, idx)], dim=-1)
-            scales.append(mlp(grouped).amax(dim=2))  # max pool over the group -> (B, S, C)
+            scales.append(mlp.reference(grouped).amax(dim=2))
         return centres, torch.cat(scales, dim=-1)
 
 
@@ -193,10 +263,28 @@ class FeaturePropagation(nn.Module):
         fine_features: torch.Tensor | None,
         coarse_features: torch.Tensor,
     ) -> torch.Tensor:
+        # The first layer is linear and interpolation is a weighted sum: project the coarse
+        # features first and interpolate the projections (S rows instead of N).
+        weight = self.mlp.linears[0].weight  # (C_1, C + C_skip) on [interpolated, skip]
+        c = coarse_features.shape[-1]
+        k = min(3, coarse_xyz.shape[1])
+        z = interpolate(fine_xyz, coarse_xyz, _project(coarse_features, weight[:, :c]), k=k)
+        if fine_features is not None:
+            z = z + _project(fine_features, weight[:, c:])
+        return self.mlp.after_first(z)
+
+    def forward_reference(
+        self,
+        fine_xyz: torch.Tensor,
+        coarse_xyz: torch.Tensor,
+        fine_features: torch.Tensor | None,
+        coarse_features: torch.Tensor,
+    ) -> torch.Tensor:
+        """The same layer as written: interpolate, concatenate the skip, MLP."""
         up = interpolate(fine_xyz, coarse_xyz, coarse_features, k=min(3, coarse_xyz.shape[1]))
         if fine_features is not None:
             up = torch.cat([up, fine_features], dim=-1)
-        return self.mlp(up)
+        return self.mlp.reference(up)
 
 
 class PointNet2(nn.Module):

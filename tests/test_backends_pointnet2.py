@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+
+import pytest
 import torch
 from backend_checks import (
     check_bad_inputs,
@@ -74,3 +77,37 @@ def test_paper_size_has_four_msg_levels_and_about_the_published_parameter_count(
     assert len(model.sa) == 4 and all(len(sa.radii) == 2 for sa in model.sa)
     # Public 4-level PointNet++ MSG segmentation net: ~1.88M; the paper reports 1.8M.
     assert 1.7e6 < count_parameters(model) < 2.0e6
+
+
+def _as_written(model):
+    """A copy of ``model`` whose SA/FP layers and head MLP run as the paper writes them."""
+    model = copy.deepcopy(model)
+    for layer in [*model.sa, *model.fp]:
+        layer.forward = layer.forward_reference
+    model.head[0].forward = model.head[0].reference
+    return model
+
+
+@one_thread
+@pytest.mark.parametrize("in_channels", [0, 2])
+def test_projected_and_pooled_layers_equal_the_layers_as_written(in_channels):
+    # Project-then-gather/interpolate and ReLU-after-max are the same maths as the layers as
+    # written: in float64 (dropout off) outputs, gradients and BatchNorm statistics agree to
+    # round-off; a small cloud so balls are padded by repeats (ties in the max pool).
+    torch.manual_seed(0)
+    fast = build_backend(NAME, in_channels, 3, "ci").double().train()
+    fast.head[1].p = 0.0
+    written = _as_written(fast)
+    xyz, features = random_cloud(2, 200, in_channels, seed=1)
+    xyz, features = xyz.double() * 0.5, None if features is None else features.double()
+    target = torch.randn(2, 200, 3, generator=torch.Generator().manual_seed(2), dtype=xyz.dtype)
+    outs = []
+    for model in (fast, written):
+        out = model(xyz, features)
+        ((out - target) ** 2).mean().backward()
+        outs.append(out)
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-10)
+    for (name, p), q in zip(fast.named_parameters(), written.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-8, atol=1e-10, msg=name)
+    for a, b in zip(fast.buffers(), written.buffers()):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)

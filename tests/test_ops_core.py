@@ -8,7 +8,17 @@ import pytest
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops import ball_query, cache, fps, fps_reference, gather, group, interpolate, knn
+from rcvbench.ops import (
+    ball_query,
+    cache,
+    fps,
+    fps_reference,
+    gather,
+    group,
+    interpolate,
+    knn,
+    max_pool,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -223,6 +233,21 @@ def test_gather_shapes_and_gradient():
     assert gather(pts, idx[..., 0]).shape == (2, 2, 4)
 
 
+def test_gather_equals_torch_gather_values_and_gradients():
+    # Row gathering by index_select must give what per-element torch.gather gives, gradients
+    # (accumulated over repeated indices) included, bit for bit.
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(3, 40, 5, generator=g).requires_grad_()
+    idx = torch.randint(0, 40, (3, 30, 7), generator=g)
+    weights = torch.randn(3, 30, 7, 5, generator=g)
+    ours = gather(pts, idx)
+    (ours * weights).sum().backward()
+    ref_pts = pts.detach().clone().requires_grad_()
+    ref = ref_pts.gather(1, idx.reshape(3, -1, 1).expand(-1, -1, 5)).reshape(3, 30, 7, 5)
+    (ref * weights).sum().backward()
+    assert torch.equal(ours, ref) and torch.equal(pts.grad, ref_pts.grad)
+
+
 def test_gather_rejects_out_of_range_and_float_indices():
     pts = torch.randn(1, 5, 3)
     with pytest.raises(InputError, match=r"outside \[0, 5\)"):
@@ -268,3 +293,25 @@ def test_interpolate_copies_coincident_points_and_adapts_to_small_n():
 def test_interpolate_rejects_mismatched_features():
     with pytest.raises(InputError, match="ref_features"):
         interpolate(cloud(1, 4), cloud(1, 6), torch.randn(1, 5, 2))
+
+
+# --- max_pool -----------------------------------------------------------------------------
+
+
+def test_max_pool_has_amax_values_and_gradient_totals_with_ties():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 5, 4, 3, generator=g)
+    x[:, :, 2] = x[:, :, 0]  # a repeated neighbour: exact ties
+    weights = torch.randn(2, 5, 3, generator=g)
+    a, b = x.clone().requires_grad_(), x.clone().requires_grad_()
+    (max_pool(a, dim=2) * weights).sum().backward()
+    (b.amax(dim=2) * weights).sum().backward()
+    assert torch.equal(max_pool(x, dim=2), x.amax(dim=2))
+    # Same total per group, and all of it on the maxima (split between ties by amax only).
+    torch.testing.assert_close(a.grad.sum(2), b.grad.sum(2))
+    assert ((a.grad != 0) <= (b.grad != 0)).all()
+    y = torch.randn(3, 6, 2, generator=g).requires_grad_()  # no ties: identical gradients
+    z = y.detach().clone().requires_grad_()
+    max_pool(y, dim=1).sum().backward()
+    z.amax(dim=1).sum().backward()
+    assert torch.equal(y.grad, z.grad)

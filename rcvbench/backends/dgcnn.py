@@ -40,7 +40,7 @@ from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
-from rcvbench.ops import gather, knn
+from rcvbench.ops import gather, knn, max_pool
 
 NAME = "dgcnn"
 NEGATIVE_SLOPE = 0.2  # LeakyReLU slope of the authors' code
@@ -129,7 +129,7 @@ class EdgeConv(nn.Module):
         centre = x @ (w_centre - w_diff).T  # (B, N, c)
         h = gather(neighbour, idx) + centre[:, :, None]  # (B, N, k, c)
         h = self.rest(self.activation(self.first_norm(h)))
-        return h.amax(dim=2)
+        return max_pool(h, dim=2)
 
     def forward_reference(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """The same, building the edge features [x_j - x_i, x_i] (B, N, k, 2C) explicitly."""
@@ -176,7 +176,7 @@ class DGCNN(nn.Module):
             x = edge_conv(x, idx)
             local.append(x)
         local = torch.cat(local, dim=-1)  # (B, N, sum of EdgeConv widths)
-        pooled = self.embedding(local).amax(dim=1, keepdim=True)  # (B, 1, E)
+        pooled = max_pool(self.embedding(local), dim=1).unsqueeze(1)  # (B, 1, E)
         return self.head(torch.cat([pooled.expand(-1, local.shape[1], -1), local], dim=-1))
 
 

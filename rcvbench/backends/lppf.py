@@ -47,7 +47,16 @@ from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
-from rcvbench.ops import estimate_normals, fpfh, fps, gather, interpolate, knn, ppf
+from rcvbench.ops import (
+    estimate_normals,
+    fpfh,
+    fps,
+    gather,
+    interpolate,
+    knn,
+    max_pool,
+    ppf,
+)
 
 DESCRIPTOR_DIMS = {"ppf": 4, "fpfh": 33}
 VIEWPOINT = (0.0, 0.0, -1e3)  # far on -z: "towards the camera" in normalised coordinates
@@ -168,7 +177,7 @@ class DescriptorBlock(nn.Module):
         weight = self.descriptor_conv.weight.reshape(-1, f)  # (D, f)
         x = torch.nn.functional.linear(desc, weight).reshape(b * m * k, -1)
         x = torch.relu(self.descriptor_norm(x)).reshape(b, m, k, -1)
-        return self.descriptor_mlp(x).amax(dim=2)
+        return max_pool(self.descriptor_mlp(x), dim=2)
 
     def descriptor_features_reference(self, desc: torch.Tensor) -> torch.Tensor:
         """The supplement's form, literally: Conv1d(kernel f, stride f) on (B*M, 1, k*f)."""
@@ -194,7 +203,7 @@ class DescriptorBlock(nn.Module):
 
         rel = (nb_xyz - centre_xyz[:, :, None]) / radius[:, None, None, None]
         grouped = rel if features is None else torch.cat([rel, gather(features, nb_idx)], -1)
-        local = self.neighbour_mlp(grouped).amax(dim=2)  # (B, M, C)
+        local = max_pool(self.neighbour_mlp(grouped), dim=2)  # (B, M, C)
         fused = self.fuse(torch.cat([desc, local], dim=-1))  # (B, M, out)
         return centre_xyz, centre_normals, fused
 

@@ -42,7 +42,7 @@ from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
-from rcvbench.ops import fps, gather, interpolate, knn
+from rcvbench.ops import fps, gather, interpolate, knn, max_pool
 
 NAME = "point_transformer"
 
@@ -171,7 +171,7 @@ class TransitionDown(nn.Module):
         centres = gather(xyz, fps(xyz, max(1, n // self.stride), start=0))  # (B, S, 3)
         _, idx = knn(centres, xyz, min(self.neighbours, n))  # (B, S, k)
         grouped = torch.cat([gather(xyz, idx) - centres[:, :, None], gather(x, idx)], dim=-1)
-        return centres, self.mlp(grouped).amax(dim=2)
+        return centres, max_pool(self.mlp(grouped), dim=2)
 
 
 class TransitionUp(nn.Module):

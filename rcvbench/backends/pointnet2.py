@@ -40,7 +40,7 @@ from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
-from rcvbench.ops import ball_query, fps, gather, interpolate
+from rcvbench.ops import ball_query, fps, gather, interpolate, max_pool
 
 NAME = "pointnet2"
 
@@ -162,8 +162,9 @@ class SharedMLP(nn.Module):
         """The MLP from the first linear layer's output ``z: (..., widths[1])`` on.
 
         With ``pool_dim``, also the max over that axis: ``forward(x).amax(pool_dim)``,
-        computed as ReLU(max(BN(.))) (ReLU is monotone, so the two are equal) so that the
-        backward pass scatters into one element per group instead of masking every one.
+        computed as ReLU(max(BN(.))) (ReLU is monotone, so the two are equal): the ReLU
+        then runs on the pooled rows only, and :func:`~rcvbench.ops.max_pool`'s backward
+        scatters into one element per group instead of masking every one.
         """
         last = len(self.linears) - 1
         for i, norm in enumerate(self.norms):
@@ -172,7 +173,7 @@ class SharedMLP(nn.Module):
             shape = z.shape
             z = norm(z.reshape(-1, shape[-1]))
             if i == last and pool_dim is not None:
-                return torch.relu(z.reshape(shape).max(dim=pool_dim).values)
+                return torch.relu(max_pool(z.reshape(shape), dim=pool_dim))
             # In place, on BatchNorm's own output (not a view of it, which autograd would
             # have to copy back): its backward needs its input and statistics, not its output.
             z = torch.relu_(z).reshape(shape)

@@ -55,7 +55,7 @@ from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError, InputError
-from rcvbench.ops import face_adjacency, fps, knn, triangulate_delaunay
+from rcvbench.ops import face_adjacency, fps, knn, max_pool, triangulate_delaunay
 
 FACE_FEATURES = 11  # centroid 3, normal 3, sqrt(2 area), longest edge, 3 sorted angles
 
@@ -82,6 +82,13 @@ SIZES: dict[str, SubdivNetSize] = {
 # --- the mesh convolution (Eq. subdivnet) -----------------------------------------------------
 
 
+def rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[index]`` for x: (F, C) and a long index of any shape -> (*index.shape, C), by
+    index_select: the same values, and a backward (index_add) several times faster on CPU
+    than advanced indexing's (index_put with accumulation)."""
+    return x.index_select(0, index.reshape(-1)).reshape(*index.shape, x.shape[-1])
+
+
 class MeshConv(nn.Module):
     """Eq. subdivnet over a face and its 3 edge neighbours, each w_j a linear map on channels.
 
@@ -97,7 +104,7 @@ class MeshConv(nn.Module):
         self.linear = nn.Linear(4 * in_channels, out_channels, bias=bias)
 
     def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
-        neighbours = x[adjacency]  # (F, 3, C)
+        neighbours = rows(x, adjacency)  # (F, 3, C)
         if self.wrap:
             ring = (neighbours.roll(-1, dims=1) - neighbours).abs().sum(1)
         else:
@@ -417,19 +424,20 @@ class SubdivNet(nn.Module):
         skips = []
         for level, blocks in zip(mesh.levels, self.encoder):
             if level.pool_index is not None:
-                x = x[level.pool_index].amax(dim=1)
+                x = max_pool(rows(x, level.pool_index), dim=1)
             for block in blocks:
                 x = block(x, level.adjacency)
             skips.append(x)
         for lvl in range(len(self.decoder) - 1, -1, -1):
             coarse = mesh.levels[lvl + 1]
-            up = (x[coarse.unpool_index] * coarse.unpool_weight[..., None]).sum(1)
+            up = (rows(x, coarse.unpool_index) * coarse.unpool_weight[..., None]).sum(1)
             x = torch.cat([up, skips[lvl]], dim=-1)
             for block in self.decoder[lvl]:
                 x = block(x, mesh.levels[lvl].adjacency)
 
         per_point = x.new_zeros(b * n, x.shape[1])
-        per_point.index_add_(0, mesh.point_index, x[mesh.face_index] * mesh.weight[:, None])
+        gathered = rows(x, mesh.face_index) * mesh.weight[:, None]
+        per_point.index_add_(0, mesh.point_index, gathered)
         out = self.head(torch.cat([per_point, point_in], dim=-1))
         return out.reshape(b, n, self.out_channels)
 

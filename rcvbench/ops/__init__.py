@@ -12,7 +12,7 @@ turn it off (``RCVBENCH_OPS_CACHE=0``, ``cache.disabled()``) or empty it (``cach
 
 from rcvbench.ops import cache
 from rcvbench.ops.features import estimate_normals, fpfh, ppf
-from rcvbench.ops.grouping import gather, group, interpolate
+from rcvbench.ops.grouping import gather, group, interpolate, max_pool
 from rcvbench.ops.mesh import (
     face_adjacency,
     faces_to_points,
@@ -31,6 +31,7 @@ __all__ = [
     "gather",
     "group",
     "interpolate",
+    "max_pool",
     "estimate_normals",
     "ppf",
     "fpfh",

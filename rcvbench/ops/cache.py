@@ -24,7 +24,8 @@ milliseconds there; ``configure(devices=("cpu", "cuda"))`` turns it on anyway (r
 then kept in GPU memory, counted against the cap).
 
 Switches: ``RCVBENCH_OPS_CACHE=0`` in the environment, :func:`set_enabled`, or
-``with rcvbench.ops.cache.disabled(): ...``; :func:`clear` empties it, :func:`stats` counts.
+``with rcvbench.ops.cache.disabled(): ...`` (:func:`switch`); :func:`clear` empties it and
+:func:`stats` counts hits, misses and bytes.
 """
 
 from __future__ import annotations
@@ -148,14 +149,19 @@ def set_enabled(flag: bool) -> None:
 
 
 @contextmanager
-def disabled() -> Iterator[None]:
-    """``with disabled(): ...`` computes every op afresh inside the block."""
+def switch(on: bool) -> Iterator[None]:
+    """``with switch(False): ...`` (or True): the cache off (on) inside the block only."""
     before = _state["enabled"]
-    _state["enabled"] = False
+    _state["enabled"] = bool(on)
     try:
         yield
     finally:
         _state["enabled"] = before
+
+
+def disabled():
+    """``with disabled(): ...`` computes every op afresh inside the block."""
+    return switch(False)
 
 
 def configure(max_bytes: int | None = None, devices: Sequence[str] | None = None) -> None:

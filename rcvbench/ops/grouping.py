@@ -125,3 +125,15 @@ def interpolate(
     for j in range(1, k):
         out = out + w[..., j : j + 1] * gather(ref_features, idx[..., j])
     return out
+
+
+def max_pool(x: torch.Tensor, dim: int = 2) -> torch.Tensor:
+    """Max over the neighbour axis ``dim`` of grouped features, e.g. (B, S, k, C) -> (B, S, C).
+
+    The values of ``x.amax(dim)``; the gradient goes to one maximum of each group
+    (``torch.max``'s backward, a scatter) where ``amax`` masks every element and splits it
+    among ties: 2-3x cheaper for the backward on CPU at the backends' sizes. With no exact
+    ties the gradients are identical; ties come from repeated points (e.g. ball-query
+    padding), which receive the same total either way.
+    """
+    return x.max(dim=dim).values

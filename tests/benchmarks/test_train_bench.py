@@ -1,48 +1,89 @@
-"""One training step (forward, backward, Adam) of ED_S and of ED_M with the pointnet2
-backend, at the ``ci`` and ``smoke`` presets' sizes: batch train.batch_seg of N scene points
-for ED_S, batch train.batch_reg of M voters for ED_M. Random clouds; CPU unless CUDA."""
+"""One training step (forward, backward, Adam) of ED_S and ED_M with the pointnet2 backend, on
+real samples of the synthetic dataset (normalised scene points, GT labels and voters), CPU
+unless CUDA.
+
+- ``test_bench_training_step``: the ``ci`` and ``smoke`` presets' sizes, as training runs
+  them (batch train.batch_seg of N scene points for ED_S, train.batch_reg of M voters for
+  ED_M), coordinate cache on and warm (every sample seen once, as from the second epoch on).
+- ``test_bench_ed_s_throughput``: the smoke ED_S step four ways in one run, at 1 and 2 torch
+  threads: PointNet++'s layers as written (``forward_reference``) or restructured, with the
+  coordinate cache (``rcvbench.ops.cache``) off or on. Each group compares the four; the
+  ratio of ``written-nocache`` to ``fast-cache`` is the speed-up of issue 19 over the code
+  before it (whose ``ops.gather`` was slower still; see docs/profile.md).
+
+Every round steps a different batch of the sample pool (re-collated, as every epoch is).
+"""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import pytest
 import torch
 
 from rcvbench import losses, models, train
+from rcvbench.backends.pointnet2 import FeaturePropagation, SetAbstractionMSG, SharedMLP
 from rcvbench.config import preset
+from rcvbench.data.samples import ObjectSamples, collate
+from rcvbench.ops import cache
 
 
-def _batch(b: int, n: int, m: int, k: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    points = torch.rand(b, n, 3, generator=g) * 2 - 1
-    fg_points = torch.rand(b, m, 3, generator=g) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
-    keypoints = torch.rand(b, k, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, 0.8])
-    return {
-        "points": points,
-        "point_valid": torch.ones(b, n, dtype=torch.bool),
-        "labels": (torch.rand(b, n, generator=g) < 0.1).float(),
-        "fg_points": fg_points,
-        "fg_valid": torch.ones(b, m, dtype=torch.bool),
-        "radii": torch.cdist(fg_points, keypoints),
-    }
+@pytest.fixture(scope="module")
+def synth_dataset(tmp_path_factory):
+    from rcvbench.data import synth
+    from rcvbench.data.bop import BopDataset
+
+    root = tmp_path_factory.mktemp("train_bench") / "dataset"
+    synth.generate(root, preset("ci").synth, seed=0, progress=False)
+    return BopDataset(root)
 
 
-@pytest.mark.parametrize("size", ["ci", "smoke"])
-@pytest.mark.parametrize("network", ["ed_s", "ed_m"])
-def test_bench_training_step(benchmark, size, network):
-    cfg = preset(size)
-    device = train.resolve_device("auto")
+def _samples(dataset, size: str) -> list[dict[str, torch.Tensor]]:
+    """Every (frame, object) sample of the training split at preset ``size``'s N and M."""
+    cfg = preset(size).data
+    out = []
+    for obj_id in dataset.object_ids():
+        if dataset.frame_keys("train", [obj_id]):
+            samples = ObjectSamples(dataset, "train", obj_id, cfg, seed=0)
+            out += [samples[i] for i in range(len(samples))]
+    return out
+
+
+class Batches:
+    """Batches of ``size`` samples drawn afresh from the pool for every call."""
+
+    def __init__(self, pool: list[dict[str, torch.Tensor]], size: int, device: torch.device):
+        self.pool, self.size, self.device = pool, size, device
+        self.gen = torch.Generator().manual_seed(0)
+
+    def warm(self) -> list[dict[str, torch.Tensor]]:
+        """Batches covering the whole pool once (what the first epoch leaves in the cache)."""
+        order = torch.randperm(len(self.pool), generator=self.gen).tolist()
+        return [self._collate(order[i : i + self.size]) for i in range(0, len(order), self.size)]
+
+    def __call__(self):
+        pick = torch.randperm(len(self.pool), generator=self.gen)[: self.size].tolist()
+        return (self._collate(pick),), {}
+
+    def _collate(self, rows: list[int]) -> dict[str, torch.Tensor]:
+        return train.to_device(collate([self.pool[i] for i in rows]), self.device)
+
+
+def _stepper(cfg, network: str, device: torch.device, as_written: bool = False):
     torch.manual_seed(0)
     model = models.build_model(cfg).to(device)
     module = model.networks()[network]
     module.train()
-    b = cfg.train.batch_reg if network == "ed_m" else cfg.train.batch_seg
-    batch = train.to_device(
-        _batch(b, cfg.data.n_points, cfg.data.n_foreground, cfg.data.n_keypoints), device
-    )
+    if as_written:  # PointNet++'s layers exactly as the paper writes them
+        for layer in module.modules():
+            if isinstance(layer, (SetAbstractionMSG, FeaturePropagation)):
+                layer.forward = layer.forward_reference
+            elif isinstance(layer, SharedMLP):
+                layer.forward = layer.reference
     optimizer = torch.optim.Adam(module.parameters(), lr=cfg.train.lr)
     variant = losses.loss_variant(cfg.loss.name)
 
-    def step():
+    def step(batch):
         loss, _ = train.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -51,8 +92,66 @@ def test_bench_training_step(benchmark, size, network):
             torch.cuda.synchronize()
         return loss.item()
 
-    loss = benchmark.pedantic(step, rounds=3, warmup_rounds=1)
+    return step
+
+
+@pytest.mark.parametrize("size", ["ci", "smoke"])
+@pytest.mark.parametrize("network", ["ed_s", "ed_m"])
+def test_bench_training_step(benchmark, synth_dataset, size, network):
+    cfg = preset(size)
+    device = train.resolve_device("auto")
+    b = cfg.train.batch_reg if network == "ed_m" else cfg.train.batch_seg
+    batches = Batches(_samples(synth_dataset, size), b, device)
+    step = _stepper(cfg, network, device)
+    cache.clear()
+    for batch in batches.warm():
+        step(batch)
+    loss = benchmark.pedantic(step, setup=batches, rounds=5, warmup_rounds=1)
     assert torch.isfinite(torch.tensor(loss))
     benchmark.extra_info.update(
-        batch=b, n_points=cfg.data.n_points, n_foreground=cfg.data.n_foreground, device=str(device)
+        batch=b,
+        n_points=cfg.data.n_points,
+        n_foreground=cfg.data.n_foreground,
+        device=str(device),
+        threads=torch.get_num_threads(),
+        cache_mib=round(cache.stats()["bytes"] / 2**20, 2),
+    )
+
+
+VARIANTS = {
+    "written-nocache": (True, False),
+    "written-cache": (True, True),
+    "fast-nocache": (False, False),
+    "fast-cache": (False, True),
+}
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_bench_ed_s_throughput(benchmark, synth_dataset, variant, threads):
+    benchmark.group = f"ED_S smoke step, pointnet2, batch 8, N=2048, {threads} thread(s)"
+    as_written, use_cache = VARIANTS[variant]
+    cfg = replace(preset("smoke"), model=replace(preset("smoke").model, backend="pointnet2"))
+    device = torch.device("cpu")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    cache.clear()
+    try:
+        with cache.switch(use_cache):
+            batches = Batches(_samples(synth_dataset, "smoke"), cfg.train.batch_seg, device)
+            step = _stepper(cfg, "ed_s", device, as_written=as_written)
+            for batch in batches.warm():
+                step(batch)
+            loss = benchmark.pedantic(step, setup=batches, rounds=6, warmup_rounds=1)
+            stats = cache.stats()
+    finally:
+        torch.set_num_threads(previous)
+    assert torch.isfinite(torch.tensor(loss))
+    assert (stats["hits"] > 0) == use_cache
+    benchmark.extra_info.update(
+        variant=variant,
+        threads=threads,
+        cache_hits=stats["hits"],
+        cache_misses=stats["misses"],
+        cache_mib=round(stats["bytes"] / 2**20, 2),
     )

@@ -1,6 +1,6 @@
 """Profile one ED_S training step per backend: where the time goes (docs/profile.md).
 
-    PYTHONPATH=. OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
+    PYTHONPATH=<checkout> OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
         [--backends pointnet2 lppf] [--no-cache] [--as-written] [--steps 6] [--table 20]
 
 Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the ``smoke`` preset's
@@ -19,7 +19,6 @@ import collections
 import functools
 import importlib
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -27,11 +26,13 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from rcvbench.backends import REGISTRY, build_backend
+from rcvbench.config import preset
 
-from rcvbench.backends import REGISTRY, build_backend  # noqa: E402
-from rcvbench.config import preset  # noqa: E402
-from rcvbench.ops import cache  # noqa: E402
+try:
+    from rcvbench.ops import cache
+except ImportError:  # a checkout from before the cache (PYTHONPATH=<it> profiles it)
+    cache = None
 
 COORDINATE_OPS = (
     "fps",
@@ -125,7 +126,8 @@ def profile(name: str, threads: int, points, labels, args) -> dict[str, float]:
         as_written(model)
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
-    cache.clear()
+    if cache is not None:
+        cache.clear()
 
     def step(rows):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -172,11 +174,13 @@ def main() -> None:
     parser.add_argument("--as-written", action="store_true", help="pointnet2: reference layers")
     parser.add_argument("--table", type=int, default=0, help="torch.profiler top-N operators")
     args = parser.parse_args()
-    cache.set_enabled(not args.no_cache)
+    if cache is not None:
+        cache.set_enabled(not args.no_cache)
     points, labels = load_samples(args.n_points)
     cols = ("wall", "cpu", "forward", "backward", "optimizer", "coordinate", "gather")
-    cols += ("interpolate", "dense_forward")
-    print(f"{len(points)} samples, N = {args.n_points}, batch 8, cache {cache.enabled()}")
+    cols += ("interpolate", "knn_features", "rows", "dense_forward")
+    using = cache is not None and cache.enabled()
+    print(f"{len(points)} samples, N = {args.n_points}, batch 8, cache {using}")
     print("| backend | threads | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 2))
     for name in args.backends:

@@ -70,9 +70,10 @@ class Entry:
 
     __slots__ = ("tensors", "dtypes", "nbytes")
 
-    def __init__(self, tensors: Sequence[torch.Tensor]):
-        self.dtypes = tuple(t.dtype for t in tensors)
-        self.tensors = tuple(_compact(t) for t in tensors)
+    def __init__(self, tensors: Sequence[torch.Tensor], dtypes: Sequence[torch.dtype]):
+        """tensors: compacted (see :func:`_compact`), each owning its storage."""
+        self.tensors = tuple(tensors)
+        self.dtypes = tuple(dtypes)
         self.nbytes = _ENTRY_OVERHEAD + sum(t.numel() * t.element_size() for t in self.tensors)
 
 
@@ -224,14 +225,15 @@ def _element_keys(op: str, params: tuple, inputs: Sequence[torch.Tensor]) -> lis
 
 
 def _compact(t: torch.Tensor) -> torch.Tensor:
-    """A copy that owns its storage; int64 indices in the smallest type that holds them."""
+    """int64 indices in the smallest type that holds them (one check for a whole batch);
+    other tensors as they are."""
     if t.dtype == torch.long and t.numel():
         lo, hi = (int(v) for v in torch.aminmax(t))
         for small in (torch.int16, torch.int32):
             info = torch.iinfo(small)
             if info.min <= lo and hi <= info.max:
                 return t.to(small)
-    return t.clone()
+    return t
 
 
 @contextmanager
@@ -273,8 +275,10 @@ def batched(
             else:
                 pick = torch.tensor(missing, device=inputs[0].device)
                 out = compute(*(t.index_select(0, pick) for t in inputs))
-        for j, i in enumerate(missing):
-            found[i] = Entry([o[j] for o in out])
+        dtypes = [o.dtype for o in out]
+        small = [_compact(o) for o in out]
+        for j, i in enumerate(missing):  # each entry owns its rows (eviction frees them)
+            found[i] = Entry([t[j].clone() for t in small], dtypes)
             _CACHE.put(keys[i], found[i])
         if len(missing) == len(keys):
             return out
@@ -297,6 +301,6 @@ def single(
     if entry is None:
         with _computing():
             out = compute(*inputs)
-        _CACHE.put(key, Entry(out))
+        _CACHE.put(key, Entry([_compact(o).clone() for o in out], [o.dtype for o in out]))
         return out
     return tuple(t.to(d, copy=True) for t, d in zip(entry.tensors, entry.dtypes))

@@ -133,7 +133,7 @@ def max_pool(x: torch.Tensor, dim: int = 2) -> torch.Tensor:
     The values of ``x.amax(dim)``; the gradient goes to one maximum of each group
     (``torch.max``'s backward, a scatter) where ``amax`` masks every element and splits it
     among ties: 2-3x cheaper for the backward on CPU at the backends' sizes. With no exact
-    ties the gradients are identical; ties come from repeated points (e.g. ball-query
-    padding), which receive the same total either way.
+    ties the gradients are identical; a tied group (repeated points, e.g. ball-query padding,
+    or equal values by chance) receives the same total either way, on one element.
     """
     return x.max(dim=dim).values

@@ -20,6 +20,10 @@ memory during one pass, from ``torch.profiler`` memory events at operator granul
 (buffers NumPy / SciPy / Open3D allocate inside coordinate-only ops are not torch tensors
 and are not counted); ``process_max_rss_mib`` is the process-wide peak RSS so far (context
 only: it never goes down).
+
+The coordinate cache (``rcvbench.ops.cache``) is off here: every pass computes its FPS,
+neighbours, normals and meshes, as inference on a new frame does (training steps with a warm
+cache are in ``test_train_bench.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from rcvbench.backends import PAPER_PARAMS, REGISTRY, build_backend, count_parameters
+from rcvbench.ops import cache
 
 CASES = [("ci", 4096), ("paper", 4096), ("smoke", 2**15)]
 MODES = ["forward", "forward_backward"]
@@ -44,6 +49,12 @@ def depth_surface(n: int, seed: int = 0) -> torch.Tensor:
     box = (uv[:, 0].abs() < 0.3) & (uv[:, 1].abs() < 0.3)
     z = torch.where(box, z - 0.4, z) + 0.005 * torch.randn(n, generator=g)
     return torch.cat([uv, z[:, None]], dim=1)[None]
+
+
+@pytest.fixture(autouse=True)
+def no_cache():
+    with cache.disabled():
+        yield
 
 
 def peak_tensor_bytes(fn) -> int:

@@ -1,6 +1,9 @@
 """Point ops on CPU at the backends' sizes: fast path (KD-tree / NumPy / Open3D) vs the pure
 torch reference. Points lie on a surface at 0.6-1.5 m depth, like a sampled depth frame.
 
+``test_cache_*``: the same calls through ``rcvbench.ops.cache`` at the training batch of the
+smoke preset (8 clouds of 2048 points), every element a hit, against computing them.
+
 Run with ``nox -s bench`` or ``pytest tests/benchmarks/test_ops_bench.py --benchmark-only``.
 The brute-force references at N = 2^15 take seconds per call, so they run a single round.
 """
@@ -10,7 +13,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from rcvbench.ops import ball_query, estimate_normals, fpfh, fps, gather, knn
+from rcvbench.ops import ball_query, cache, estimate_normals, fpfh, fps, gather, knn
+
+
+@pytest.fixture(autouse=True)
+def no_cache():
+    """The op benchmarks time the computations (``test_cache`` below times the cache)."""
+    with cache.disabled():
+        yield
 
 
 def surface(n: int, seed: int = 0) -> torch.Tensor:
@@ -77,3 +87,36 @@ def test_fpfh(benchmark, clouds, impl):
     n = estimate_normals(x, 16)
     f = benchmark.pedantic(fpfh, (x, n, 0.05, 100), {"impl": impl}, rounds=3, iterations=1)
     assert f.shape == (1, 4096, 33)
+
+
+def _smoke_batch() -> tuple[torch.Tensor, torch.Tensor]:
+    """(8, 2048, 3) surfaces normalised to [-1, 1] and their (8, 512, 3) FPS centres."""
+    x = torch.cat([surface(2048, seed=s) for s in range(8)])
+    x = (x - x.mean(1, keepdim=True)) / 0.3
+    return x, gather(x, fps(x, 512))
+
+
+CACHED_OPS = {
+    "fps": lambda x, c: fps(x, 512),
+    "ball_query": lambda x, c: ball_query(c, x, 0.2, 32),
+    "knn": lambda x, c: knn(x, c, 3),
+    "normals": lambda x, c: estimate_normals(x, 16),
+}
+
+
+@pytest.mark.parametrize("op", list(CACHED_OPS))
+@pytest.mark.parametrize("mode", ["computed", "cached"])
+def test_cache(benchmark, op, mode):
+    benchmark.group = f"cache: {op}, batch 8, N=2048"
+    x, centres = _smoke_batch()
+    call = CACHED_OPS[op]
+    with cache.switch(mode == "cached"):
+        cache.clear()
+        want = call(x, centres)
+        got = benchmark.pedantic(call, (x, centres), rounds=5, iterations=1)
+        hits = cache.stats()["hits"]
+    assert hits == (5 * 8 if mode == "cached" else 0)
+    for a, b in zip(
+        want if isinstance(want, tuple) else (want,), got if isinstance(got, tuple) else (got,)
+    ):
+        assert torch.equal(a, b)

@@ -5,17 +5,20 @@ unless CUDA.
 - ``test_bench_training_step``: the ``ci`` and ``smoke`` presets' sizes, as training runs
   them (batch train.batch_seg of N scene points for ED_S, train.batch_reg of M voters for
   ED_M), coordinate cache on and warm (every sample seen once, as from the second epoch on).
-- ``test_bench_ed_s_throughput``: the smoke ED_S step four ways in one run, at 1 and 2 torch
-  threads: PointNet++'s layers as written (``forward_reference``) or restructured, with the
-  coordinate cache (``rcvbench.ops.cache``) off or on. Each group compares the four; the
-  ratio of ``written-nocache`` to ``fast-cache`` is the speed-up of issue 19 over the code
-  before it (whose ``ops.gather`` was slower still; see docs/profile.md).
+- ``test_bench_ed_s_throughput``: the smoke ED_S step four ways, interleaved in one run, at 1
+  and 2 torch threads: PointNet++'s layers as written (``forward_reference``) or
+  restructured, with the coordinate cache (``rcvbench.ops.cache``) off or on. The ratios of
+  ``written-nocache`` to the others are in ``extra_info`` (``--benchmark-json``); that of
+  ``fast-cache`` is the speed-up of issue 19 over the code before it, whose ``ops.gather``
+  was slower still (see docs/profile.md).
 
 Every round steps a different batch of the sample pool (re-collated, as every epoch is).
 """
 
 from __future__ import annotations
 
+import statistics
+import time
 from dataclasses import replace
 
 import pytest
@@ -118,40 +121,63 @@ def test_bench_training_step(benchmark, synth_dataset, size, network):
     )
 
 
-VARIANTS = {
-    "written-nocache": (True, False),
+VARIANTS = {  # name: (layers as written, cache on)
+    "written-nocache": (True, False),  # the maths of the code before issue 19
     "written-cache": (True, True),
     "fast-nocache": (False, False),
-    "fast-cache": (False, True),
+    "fast-cache": (False, True),  # what training runs now
 }
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.parametrize("variant", list(VARIANTS))
-def test_bench_ed_s_throughput(benchmark, synth_dataset, variant, threads):
+def test_bench_ed_s_throughput(benchmark, synth_dataset, threads):
+    """The benchmark times ``fast-cache``; every round first steps the other three variants on
+    the same batch, so all four see the same load (the development machine is shared), and
+    their medians and ratios to ``written-nocache`` land in ``extra_info``: wall clock, and
+    process CPU time (steadier on a loaded machine; at 2 threads it sums both threads)."""
     benchmark.group = f"ED_S smoke step, pointnet2, batch 8, N=2048, {threads} thread(s)"
-    as_written, use_cache = VARIANTS[variant]
     cfg = replace(preset("smoke"), model=replace(preset("smoke").model, backend="pointnet2"))
     device = torch.device("cpu")
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     cache.clear()
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in VARIANTS}
     try:
-        with cache.switch(use_cache):
-            batches = Batches(_samples(synth_dataset, "smoke"), cfg.train.batch_seg, device)
-            step = _stepper(cfg, "ed_s", device, as_written=as_written)
-            for batch in batches.warm():
-                step(batch)
-            loss = benchmark.pedantic(step, setup=batches, rounds=6, warmup_rounds=1)
-            stats = cache.stats()
+        batches = Batches(_samples(synth_dataset, "smoke"), cfg.train.batch_seg, device)
+        steps = {name: _stepper(cfg, "ed_s", device, w) for name, (w, _) in VARIANTS.items()}
+
+        def timed(name: str, batch) -> float:
+            with cache.switch(VARIANTS[name][1]):
+                wall, cpu = time.perf_counter(), time.process_time()
+                loss = steps[name](batch)
+                times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+            return loss
+
+        for batch in batches.warm():  # the first epoch: fills the cache
+            for name in VARIANTS:
+                timed(name, batch)
+        for name in VARIANTS:
+            times[name].clear()
+
+        def setup():
+            args, kwargs = batches()
+            for name in VARIANTS:
+                if name != "fast-cache":
+                    timed(name, args[0])
+            return args, kwargs
+
+        loss = benchmark.pedantic(
+            lambda batch: timed("fast-cache", batch), setup=setup, rounds=6, warmup_rounds=1
+        )
+        stats = cache.stats()
     finally:
         torch.set_num_threads(previous)
-    assert torch.isfinite(torch.tensor(loss))
-    assert (stats["hits"] > 0) == use_cache
-    benchmark.extra_info.update(
-        variant=variant,
-        threads=threads,
-        cache_hits=stats["hits"],
-        cache_misses=stats["misses"],
-        cache_mib=round(stats["bytes"] / 2**20, 2),
-    )
+    assert torch.isfinite(torch.tensor(loss)) and stats["hits"] > 0
+    base = times["written-nocache"]
+    info = {"threads": threads, "cache_mib": round(stats["bytes"] / 2**20, 2)}
+    for name, rows in times.items():
+        for j, clock in enumerate(("wall", "cpu")):
+            med = statistics.median(r[j] for r in rows)
+            info[f"{name}_{clock}_s"] = round(med, 3)
+            info[f"{name}_{clock}_speedup"] = round(statistics.median(r[j] for r in base) / med, 2)
+    benchmark.extra_info.update(info)

@@ -119,8 +119,11 @@ def test_parameters_are_part_of_the_key():
         assert torch.equal(ball_query(xyz, xyz, radius, 8), fresh(ball_query, xyz, xyz, radius, 8))
     for start in (0, 5):
         assert torch.equal(fps(xyz, 16, start=start), fresh(fps, xyz, 16, start=start))
-    half = xyz.double()  # another dtype, another key
-    assert fps(half, 16).dtype == torch.long and knn(half, half, 4)[0].dtype == torch.float64
+    wide = xyz.double()  # another dtype, another key
+    assert fps(wide, 16).dtype == torch.long and knn(wide, wide, 4)[0].dtype == torch.float64
+    narrow = xyz.bfloat16()  # keyed by raw bytes: any dtype
+    assert torch.equal(fps(narrow, 16), fresh(fps, narrow, 16))
+    assert cache.stats()["hits"] == 0
 
 
 def test_results_are_new_tensors_the_caller_may_write_to():

@@ -39,7 +39,7 @@ from contextlib import contextmanager
 
 import torch
 
-from rcvbench.errors import InputError
+from rcvbench.errors import ConfigError, InputError
 
 DEFAULT_MAX_MB = 1024
 _ENTRY_OVERHEAD = 256  # bytes of Python bookkeeping per entry (key, tuple, tensor objects)
@@ -59,9 +59,9 @@ def _env_mb(name: str, default: int) -> int:
     try:
         mb = int(value)
     except ValueError:
-        raise InputError(f"{name} = {value!r} must be a whole number of MiB") from None
+        raise ConfigError(f"{name} = {value!r} must be a whole number of MiB") from None
     if mb < 0:
-        raise InputError(f"{name} = {mb} must be >= 0 (MiB)")
+        raise ConfigError(f"{name} = {mb} must be >= 0 (MiB)")
     return mb
 
 
@@ -207,15 +207,14 @@ def _active(tensors: Sequence[torch.Tensor]) -> bool:
 
 
 def _digest(t: torch.Tensor) -> bytes:
-    """SHA-1 of the tensor's bytes, its dtype and shape: equal iff the contents are equal
-    (up to a SHA-1 collision, which chance does not produce)."""
+    """SHA-1 of the tensor's dtype, shape and raw bytes: equal digests mean byte-equal
+    tensors (up to a SHA-1 collision, which chance does not produce; -0.0 and 0.0 differ)."""
     a = t.detach()
     if a.device.type != "cpu":
         a = a.cpu()
-    a = a.contiguous()
     h = hashlib.sha1(f"{a.dtype}{tuple(a.shape)}".encode())
-    if a.numel():
-        h.update(a.view(torch.uint8).reshape(-1).numpy() if a.dtype == torch.bool else a.numpy())
+    if a.numel():  # as bytes: any dtype (NumPy has no bfloat16), no copy if contiguous
+        h.update(a.contiguous().reshape(-1).view(torch.uint8).numpy())
     return h.digest()
 
 

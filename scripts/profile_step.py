@@ -3,7 +3,7 @@
     PYTHONPATH=<checkout> OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
         [--backends pointnet2 lppf] [--no-cache] [--as-written] [--steps 6] [--table 20]
 
-Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the ``smoke`` preset's
+Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the CPU presets'
 N = 2048), batch 8, each step a new batch of the pool (re-collated as every epoch is), after
 one pass over the pool (what the first epoch leaves in the coordinate cache). Per backend and
 thread count it prints the median step time (wall and process CPU), its forward / backward /
@@ -59,7 +59,7 @@ def load_samples(n_points: int) -> tuple[torch.Tensor, torch.Tensor]:
     root = Path(tempfile.mkdtemp(prefix="profile_step_")) / "dataset"
     synth.generate(root, preset("ci").synth, seed=0, progress=False)
     dataset = BopDataset(root)
-    cfg = preset("smoke").data
+    cfg = preset("medium").data  # N is set below: the CPU presets at the given n_points
     cfg = type(cfg)(**{**cfg.__dict__, "n_points": n_points})
     rows = []
     for obj_id in dataset.object_ids():

@@ -306,14 +306,16 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
     N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
     many), M = 128 voters, the narrow ``smoke`` widths, ED_M's ball radii x3 (pointnet2's
     radii assume a unit scene; ED_M's voters are in object radii, where the first balls
-    held about two voters: docs/decisions.md). 20 epochs of validation and checkpoints;
+    held about two voters), keypoints 1 half-extent out instead of 2 (the same radius
+    error moves them half as far; docs/decisions.md has both measured). 20 epochs of
+    validation and checkpoints;
     lr 1e-3 (the short budget starts 10x above the paper's 1e-4), x0.1 at 2/5 and 4/5;
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs.
     """
     return Config(
         preset=name,
         synth=synth,
-        data=DataConfig(n_points=4096, n_foreground=128),
+        data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
         model=ModelConfig(size="smoke", reg_radius_scale=3.0),
         loss=LossConfig(alpha_beta_switch_epoch=8),
         train=TrainConfig(

@@ -195,7 +195,11 @@ class TrainConfig:
     # Training frames each network draws from, evenly spaced (0: every training frame).
     seg_frames: int = setting(0, *_SEG_NETS)
     reg_frames: int = setting(0, ED_M)
-    val_samples: int = setting(0, *_ALL_NETS)  # fixed seeded validation subset (0: all)
+    # Fixed seeded validation subsets (0: the whole held-out share), one per network: an ED_S
+    # sample costs ~16x an ED_M one (N points, not M voters), so each gets its own size to
+    # keep validation near a tenth of its training.
+    seg_val_samples: int = setting(0, *_SEG_NETS)
+    reg_val_samples: int = setting(0, ED_M)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation
@@ -326,7 +330,8 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
             batch_reg=16,
             seg_steps=seg_steps,
             reg_steps=reg_steps,
-            val_samples=48,
+            seg_val_samples=16,
+            reg_val_samples=48,
         ),
         voting=VotingConfig(rho=0.005),
     )
@@ -488,7 +493,14 @@ def validate(cfg: Config, source: str = "config") -> Config:
                 f"{source}: train.{key} = {steps} is below train.epochs = {cfg.train.epochs} "
                 "(an epoch is a 1/epochs share of the steps; 0 means epochs passes)"
             )
-    for key in ("seg_steps", "reg_steps", "seg_frames", "reg_frames", "val_samples"):
+    for key in (
+        "seg_steps",
+        "reg_steps",
+        "seg_frames",
+        "reg_frames",
+        "seg_val_samples",
+        "reg_val_samples",
+    ):
         if getattr(cfg.train, key) < 0:
             raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
     if not cfg.data.objects:

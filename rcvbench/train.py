@@ -339,6 +339,7 @@ class Budget:
         their places in epochs, so a budget of steps keeps the paper's proportions.
     batch: samples per step.  frames: training frames drawn from (0: all of them).
     val_samples: the fixed validation subset (0: the whole held-out share).
+    (``train.seg_val_samples`` / ``reg_val_samples``).
     """
 
     steps: int
@@ -351,8 +352,8 @@ class Budget:
     def of(cls, cfg: Config, network: str) -> Budget:
         t = cfg.train
         if network == "ed_m":
-            return cls(t.reg_steps, t.batch_reg, t.reg_frames, t.val_samples, t.epochs)
-        return cls(t.seg_steps, t.batch_seg, t.seg_frames, t.val_samples, t.epochs)
+            return cls(t.reg_steps, t.batch_reg, t.reg_frames, t.reg_val_samples, t.epochs)
+        return cls(t.seg_steps, t.batch_seg, t.seg_frames, t.seg_val_samples, t.epochs)
 
     def epoch_samples(self, n_frames: int) -> list[int]:
         """Samples drawn in each epoch (each epoch's steps x batch, or one pass)."""

@@ -801,10 +801,10 @@ def test_cell_ids_are_the_same_on_every_machine_until_the_scheme_changes():
     demo = ablation.load_matrix(Path(__file__).parents[1] / "ablations" / "demo.toml")
     cells = ablation.expand(demo)
     assert [c.cell_id for c in cells] == [
-        "ec8b3c7f6e43",
-        "5d27432862a1",
-        "250d60f21ce9",
-        "f25fac31ccd9",
+        "3ef820614b43",
+        "9d0bc4179967",
+        "09f190afce4d",
+        "d78451054f68",
     ]
     more = replace(cells[0].config, record=replace(cells[0].config.record, detail_best=3))
     assert ablation.cell_id(more, demo.dataset_label) != cells[0].cell_id

@@ -63,9 +63,9 @@ def coordinate_ops(xyz: torch.Tensor) -> dict[str, object]:
     return {
         "fps": centre_idx,
         "fps_torch": fps(xyz, 64, start=3, impl="torch"),
-        "knn": knn(centres, xyz, 8),
+        "knn": knn(centres, xyz, 8, impl="kdtree"),
         "knn_torch": knn(centres, xyz, 8, impl="torch"),
-        "ball_query": ball_query(centres, xyz, 0.2, 16),
+        "ball_query": ball_query(centres, xyz, 0.2, 16, impl="kdtree"),
         "ball_query_torch": ball_query(centres, xyz, 0.2, 16, impl="torch"),
         "interpolate": interpolate(
             xyz, centres, torch.arange(64.0).expand(len(xyz), 64)[..., None]

@@ -315,3 +315,14 @@ def test_max_pool_has_amax_values_and_gradient_totals_with_ties():
     max_pool(y, dim=1).sum().backward()
     z.amax(dim=1).sum().backward()
     assert torch.equal(y.grad, z.grad)
+
+
+def test_auto_search_takes_brute_force_for_small_clouds_and_the_tree_for_large_ones():
+    from rcvbench.ops.neighbors import TORCH_BELOW, _resolve
+
+    cpu = torch.device("cpu")
+    for op, below in TORCH_BELOW.items():
+        assert _resolve("auto", cpu, 3, op, below - 1) == "torch"
+        assert _resolve("auto", cpu, 3, op, below) == "kdtree"
+        assert _resolve("kdtree", cpu, 3, op, 1) == "kdtree"  # an explicit choice stands
+    assert _resolve("auto", cpu, 8, "knn", 2**30) == "torch"  # feature space

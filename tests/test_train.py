@@ -207,7 +207,15 @@ def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
 
 
 def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_path):
-    cfg = small_cfg(epochs=3, seg_steps=7, reg_steps=4, batch_reg=2, reg_frames=5, val_samples=2)
+    cfg = small_cfg(
+        epochs=3,
+        seg_steps=7,
+        reg_steps=4,
+        batch_reg=2,
+        reg_frames=5,
+        seg_val_samples=2,
+        reg_val_samples=2,
+    )
     rec = Recorder()
     result = train.train(
         cfg, tmp_path / "straight", dataset=fake_source(), progress=False, recorder=rec
@@ -236,7 +244,8 @@ def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_pa
 
 
 def test_a_budget_draws_its_frames_and_validation_subset_once():
-    cfg = small_cfg(epochs=2, reg_steps=4, reg_frames=3, val_samples=2)
+    cfg = small_cfg(epochs=2, reg_steps=4, reg_frames=3, seg_val_samples=3, reg_val_samples=2)
+    assert train.Budget.of(cfg, "ed_s").val_samples == 3  # each network its own subset
     budget = train.Budget.of(cfg, "ed_m")
     frames = budget.training_frames(list(range(9)))
     assert list(frames) == [0, 4, 8]

@@ -1,8 +1,11 @@
 """Neighbour search: k nearest neighbours and PointNet++ ball query.
 
-Both dispatch by device behind one function (``impl="auto"``): a SciPy KD-tree on CPU
-(``cKDTree`` with as many workers as torch has intra-op threads, so the caller's thread
-budget is respected), chunked brute force in torch on CUDA. ``impl="torch"`` is the pure
+Both dispatch by device and size behind one function (``impl="auto"``): a SciPy KD-tree on
+CPU (``cKDTree`` with as many workers as torch has intra-op threads, so the caller's thread
+budget is respected) unless the search is small, chunked brute force in torch on CUDA and
+for small CPU searches (below ``TORCH_BELOW`` query-reference pairs per cloud the tree's
+per-cloud Python overhead costs more than all the distances: ED_M's 128-voter clouds, the
+coarse PointNet++ levels). ``impl="torch"`` is the pure
 torch reference path on any device, the one the tests compare the KD-tree path to.
 
 Precision: brute force uses the expansion |q|^2 - 2 q.r + |r|^2, which in float32 loses
@@ -32,12 +35,20 @@ _RERANK_MARGIN = 8  # extra expansion candidates re-ranked with exact difference
 
 
 KDTREE_MAX_DIM = 4  # beyond a few dimensions a KD-tree is no faster than brute force
+# S x N per cloud below which brute force beats the tree on CPU (2 cores, 1-2 threads):
+# ball query (16, 32, 128) 3.3 vs 18.6 ms, (8, 256, 1024) 16 vs 31 ms, (8, 1024, 4096) 160
+# vs 67 ms; kNN (16, 128, 128) 6.9 vs 12.7 ms, (8, 1024, 256) 24 vs 15 ms.
+TORCH_BELOW = {"ball_query": 2**20, "knn": 2**16}
 
 
-def _resolve(impl: str, device: torch.device, dim: int = 3) -> str:
+def _resolve(impl: str, device: torch.device, dim: int = 3, op: str = "", pairs: int = 0) -> str:
+    """``impl`` itself unless "auto"; then torch on CUDA, beyond ``KDTREE_MAX_DIM`` and for
+    searches of fewer than ``TORCH_BELOW[op]`` query-reference ``pairs`` per cloud."""
     if impl != "auto":
         return impl
-    return "kdtree" if device.type == "cpu" and dim <= KDTREE_MAX_DIM else "torch"
+    if device.type != "cpu" or dim > KDTREE_MAX_DIM or pairs < TORCH_BELOW.get(op, 0):
+        return "torch"
+    return "kdtree"
 
 
 def _workers() -> int:
@@ -100,7 +111,8 @@ def knn(
     ascending (differentiable w.r.t. query and ref, by direct differences) and
     ``idx: (B, S, k)`` long indices into ref; equal distances in ascending index order.
     A point of ``query`` that is also in ``ref`` finds itself first.
-    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA), ``"kdtree"`` or ``"torch"``.
+    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA and for small searches),
+    ``"kdtree"`` or ``"torch"``.
     Feature-space neighbours (DGCNN's dynamic graph): any last dimension D works, (B, S, D)
     and (B, N, D); ``"auto"`` then uses brute force for D > 4. Pass detached inputs when
     only ``idx`` is needed, or the graph of ``dist2`` holds a (B, S, k, D) tensor.
@@ -114,7 +126,8 @@ def knn(
             f"{ref.shape[-1]} (expected (B, S, D) and (B, N, D), the same D)"
         )
     check_count("knn", "k", k, ref.shape[1], "ref")
-    impl = _resolve(check_impl("knn", impl, IMPLS), query.device, query.shape[-1])
+    pairs = query.shape[1] * ref.shape[1]
+    impl = _resolve(check_impl("knn", impl, IMPLS), query.device, query.shape[-1], "knn", pairs)
 
     @torch.no_grad()
     def compute(q: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -188,7 +201,8 @@ def ball_query(
     (in index order) with squared distance < radius^2, padded by repeating the first one
     found; a query with no point inside the ball gets its nearest point (PointNet++ would
     give index 0 there). ``k`` may exceed N (the padding covers it). No gradient.
-    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA), ``"kdtree"`` or ``"torch"``.
+    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA and for small searches),
+    ``"kdtree"`` or ``"torch"``.
     """
     check_points("ball_query", "query", query)
     check_points("ball_query", "ref", ref)
@@ -198,7 +212,8 @@ def ball_query(
         raise InputError("ball_query: ref has no points (expected shape (B, N, 3), N >= 1)")
     if not float(radius) > 0:
         raise InputError(f"ball_query: radius = {radius!r} must be > 0")
-    impl = _resolve(check_impl("ball_query", impl, IMPLS), query.device)
+    pairs = query.shape[1] * ref.shape[1]
+    impl = _resolve(check_impl("ball_query", impl, IMPLS), query.device, 3, "ball_query", pairs)
     radius = float(radius)
 
     @torch.no_grad()

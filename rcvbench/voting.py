@@ -43,6 +43,7 @@ the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exi
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, replace
 
@@ -315,6 +316,43 @@ def _ragged_arange(starts: torch.Tensor, lengths: torch.Tensor):
     return owner, starts[owner] + pos
 
 
+def _exact_ends(ends, raw, hole, s, qz, lo2, hi2, open_: bool) -> None:
+    """Put the square-root interval ends of a column onto the oracle's own test, in place.
+
+    ends: [outer start, hole start - 1, hole end + 1, outer end] (float voxel indices) from
+    raw = (qz - b, qz - a, qz + a, qz + b). Rounding of the square roots and of the test can
+    only disagree about a voxel whose raw end lies within ~1e-5 voxel of an integer; for those
+    columns (any raw end within 1e-3 of one) each end moves by at most one voxel onto the
+    first / last voxel that passes d2 = s + fl(k - qz)^2, the oracle's float64 expression."""
+    close = [(x - torch.round(x)).abs() < 1e-3 for x in raw]
+    idx = (close[0] | close[3] | (hole & (close[1] | close[2]))).nonzero().squeeze(1)
+    if idx.numel() == 0:
+        return
+    s, qz, lo2, hi2, hole = s[idx], qz[idx], lo2[idx], hi2[idx], hole[idx]
+
+    def d2(k):
+        dz = k - qz
+        return s + dz * dz
+
+    def outer(k):  # inside the outer sphere: an interval of k around qz
+        return d2(k) < hi2 if open_ else d2(k) <= hi2
+
+    def in_hole(k):  # inside the inner sphere: an interval of k around qz (or none)
+        return d2(k) <= lo2 if open_ else d2(k) < lo2
+
+    def first(test, k0):
+        return torch.where(test(k0 - 1), k0 - 1, torch.where(test(k0), k0, k0 + 1))
+
+    def last(test, k0):
+        return torch.where(test(k0 + 1), k0 + 1, torch.where(test(k0), k0, k0 - 1))
+
+    e = [x[idx] for x in ends]
+    ends[0][idx] = first(outer, e[0])
+    ends[3][idx] = last(outer, e[3])
+    ends[1][idx] = torch.where(hole, first(in_hole, e[1] + 1) - 1, e[1])
+    ends[2][idx] = torch.where(hole, last(in_hole, e[2] - 1) + 1, e[2])
+
+
 def _shell_columns_diff(grid: _Grid, k: int, voters: torch.Tensor, diff: torch.Tensor) -> None:
     """Add the +1/-1 z-interval ends of the given voters' shells into diff (X*Y*(Z+1),)."""
     nx, ny, nz = grid.shape
@@ -344,17 +382,18 @@ def _shell_columns_diff(grid: _Grid, k: int, voters: torch.Tensor, diff: torch.T
     b = b2.clamp(min=0).sqrt()
     hole = a2 >= 0 if grid.open else a2 > 0
     a = torch.where(hole, a2.clamp(min=0).sqrt(), -1.0)  # -1: no inner hole in this column
+    raw = (qz - b, qz - a, qz + a, qz + b)
     if grid.open:
-        lower = (torch.floor(qz - b) + 1, torch.ceil(qz - a) - 1)
-        upper = (torch.floor(qz + a) + 1, torch.ceil(qz + b) - 1)
+        ends = [torch.floor(raw[0]) + 1, torch.ceil(raw[1]) - 1]
+        ends += [torch.floor(raw[2]) + 1, torch.ceil(raw[3]) - 1]
         column_ok = b2 > 0
     else:
-        lower = (torch.ceil(qz - b), torch.floor(qz - a))
-        upper = (torch.ceil(qz + a), torch.floor(qz + b))
+        ends = [torch.ceil(raw[0]), torch.floor(raw[1]), torch.ceil(raw[2]), torch.floor(raw[3])]
         column_ok = b2 >= 0
+    _exact_ends(ends, raw, hole, s, qz, lo2_c, hi2_c, grid.open)
     kc = torch.ceil(qz)  # lower half: k < qz, upper half: k >= qz (no voxel counted twice)
-    lower = (lower[0], torch.minimum(lower[1], kc - 1))
-    upper = (torch.maximum(upper[0], kc), upper[1])
+    lower = (ends[0], torch.minimum(ends[1], kc - 1))
+    upper = (torch.maximum(ends[2], kc), ends[3])
     base = (row_base.long() + col_j) * (nz + 1)
     dump = diff.shape[0] - 1  # empty intervals write into a spare last slot
     index, value = [], []
@@ -390,188 +429,379 @@ def _accumulate_shells(grid: _Grid, k: int, max_columns: int = 1 << 20) -> torch
     return acc.to(torch.int32).contiguous()
 
 
-# --- exact branch-and-bound peak search ---------------------------------------------------------
+def _window(grid: _Grid, start: torch.Tensor, shape, voters=None) -> _Grid:
+    """The sub-grid of voxels start + [0, shape) (the same voxel centres, so the same counts
+    there), optionally with only some voters (int64 indices).
+
+    q - start is exact in float64 (start is an integer), so every d2 is bit-identical."""
+    if voters is not None:
+        grid = replace(
+            grid,
+            q=grid.q[voters],
+            qt=grid.qt[:, voters],
+            qt32=grid.qt32[:, voters],
+            lo2=grid.lo2[voters],
+            hi2=grid.hi2[voters],
+        )
+    offset = start.to(grid.q.dtype)
+    return replace(
+        grid,
+        q=grid.q - offset,
+        qt=grid.qt - offset[:, None],
+        qt32=grid.qt32 - offset[:, None].to(grid.qt32.dtype),
+        origin=grid.origin + start.to(grid.origin.dtype) * grid.rho,
+        shape=tuple(int(n) for n in shape),
+    )
 
 
-def _slab_tables(grid: _Grid, boxes: torch.Tensor, size: int):
-    """Squared distance terms per axis for the distinct box coordinates (all axes at once).
-
-    Box coordinate c on axis a covers voxels [c * size, min(c * size + size - 1, n_a - 1)].
-    Returns near (U, M) and far (U, M), the squared distance along that axis from each
-    voter to the nearest / farthest voxel centre of the slab, and rows (3, N), each box's
-    table row per axis. Both are squares of actual fl(i - q) differences (or 0), so bounds
-    built from them hold in floating point, and for size 1 they equal the oracle's terms
-    bit for bit.
-    """
-    dev = boxes.device
-    n = torch.tensor(grid.shape, device=dev)
-    stride = int(n.max()) // size + 2  # keys (axis, coordinate) -> axis * stride + c
-    keys = (boxes + torch.arange(3, device=dev) * stride).T.reshape(-1)
-    uniq, rows = torch.unique(keys, return_inverse=True)
-    axis = torch.div(uniq, stride, rounding_mode="floor")
-    # size 1: float64, the oracle's arithmetic; coarser: float32 (see _upper_bounds)
-    dtype = torch.float64 if size == 1 else torch.float32
-    lo = ((uniq - axis * stride) * size).to(dtype)[:, None]
-    hi = torch.minimum(lo + (size - 1), (n[axis] - 1).to(dtype)[:, None])
-    q = (grid.qt if size == 1 else grid.qt32).index_select(0, axis)  # (U, M)
-    d_lo, d_hi = lo - q, q - hi
-    near = torch.maximum(d_lo, d_hi).clamp_(min=0)
-    far = torch.minimum(d_lo, d_hi)  # -(largest distance along the axis)
-    return near.mul_(near), far.mul_(far), rows.view(3, -1)
+_SLAB_VOXELS = 1 << 23  # voxels per slab of the fallback accumulator (64 MiB of int64)
 
 
-def _upper_bounds(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad=None):
-    """Upper bound on the vote count of any voxel in each box: (N, 3) -> (N,) int64.
-
-    A voter counts when its shell [lo2, hi2] meets the box's squared distance range
-    [near, far]. For size 1 this is the exact count, in float64 with the oracle's
-    arithmetic. For size > 1 everything runs in float32 against ``pad``: the shell widened
-    by 0.01 voxel each side, far more than float32 rounding of positions (~1e-5 voxel)
-    and squares (~1e-7 relative) can move a distance, so the bound stays valid.
-    """
-    near_t, far_t, rows = _slab_tables(grid, boxes, size)
-    lo2, hi2 = (grid.lo2[None, :, k], grid.hi2[None, :, k]) if size == 1 else pad
-    step = max(1, _CHUNK // grid.q.shape[0])
-    out = []
-    for s in range(0, boxes.shape[0], step):
-        x, y, z = rows[:, s : s + step]
-        near = near_t.index_select(0, x)  # in place: (x + y) + z, the oracle's order
-        near += near_t.index_select(0, y)
-        near += near_t.index_select(0, z)
-        if size == 1:  # near == far == d2
-            hit = _in_shell(near, lo2, hi2, grid.open)
-        else:
-            far = far_t.index_select(0, x)
-            far += far_t.index_select(0, y)
-            far += far_t.index_select(0, z)
-            hit = (near <= hi2) & (far >= lo2)
-        out.append(torch.count_nonzero(hit, dim=1))
-    return torch.cat(out)
+def _shell_peak(grid: _Grid, k: int, lo: torch.Tensor, hi: torch.Tensor, voters):
+    """Exact argmax (lowest flat index on ties) and count of keypoint k's accumulator over the
+    voxels lo..hi (inclusive, (3,) int64), from the given voters, slab by slab along x so the
+    memory stays bounded. Right wherever those voters are all that can vote at counts that
+    matter (the search's fallback)."""
+    lo, hi = lo.tolist(), hi.tolist()
+    ny, nz = hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
+    step = max(1, _SLAB_VOXELS // (ny * (nz + 1)))
+    count, peak = -1, None
+    for x0 in range(lo[0], hi[0] + 1, step):
+        shape = (min(step, hi[0] + 1 - x0), ny, nz)
+        start = torch.tensor([x0, lo[1], lo[2]], device=grid.q.device)
+        acc = _accumulate_shells(_window(grid, start, shape, voters), k).reshape(-1)
+        flat = int(torch.argmax(acc))  # first maximum = lowest flat index
+        if int(acc[flat]) > count:  # later slabs only win with more votes
+            count = int(acc[flat])
+            peak = start + torch.tensor(np.unravel_index(flat, shape), device=start.device)
+    return peak, count
 
 
-def _padded_shell(grid: _Grid, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(1, M) float32 squared shell bounds widened by 0.01 voxel, for float32 bounds."""
-    lo = (grid.lo2[:, k].sqrt() - 0.01).clamp(min=0)
-    hi = grid.hi2[:, k].sqrt() + 0.01
-    return (lo * lo).float()[None, :], (hi * hi).float()[None, :]
-
+# --- exact branch-and-bound peak search over voter-box pairs ----------------------------------
 
 _OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-_PAIR = torch.tensor([[0, 0, 0], [1, 1, 1]])
+_BLOCK = 1 << 15  # pairs per block of the child tests: keeps their temporaries in cache
+_BIN = 0.1  # bin width of the slab bound, voxels
+_SLAB_MARGIN = 0.02  # voxels added to every slab interval: far above float32 rounding
+_SLAB_ABOVE = 32768  # a level gets slab bounds once it has more pairs than this
+_SLAB_UP_TO = 8  # ... and its boxes are this small (larger ones gain little: eps ~ size)
+_DIVES = 4  # greedy dives from the best boxes, once a level keeps more than _DIVE_ABOVE
+_DIVE_ABOVE = 32
+_FLOAT32_UP_TO = 1024  # grid extents (voxels) up to which float32 bounds keep their margin
+# what the shell accumulator costs in the search's pair visits (CPU, measured: ~150 ns per
+# visit, ~250 ns per estimated column, voxel passes included; the same ratio on CUDA is a guess)
+_VISITS_PER_COLUMN = 1.5
+_VISITS_PER_VOXEL = 0.1
 
 
-def _octant_sum(t: torch.Tensor, x, y, z) -> torch.Tensor:
-    """(x + y) + z over the 2 x 2 x 2 child slabs: rows x, y, z (2P,) of t (U, M) -> (P, 8, M)."""
-    p, m = x.shape[0] // 2, t.shape[1]
-    xy = t.index_select(0, x).view(p, 2, 1, 1, m) + t.index_select(0, y).view(p, 1, 2, 1, m)
-    return (xy + t.index_select(0, z).view(p, 1, 1, 2, m)).view(p, 8, m)
+@dataclass
+class _Pairs:
+    """The voter-box pairs of one search level, grouped by box (box ids non-decreasing).
+
+    A pair exists for every voter whose padded shell meets the box's distance range, so a
+    box's pairs are all the voters that can vote for a voxel inside it (an upper bound on
+    any count there is their number)."""
+
+    box: torch.Tensor  # (P,) int64 box index
+    voter: torch.Tensor  # (P,) int64 voter index
+    f: torch.Tensor  # (5, P) voter - box centre (x, y, z) and padded shell radii (lo, hi)
+    start: torch.Tensor  # (B + 1,) int64: box b's pairs are start[b]:start[b + 1]
 
 
-def _child_bounds(grid: _Grid, k: int, parents: torch.Tensor, size: int, pad):
-    """Upper bounds of the 8 half-size children of each box (exact counts when the children
-    are voxels). parents: (P, 3) box indices at ``size`` -> (children (P, 8, 3),
-    bounds (P, 8), with -1 for children outside the grid).
+def _octant_sum(t: torch.Tensor) -> torch.Tensor:
+    """(x + y) + z over the 2 x 2 x 2 child slabs: t (2, 3, P) -> (8, P), child 4i + 2j + k."""
+    x, y, z = t[:, 0], t[:, 1], t[:, 2]
+    return ((x[:, None, None] + y[None, :, None]) + z[None, None, :]).reshape(8, -1)
 
-    Children share slab coordinates (2 per axis per parent), so their squared distances
-    are broadcast sums of per-axis rows instead of one gather per child and axis."""
-    dev = parents.device
-    child = size // 2
-    last = torch.tensor([(n - 1) // child for n in grid.shape], device=dev)
-    coords = parents[:, None, :] * 2 + _PAIR.to(dev)  # (P, 2, 3): child offsets 0 and 1
-    inside = None
-    if bool((coords > last).any()):  # at the grid's far faces: mask, use a stand-in
-        ok = coords <= last
-        inside = ok[:, :, None, None, 0] & ok[:, None, :, None, 1] & ok[:, None, None, :, 2]
-        inside = inside.reshape(-1, 8)
-        coords = torch.minimum(coords, last)
-    near_t, far_t, rows = _slab_tables(grid, coords.reshape(-1, 3), child)
-    lo2, hi2 = (grid.lo2[None, None, :, k], grid.hi2[None, None, :, k]) if child == 1 else pad
-    step = 2 * max(1, _CHUNK // (8 * grid.q.shape[0]))  # rows come in (parent, 2) pairs
-    out = []
-    for s in range(0, rows.shape[1], step):
-        x, y, z = rows[:, s : s + step]
-        near = _octant_sum(near_t, x, y, z)
-        if child == 1:  # near == far == d2, in the oracle's order (x + y) + z
-            hit = _in_shell(near, lo2, hi2, grid.open)
+
+def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> torch.Tensor:
+    """Which of its box's 8 half-size children each pair's voter can vote in: (8, P) bool.
+
+    Children of size > 1: the padded shell [lo, hi] against the child's distance range
+    (nearest / farthest voxel centre, per axis from the voter's offset to the child's
+    centre), in the work dtype. Children of size 1 are voxels: the oracle's test, in its
+    float64 arithmetic (so their counts are the exact ones)."""
+    half = size // 2
+    n_pairs = pairs.box.shape[0]
+    hits = torch.empty(8, n_pairs, dtype=torch.bool, device=boxes.device)
+    if half == 1:
+        first = (boxes * 2).double()
+        lo2, hi2 = grid.lo2[:, k].contiguous(), grid.hi2[:, k].contiguous()
+    for s in range(0, n_pairs, _BLOCK):
+        e = min(s + _BLOCK, n_pairs)
+        if half == 1:
+            voter = pairs.voter[s:e]
+            q = grid.qt.index_select(1, voter)
+            i0 = first.index_select(0, pairs.box[s:e]).T
+            d = torch.stack([i0 - q, (i0 + 1.0) - q])  # fl(i - q), as the oracle
+            d2 = _octant_sum(d.mul_(d))
+            hit = _in_shell(d2, lo2.index_select(0, voter), hi2.index_select(0, voter), grid.open)
         else:
-            hit = (near <= hi2) & (_octant_sum(far_t, x, y, z) >= lo2)
-        out.append(torch.count_nonzero(hit, dim=2))
-    ub = torch.cat(out)
-    if inside is not None:
-        ub = torch.where(inside, ub, -1)
-    return parents[:, None, :] * 2 + _OCTANTS.to(dev), ub
+            u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
+            w = torch.stack([u + half / 2, u - half / 2]).abs_()  # to the child slabs' centres
+            extent = (half - 1) / 2
+            near = (w - extent).clamp_(min=0)
+            far = w.add_(extent)
+            hit = _octant_sum(near.mul_(near)) <= hi * hi
+            hit &= _octant_sum(far.mul_(far)) >= lo * lo
+        hits[:, s:e] = hit
+    return hits
 
 
-def _dive(grid: _Grid, k: int, boxes: torch.Tensor, size: int, pad) -> int:
+def _split(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
+    """The 8 children of every box: (children (8, B, 3), counts (8, B) int64, hits (8, P)).
+
+    counts: each child's number of pairs that hit it (an upper bound on its counts; the
+    exact vote count when children are voxels), -1 for children outside the grid. Child c
+    of box b is box 2 b + (c >> 2, c >> 1 & 1, c & 1) at half the size."""
+    hits = _child_hits(grid, k, boxes, size, pairs)
+    sums = torch.zeros(8, hits.shape[1] + 1, dtype=torch.int64, device=boxes.device)
+    torch.cumsum(hits, 1, out=sums[:, 1:])  # counts of a box = differences at its pair range
+    counts = sums.index_select(1, pairs.start[1:]) - sums.index_select(1, pairs.start[:-1])
+    children = boxes[None] * 2 + _OCTANTS.to(boxes.device)[:, None]
+    n = torch.tensor(grid.shape, device=boxes.device)
+    inside = (children * (size // 2) <= n - 1).all(2)
+    return children, torch.where(inside, counts, -1), hits
+
+
+def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
+    """The pairs of the kept children (keep (8, B)), grouped by child in the order
+    children[keep] lists them (child-major: (c, b) after (c, b') for b' < b)."""
+    n_pairs = hits.shape[1]
+    flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
+    sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
+    idx = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
+    child = torch.repeat_interleave(torch.arange(8, device=idx.device), sel.sum(1))
+    p = idx - child * n_pairs
+    new_id = torch.cumsum(keep.view(-1), 0) - 1
+    box = new_id.index_select(0, child * keep.shape[1] + pairs.box.index_select(0, p))
+    f = pairs.f.index_select(1, p)
+    step = (1 - 2 * _OCTANTS.to(f.device)).T.to(f.dtype) * (size // 4)  # parent -> child centre
+    f[0:3] += step.index_select(1, child)
+    lengths = counts[keep]
+    start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=f.device)
+    torch.cumsum(lengths, 0, out=start[1:])
+    return _Pairs(box, pairs.voter.index_select(0, p), f, start)
+
+
+def _slab_bounds(boxes, size: int, pairs: _Pairs, centroid) -> torch.Tensor:
+    """An upper bound on every vote count inside each box, far below its pair count when the
+    peak is weak: (B,) int64.
+
+    Box centre c, voxel centres c + delta, |delta_a| <= a = (size - 1) / 2, |delta| <= r =
+    a sqrt(3). A voter at distance D > r from c, in direction n (voter to c), is at a distance
+    in [D + n.delta, D + n.delta + kappa] from each voxel, kappa = r^2 / (2 (D - r)). With one
+    unit direction m per box (the voters' centroid to c), t = m.delta and |(n - m).delta| <=
+    eps = a sum_a |n_a - m_a|, the voter can vote at c + delta only if t lies in [lo - D -
+    kappa - eps, hi - D + eps] (lo, hi: its padded shell). So a voxel's count is at most the
+    number of these intervals that hold its t; binned along t (nearer voters: every bin),
+    the fullest bin of the box's t range bounds the box. Shells of voters on one side of
+    the box are nearly parallel inside it (n close to m), so unlike the pair count (shells
+    that meet the box anywhere) this separates shells that cross it at different depths."""
+    a = (size - 1) / 2
+    reach = a * math.sqrt(3.0)
+    m = boxes.to(pairs.f.dtype) * size + a - centroid
+    m = (m / m.norm(dim=1, keepdim=True).clamp(min=1e-6)).T.contiguous()
+    n_bins = int(2 * reach / _BIN) + 2
+    t_range = a * m.abs().sum(0) + _SLAB_MARGIN
+    t_lo = ((reach - t_range) / _BIN).floor().clamp(0, n_bins - 1).long()
+    t_hi = ((reach + t_range) / _BIN).floor().clamp(0, n_bins - 1).long()
+    hist = torch.zeros(boxes.shape[0] * (n_bins + 1), dtype=torch.int32, device=boxes.device)
+    n_pairs = pairs.box.shape[0]
+    for s in range(0, n_pairs, _BLOCK):
+        e = min(s + _BLOCK, n_pairs)
+        box = pairs.box[s:e]
+        u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
+        dist = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt_()
+        eps = (u / dist.clamp(min=1e-6)).add_(m.index_select(1, box))  # n - m, n = -u / D
+        eps = eps.abs_().sum(0).mul_(a)
+        kappa = (reach * reach) / (2 * (dist - reach)).clamp(min=1e-6)
+        far = dist > reach
+        first = torch.where(far, (lo - dist - kappa - eps - _SLAB_MARGIN + reach) / _BIN, 0.0)
+        after = torch.where(far, (hi - dist + eps + _SLAB_MARGIN + reach) / _BIN, n_bins - 1.0)
+        row = box * (n_bins + 1)
+        first = first.clamp_(0, n_bins).long().add_(row)
+        after = after.clamp_(-1, n_bins - 1).floor_().long().add_(row + 1)
+        ones = torch.ones(box.shape[0], dtype=hist.dtype, device=hist.device)
+        hist.index_add_(0, first, ones)
+        hist.index_add_(0, after, ones, alpha=-1)
+    bins = hist.view(boxes.shape[0], n_bins + 1).cumsum(1)
+    where = torch.arange(n_bins + 1, device=bins.device)
+    own = (where >= t_lo[:, None]) & (where <= t_hi[:, None])
+    return torch.where(own, bins, 0).amax(1).long()
+
+
+def _select(pairs: _Pairs, alive: torch.Tensor) -> _Pairs:
+    """The pairs of the boxes with alive (B,) True, renumbered in order."""
+    p = alive.index_select(0, pairs.box).nonzero().squeeze(1)
+    new_id = torch.cumsum(alive, 0) - 1
+    lengths = (pairs.start[1:] - pairs.start[:-1])[alive]
+    start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=p.device)
+    torch.cumsum(lengths, 0, out=start[1:])
+    box = new_id.index_select(0, pairs.box.index_select(0, p))
+    return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
+
+
+def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> int:
     """Greedy descent from each box into its best child down to one voxel: the largest
-    exact count found (a lower bound on the peak count, in practice the peak itself)."""
-    rows = torch.arange(boxes.shape[0], device=boxes.device)
-    while size > 1:
-        kids, ub = _child_bounds(grid, k, boxes, size, pad)
-        boxes = kids[rows, ub.argmax(1)]
-        size //= 2
-    return int(_upper_bounds(grid, k, boxes, 1).max())
+    exact count found (a lower bound on the peak count, in practice near the peak)."""
+    while True:
+        children, counts, hits = _split(grid, k, boxes, size, pairs)
+        if size == 2:
+            return int(counts.max())
+        keep = torch.zeros(8, boxes.shape[0], dtype=torch.bool, device=boxes.device)
+        keep[counts.argmax(0), torch.arange(boxes.shape[0], device=boxes.device)] = True
+        pairs = _narrow(pairs, hits, keep, counts, size)
+        boxes, size = children[keep], size // 2
 
 
-def _probe(grid: _Grid, k: int, radius: int = 1) -> int:
-    """The largest exact count near the least-squares intersection of all spheres.
+def _dive_from(grid: _Grid, k: int, children, counts, size: int, pairs: _Pairs, hits):
+    """:func:`_dive` from the ``_DIVES`` children with the most pairs (counts (8, B)): only
+    their parents' pairs (contiguous ranges, as pairs are grouped) are narrowed."""
+    top = torch.topk(counts.view(-1), min(_DIVES, counts.numel())).indices
+    n_boxes = counts.shape[1]
+    parents = torch.unique(top % n_boxes)
+    lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, parents)
+    _, p = _ragged_arange(pairs.start.index_select(0, parents), lengths)
+    start = torch.zeros(parents.shape[0] + 1, dtype=torch.int64, device=p.device)
+    torch.cumsum(lengths, 0, out=start[1:])
+    box = torch.repeat_interleave(torch.arange(parents.shape[0], device=p.device), lengths)
+    sub = _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
+    pick = torch.zeros(8, n_boxes, dtype=torch.bool, device=p.device)
+    pick.view(-1)[top] = True
+    pick = pick.index_select(1, parents)
+    sub = _narrow(sub, hits.index_select(1, p), pick, counts.index_select(1, parents), size)
+    return _dive(grid, k, children.index_select(1, parents)[pick], size // 2, sub)
 
-    Subtracting the mean of |x - q_m|^2 = r_m^2 over m leaves a linear system in x; its
-    (pseudo-inverse) solution lands next to the peak when the radii are decent, and a
-    (2 radius + 1)^3 block of exact counts there is a strong first lower bound."""
+
+def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 3) -> int:
+    """The largest exact count near a robust least-squares intersection of the spheres.
+
+    Subtracting the mean of |x - q_m|^2 = r_m^2 over the voters leaves a linear system in x.
+    Its solution is refit ``rounds`` times on the half of the voters whose spheres pass
+    nearest to it (outlier voters drag a plain fit far off), and a (2 radius + 1)^3 block of
+    exact counts there is a first lower bound, strong when the radii are decent."""
     q = grid.q
     r2 = ((grid.lo2[:, k].sqrt() + grid.hi2[:, k].sqrt()) / 2) ** 2
-    q2 = (q * q).sum(1)
-    a = q - q.mean(0)
-    b = 0.5 * ((q2 - q2.mean()) - (r2 - r2.mean()))
-    x = torch.linalg.pinv(a.T @ a) @ (a.T @ b)
+    use = torch.ones(q.shape[0], dtype=torch.bool, device=q.device)
+    for _ in range(rounds + 1):
+        qs, rs = q[use], r2[use]
+        q2 = (qs * qs).sum(1)
+        a = qs - qs.mean(0)
+        b = 0.5 * ((q2 - q2.mean()) - (rs - rs.mean()))
+        x = torch.nan_to_num(torch.linalg.pinv(a.T @ a) @ (a.T @ b))
+        miss = ((q - x).norm(dim=1) - r2.sqrt()).abs()
+        use = miss <= miss.median()
     shape = torch.tensor(grid.shape, device=q.device)
-    centre = torch.nan_to_num(x).round().long()
-    idx, _ = _neighbourhood(centre, radius, grid.shape)
+    idx, _ = _neighbourhood(x.round().long(), radius, grid.shape)
     idx = torch.minimum(idx.clamp(min=0), shape - 1)
-    return int(_upper_bounds(grid, k, idx, 1).max())
+    return int(_counts_at(grid, k, idx).max())
 
 
-_DIVES = 4  # greedy dives run when a level keeps more than _DIVE_ABOVE boxes
-_DIVE_ABOVE = 256
+def _root_pairs(grid: _Grid, k: int, size: int) -> _Pairs:
+    """Every voter paired with the root box (voxels [0, size - 1] on every axis)."""
+    dev = grid.q.device
+    m = grid.q.shape[0]
+    dtype = torch.float32 if max(grid.shape) <= _FLOAT32_UP_TO else torch.float64
+    # the shell widened by 0.01 voxel each side: far more than float32 rounding of positions
+    # (~1e-4 voxel here, accumulated over levels) and of squares (~1e-7 relative) can move a
+    # distance, so the float32 bounds stay valid
+    lo = (grid.lo2[:, k].sqrt() - 0.01).clamp(min=0)
+    hi = grid.hi2[:, k].sqrt() + 0.01
+    f = torch.cat([grid.qt - (size - 1) / 2, lo[None], hi[None]]).to(dtype)
+    box = torch.zeros(m, dtype=torch.int64, device=dev)
+    start = torch.tensor([0, m], device=dev)
+    return _Pairs(box, torch.arange(m, device=dev), f, start)
 
 
-def _search_peak(grid: _Grid, k: int):
+def _search_peak(grid: _Grid, k: int, budget: float):
     """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
 
-    Breadth-first over an octree of boxes. ``best`` is always a count some voxel really
-    has (first from :func:`_probe`; if more than ``_DIVE_ABOVE`` boxes survive a level,
-    once more from greedy dives); every box whose upper bound is below it is dropped, the
-    rest are split, down to single voxels, whose bound is the exact count."""
+    Breadth-first over an octree of boxes, each carrying its pairs (:class:`_Pairs`).
+    ``best`` is always a count some voxel really has (first from :func:`_probe`; once a level
+    keeps more than ``_DIVE_ABOVE`` boxes, also from greedy dives); a box is dropped when a
+    bound on the counts inside it (its pair count, or its slab bound) is below ``best``, the
+    rest are split, down to single voxels, whose pair count is the exact count.
+
+    budget: pair visits allowed (about the shell accumulator's cost). Returns None, with
+    the boxes left, when the next level would exceed it: (None, (boxes, size, pairs))."""
     dev = grid.q.device
-    size = 1
-    while size * 4 < max(grid.shape):
+    size = 2
+    while size < max(grid.shape):
         size *= 2
-    nb = [(n + size - 1) // size for n in grid.shape]
-    axes = [torch.arange(n, device=dev) for n in nb]
-    boxes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    pad = _padded_shell(grid, k)
+    boxes = torch.zeros(1, 3, dtype=torch.int64, device=dev)
+    pairs = _root_pairs(grid, k, size)
+    centroid = pairs.f[0:3].mean(1) + (size - 1) / 2
     best = _probe(grid, k)
-    ub = _upper_bounds(grid, k, boxes, size, pad)
-    dived = False
-    while size > 1:
-        keep = ub >= best
-        if not dived and int(keep.sum()) > _DIVE_ABOVE:
-            top = torch.topk(ub, min(_DIVES, ub.shape[0])).indices
-            best = max(best, _dive(grid, k, boxes[top], size, pad))
-            dived, keep = True, ub >= best
-        kids, ub = _child_bounds(grid, k, boxes[keep], size, pad)
-        kids, ub = kids.reshape(-1, 3), ub.reshape(-1)
-        inside = ub >= 0
-        boxes, ub = kids[inside], ub[inside]
-        size //= 2
-    count = int(ub.max())
-    winners = boxes[ub == count]
+    work = 0
+    while True:
+        n_pairs = pairs.box.shape[0]
+        slab = size <= _SLAB_UP_TO and n_pairs > _SLAB_ABOVE
+        cost = n_pairs * (2 if slab else 1) + 8 * boxes.shape[0]
+        if work + cost > budget:
+            return None, (boxes, size, pairs)
+        work += cost
+        if slab:
+            alive = _slab_bounds(boxes, size, pairs, centroid) >= best
+            if not bool(alive.all()):
+                pairs, boxes = _select(pairs, alive), boxes[alive]
+        children, counts, hits = _split(grid, k, boxes, size, pairs)
+        if size == 2:
+            break
+        keep = counts >= best
+        if int(keep.sum()) > _DIVE_ABOVE:  # many boxes left: look for a better `best`
+            best = max(best, _dive_from(grid, k, children, counts, size, pairs, hits))
+            keep = counts >= best
+        pairs = _narrow(pairs, hits, keep, counts, size)
+        boxes, size = children[keep], size // 2
+    children, counts = children.reshape(-1, 3), counts.reshape(-1)
+    count = int(counts.max())
+    winners = children[counts == count]
     flat = (winners[:, 0] * grid.shape[1] + winners[:, 1]) * grid.shape[2] + winners[:, 2]
-    return winners[int(torch.argmin(flat))], count
+    return (winners[int(torch.argmin(flat))], count), None
 
 
 # --- the public entry point ----------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _one_intra_op_thread(device: torch.device):
+    """Run voting's torch ops on one intra-op thread (CPU), restoring the caller's setting.
+
+    Voting is thousands of small ops (blocks of ~32k elements). Each one torch runs in
+    parallel is an OpenMP region whose threads must wake up and meet; with threads spinning
+    (no OMP_WAIT_POLICY=PASSIVE) or the other cores busy, meeting costs far more than the op
+    (a frame measured 27x slower). One thread never enters a parallel region."""
+    before = torch.get_num_threads()
+    if device.type != "cpu" or before == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _search_budget(grid: _Grid, k: int) -> float:
+    """The exact shell accumulator's work for keypoint k, in the search's pair visits: its
+    columns (upper estimate (2 reach + 3)^2 per voter) plus a pass over every voxel."""
+    columns = float(((2 * grid.hi2[:, k].sqrt() + 3) ** 2).sum())
+    voxels = grid.shape[0] * grid.shape[1] * grid.shape[2]
+    return _VISITS_PER_COLUMN * columns + _VISITS_PER_VOXEL * voxels
+
+
+def _peak(grid: _Grid, k: int) -> tuple[torch.Tensor, int]:
+    """Keypoint k's peak voxel and count: the branch-and-bound search while it costs less
+    than the shell accumulator would, else the accumulator over the boxes it has left."""
+    found, left = _search_peak(grid, k, _search_budget(grid, k))
+    if found is not None:
+        return found
+    boxes, size, pairs = left
+    last = torch.tensor(grid.shape, device=boxes.device) - 1
+    lo = boxes.min(0).values * size
+    hi = torch.minimum(boxes.max(0).values * size + size - 1, last)
+    return _shell_peak(grid, k, lo, hi, torch.unique(pairs.voter))
 
 
 def vote(
@@ -601,13 +831,18 @@ def vote(
     empty voter set, NaN/negative radii, mismatched shapes or a grid over budget.
     """
     grid = _prepare(voters, radii, rho, shell, valid, margin_voxels, voxel_budget)
+    with _one_intra_op_thread(grid.q.device):
+        return _vote(grid, refine_radius, return_accumulators)
+
+
+def _vote(grid: _Grid, refine_radius: int, return_accumulators: bool) -> VoteResult:
     n_keypoints = grid.lo2.shape[1]
     if return_accumulators:
         accs = [_accumulate_shells(grid, k) for k in range(n_keypoints)]
         return _from_accumulators(grid, accs, refine_radius, True)
     peaks, counts, keypoints = [], [], []
     for k in range(n_keypoints):
-        peak, count = _search_peak(grid, k)
+        peak, count = _peak(grid, k)
         idx, inside = _neighbourhood(peak, refine_radius, grid.shape)
         w = torch.zeros(idx.shape[0], dtype=torch.int64, device=idx.device)
         w[inside] = _counts_at(grid, k, idx[inside])
@@ -650,16 +885,9 @@ def accumulator_windows(
         start = (nearest - half_voxels).clamp(min=0).minimum(shape - 1)
         size = torch.minimum(nearest + half_voxels + 1, shape) - start
         size = size.clamp(min=1)
-        offset = start.to(grid.q.dtype)
-        window = replace(
-            grid,
-            q=grid.q - offset,
-            qt=grid.qt - offset[:, None],
-            qt32=grid.qt32 - offset[:, None].to(grid.qt32.dtype),
-            origin=grid.origin + start.to(grid.origin.dtype) * grid.rho,
-            shape=tuple(int(n) for n in size),
-        )
-        out.append((_accumulate_shells(window, k), window.origin))
+        window = _window(grid, start, size)
+        with _one_intra_op_thread(grid.q.device):
+            out.append((_accumulate_shells(window, k), window.origin))
     return out
 
 

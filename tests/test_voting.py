@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from voting_cases import CASES, one_sided_case  # tests/ is on sys.path (rootdir conftest)
 
 from rcvbench import voting
 from rcvbench.errors import InputError
@@ -76,6 +78,129 @@ def test_peak_search_exact_from_any_first_bound(monkeypatch, bound):
         )
         assert torch.equal(fast.counts, oracle.counts)
         assert torch.equal(fast.peaks, oracle.peaks)
+
+
+def _small_one_sided(name: str, seed: int = 0, rho: float = 0.005):
+    """The benchmark's variant `name` at a size the oracle handles: 60 voters on a 6 cm
+    object, keypoints 4-8 cm away, noise in voxels as in the benchmark (20 mm = 4 rho)."""
+    sigma, outliers = CASES[name]
+    voters, radii, _ = one_sided_case(
+        m=60,
+        k=2,
+        sigma=sigma,
+        outliers=outliers,
+        seed=seed,
+        size=0.06,
+        keypoint_range=(0.04, 0.08),
+    )
+    return voters, radii
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, name):
+    # Voters on one side (what a depth camera sees) with noisy radii and outliers: weak
+    # peaks. Once as the search runs at this size, once with slab bounds at every level.
+    voters, radii = _small_one_sided(name, seed=len(name))
+    oracle = voting.vote_bruteforce(voters, radii, 0.005)
+    slabs = []
+    real_slab = voting._slab_bounds
+    monkeypatch.setattr(voting, "_slab_bounds", lambda *a: slabs.append(1) or real_slab(*a))
+    for forced in (False, True):
+        if forced:
+            monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
+            monkeypatch.setattr(voting, "_SLAB_UP_TO", 1 << 20)
+        fast = voting.vote(voters, radii, 0.005)
+        assert torch.equal(fast.counts, oracle.counts)
+        assert torch.equal(fast.peaks, oracle.peaks)
+        assert torch.equal(fast.keypoints, oracle.keypoints)
+    assert slabs  # the forced run did use slab bounds
+
+
+@pytest.mark.parametrize("budget", ["nothing", "a few levels"])
+@pytest.mark.parametrize("name", ["sigma20mm+out10", "exact+out10"])
+def test_search_over_its_budget_falls_back_to_the_exact_accumulator(monkeypatch, budget, name):
+    voters, radii = _small_one_sided(name, seed=3)
+    oracle = voting.vote_bruteforce(voters, radii, 0.005)
+    fallbacks = []
+    real_peak = voting._shell_peak
+    monkeypatch.setattr(voting, "_shell_peak", lambda *a: fallbacks.append(1) or real_peak(*a))
+    allowed = 0.0 if budget == "nothing" else 5.0 * voters.shape[0]
+    monkeypatch.setattr(voting, "_search_budget", lambda grid, k: allowed)
+    monkeypatch.setattr(voting, "_SLAB_VOXELS", 50_000)  # the fallback works slab by slab
+    fast = voting.vote(voters, radii, 0.005)
+    assert len(fallbacks) == 2  # both keypoints
+    assert torch.equal(fast.counts, oracle.counts)
+    assert torch.equal(fast.peaks, oracle.peaks)
+    assert torch.equal(fast.keypoints, oracle.keypoints)
+
+
+def test_search_work_stays_within_its_budget(monkeypatch):
+    voters, radii = _small_one_sided("sigma50mm+out10", seed=4)
+    visits = []
+    real_split = voting._split
+    real_slab = voting._slab_bounds
+
+    def split(grid, k, boxes, size, pairs):
+        visits.append(pairs.box.shape[0] + 8 * boxes.shape[0])
+        return real_split(grid, k, boxes, size, pairs)
+
+    monkeypatch.setattr(voting, "_split", split)
+    monkeypatch.setattr(
+        voting,
+        "_slab_bounds",
+        lambda b, s, p, c: visits.append(p.box.shape[0]) or real_slab(b, s, p, c),
+    )
+    monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
+    grid = voting._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
+    full, _ = voting._search_peak(grid, 0, float("inf"))
+    needed = sum(visits)
+    visits.clear()
+    found, left = voting._search_peak(grid, 0, needed / 2)
+    assert found is None and left is not None
+    assert sum(visits) <= needed / 2
+    assert full is not None
+
+
+@pytest.mark.parametrize("shell", voting.SHELLS)
+def test_shell_accumulator_is_exact_on_shell_edges(shell):
+    # Shell radii equal to the oracle's own d2 at voxel centres: the square-root interval
+    # ends round either way there, and must still give the oracle's counts.
+    g = torch.Generator().manual_seed(5)
+    voters = torch.rand(30, 3, generator=g, dtype=torch.float64) * 0.02
+    radii = 0.01 + torch.rand(30, 1, generator=g, dtype=torch.float64) * 0.01
+    grid = voting._prepare(voters, radii, 0.001, shell, None, 2, 10**8)
+    q = grid.q
+
+    def d2_at(offset):
+        d = torch.floor(q + torch.tensor(offset, dtype=torch.float64)) - q
+        return (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2]
+
+    a, b = d2_at([3.0, 5.0, 7.0]), d2_at([-4.0, 2.0, 1.0])
+    grid = replace(grid, lo2=torch.minimum(a, b)[:, None], hi2=torch.maximum(a, b)[:, None])
+    shells = voting._accumulate_shells(grid, 0)
+    oracle = voting._accumulate_bruteforce(grid, 0)
+    assert int(oracle.sum()) > 0
+    assert torch.equal(shells, oracle)
+
+
+def test_vote_runs_on_one_thread_and_restores_the_callers_setting(monkeypatch):
+    seen = []
+    real_vote = voting._vote
+    monkeypatch.setattr(
+        voting, "_vote", lambda *a: seen.append(torch.get_num_threads()) or real_vote(*a)
+    )
+    voters, radii = _random_case(9)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        voting.vote(voters, radii, 0.004)
+        assert seen == [1] and torch.get_num_threads() == 2
+        monkeypatch.setattr(voting, "_vote", lambda *a: 1 / 0)
+        with pytest.raises(ZeroDivisionError):
+            voting.vote(voters, radii, 0.004)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_chunked_evaluation_gives_the_same_answer(monkeypatch):

@@ -22,23 +22,33 @@ voter's exact continuous position (not snapped to a voxel).
 Three implementations, one answer:
 
 - :func:`vote_bruteforce`, the oracle: the test at every voxel of the grid.
-- :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
-  search over an octree of boxes. A box's upper bound on any voxel count inside it is the
-  number of voters whose shell meets the box's distance range [dmin, dmax]; boxes whose
-  bound is below a count some voxel really has (first from the voxels around the
-  least-squares intersection of all spheres, then from greedy dives if many boxes
-  survive) are dropped, the rest split in 8, down to single voxels, where the bound *is*
-  the exact count. The answer (peak, count, refined keypoint) is identical to the argmax
-  of the full accumulator; its cost grows as the peak weakens (noisy radii).
 - :func:`vote` with ``return_accumulators=True``: the full accumulator, visiting only each
   voter's shell: for every (x, y) column the sphere crosses, the shell's z-interval(s)
   are solved analytically and written as +1/-1 into a difference array; a cumulative sum
   along z gives the counts (cost ~ (2r/rho)^2 columns per voter, not the shell volume).
-  The interval ends come from square roots, so they match the oracle's direct test
-  except for a voxel centre within float64 rounding (~1e-12 voxel^2) of a shell edge.
+  Where a square-root interval end lies within 1e-3 voxel of an integer, the end is moved
+  onto the oracle's own test, so the counts are the oracle's exactly.
+- :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
+  search over an octree of boxes, each box carrying its *pairs*: the voters whose shell
+  meets it, all that can vote inside it. A box's bound on any count inside it is its
+  number of pairs, and for boxes of edge <= 8 voxels with many pairs also a *slab bound* (one
+  direction per box; each voter's possible distances across the box become an interval
+  along it, binned; the fullest bin bounds the box, and voters whose bins are all below
+  the best count so far leave the box). Boxes whose bound is below a count some voxel
+  really has (first from the voxels around a trimmed least-squares intersection of the
+  spheres, then from greedy dives whenever many boxes are left) are dropped, the rest
+  split in 8, down to single voxels, where the pair count is the exact count. The answer
+  (peak, count, refined keypoint) is the argmax of the full accumulator. The search counts
+  its work as it goes; when the next level would cost more than the shell accumulator
+  would (its columns and voxels, in the same units), it stops and the accumulator is run
+  over the boxes left (slab by slab along x, so memory stays bounded): a weak peak costs
+  at most about twice the accumulator, a strong one far less.
 
 All three use torch ops only and run unchanged on CPU and CUDA tensors (outputs live on
-the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exists).
+the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exists). On
+CPU :func:`vote` and :func:`accumulator_windows` run on one intra-op thread (the caller's
+setting is restored): they are thousands of small ops, each of which an OpenMP thread
+team would have to wake up for.
 """
 
 from __future__ import annotations
@@ -480,7 +490,7 @@ def _shell_peak(grid: _Grid, k: int, lo: torch.Tensor, hi: torch.Tensor, voters)
 # --- exact branch-and-bound peak search over voter-box pairs ----------------------------------
 
 _OCTANTS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-_BLOCK = 1 << 15  # pairs per block of the child tests: keeps their temporaries in cache
+_BLOCK = 1 << 16  # pairs per block of the child tests: keeps their temporaries in cache
 _BIN = 0.1  # bin width of the slab bound, voxels
 _SLAB_MARGIN = 0.02  # voxels added to every slab interval: far above float32 rounding
 _SLAB_ABOVE = 32768  # a level gets slab bounds once it has more pairs than this
@@ -584,9 +594,9 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     return _Pairs(box, pairs.voter.index_select(0, p), f, start)
 
 
-def _slab_bounds(boxes, size: int, pairs: _Pairs, centroid) -> torch.Tensor:
-    """An upper bound on every vote count inside each box, far below its pair count when the
-    peak is weak: (B,) int64.
+def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best: int):
+    """Slab bounds: which boxes can still hold a count >= best (B,), and which of their pairs
+    can still vote at such a voxel (P,). Both are bool.
 
     Box centre c, voxel centres c + delta, |delta_a| <= a = (size - 1) / 2, |delta| <= r =
     a sqrt(3). A voter at distance D > r from c, in direction n (voter to c), is at a distance
@@ -594,10 +604,12 @@ def _slab_bounds(boxes, size: int, pairs: _Pairs, centroid) -> torch.Tensor:
     unit direction m per box (the voters' centroid to c), t = m.delta and |(n - m).delta| <=
     eps = a sum_a |n_a - m_a|, the voter can vote at c + delta only if t lies in [lo - D -
     kappa - eps, hi - D + eps] (lo, hi: its padded shell). So a voxel's count is at most the
-    number of these intervals that hold its t; binned along t (nearer voters: every bin),
-    the fullest bin of the box's t range bounds the box. Shells of voters on one side of
-    the box are nearly parallel inside it (n close to m), so unlike the pair count (shells
-    that meet the box anywhere) this separates shells that cross it at different depths."""
+    number of these intervals that hold its t: binned along t (nearer voters: every bin), no
+    count in the box exceeds its fullest bin, and a voter whose bins are all below best only
+    votes where counts are below best, so it cannot change the peak. Shells of voters on one
+    side of the box are nearly parallel inside it (n close to m): unlike the pair count
+    (shells that meet the box anywhere) this separates shells that cross it at different
+    depths."""
     a = (size - 1) / 2
     reach = a * math.sqrt(3.0)
     m = boxes.to(pairs.f.dtype) * size + a - centroid
@@ -608,6 +620,7 @@ def _slab_bounds(boxes, size: int, pairs: _Pairs, centroid) -> torch.Tensor:
     t_hi = ((reach + t_range) / _BIN).floor().clamp(0, n_bins - 1).long()
     hist = torch.zeros(boxes.shape[0] * (n_bins + 1), dtype=torch.int32, device=boxes.device)
     n_pairs = pairs.box.shape[0]
+    ends = torch.empty(2, n_pairs, dtype=torch.int64, device=boxes.device)
     for s in range(0, n_pairs, _BLOCK):
         e = min(s + _BLOCK, n_pairs)
         box = pairs.box[s:e]
@@ -620,24 +633,31 @@ def _slab_bounds(boxes, size: int, pairs: _Pairs, centroid) -> torch.Tensor:
         first = torch.where(far, (lo - dist - kappa - eps - _SLAB_MARGIN + reach) / _BIN, 0.0)
         after = torch.where(far, (hi - dist + eps + _SLAB_MARGIN + reach) / _BIN, n_bins - 1.0)
         row = box * (n_bins + 1)
-        first = first.clamp_(0, n_bins).long().add_(row)
+        first = first.clamp_(0, n_bins).long().add_(row)  # >= 0: truncation is floor
         after = after.clamp_(-1, n_bins - 1).floor_().long().add_(row + 1)
         ones = torch.ones(box.shape[0], dtype=hist.dtype, device=hist.device)
         hist.index_add_(0, first, ones)
         hist.index_add_(0, after, ones, alpha=-1)
+        ends[0, s:e], ends[1, s:e] = first, after
     bins = hist.view(boxes.shape[0], n_bins + 1).cumsum(1)
     where = torch.arange(n_bins + 1, device=bins.device)
     own = (where >= t_lo[:, None]) & (where <= t_hi[:, None])
-    return torch.where(own, bins, 0).amax(1).long()
+    hot = own & (bins >= best)  # bins that may hold a candidate voxel
+    hot_before = torch.zeros(hot.numel() + 1, dtype=torch.int64, device=hot.device)
+    torch.cumsum(hot.view(-1), 0, out=hot_before[1:])
+    useful = hot_before.index_select(0, ends[1]) > hot_before.index_select(0, ends[0])
+    return hot.any(1), useful
 
 
-def _select(pairs: _Pairs, alive: torch.Tensor) -> _Pairs:
-    """The pairs of the boxes with alive (B,) True, renumbered in order."""
-    p = alive.index_select(0, pairs.box).nonzero().squeeze(1)
+def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
+    """The useful (P,) pairs of the boxes with alive (B,) True, boxes renumbered in order."""
+    keep = useful & alive.index_select(0, pairs.box)
+    p = keep.nonzero().squeeze(1)
+    before = torch.zeros(keep.shape[0] + 1, dtype=torch.int64, device=p.device)
+    torch.cumsum(keep, 0, out=before[1:])
+    last = torch.ones(1, dtype=torch.bool, device=p.device)
+    start = before.index_select(0, pairs.start)[torch.cat([alive, last])]
     new_id = torch.cumsum(alive, 0) - 1
-    lengths = (pairs.start[1:] - pairs.start[:-1])[alive]
-    start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=p.device)
-    torch.cumsum(lengths, 0, out=start[1:])
     box = new_id.index_select(0, pairs.box.index_select(0, p))
     return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
 
@@ -674,23 +694,31 @@ def _dive_from(grid: _Grid, k: int, children, counts, size: int, pairs: _Pairs, 
     return _dive(grid, k, children.index_select(1, parents)[pick], size // 2, sub)
 
 
-def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 3) -> int:
+def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
     """The largest exact count near a robust least-squares intersection of the spheres.
 
     Subtracting the mean of |x - q_m|^2 = r_m^2 over the voters leaves a linear system in x.
-    Its solution is refit ``rounds`` times on the half of the voters whose spheres pass
-    nearest to it (outlier voters drag a plain fit far off), and a (2 radius + 1)^3 block of
-    exact counts there is a first lower bound, strong when the radii are decent."""
+    Its solution is refit (up to ``rounds`` times, until it moves less than a quarter voxel)
+    on the half of the voters whose spheres pass nearest to it: outlier voters drag a plain
+    fit far off. A (2 radius + 1)^3 block of exact counts there is a first lower bound,
+    strong when most radii are decent."""
     q = grid.q
-    r2 = ((grid.lo2[:, k].sqrt() + grid.hi2[:, k].sqrt()) / 2) ** 2
+    r = (grid.lo2[:, k].sqrt() + grid.hi2[:, k].sqrt()) / 2
     use = torch.ones(q.shape[0], dtype=torch.bool, device=q.device)
+    x = None
     for _ in range(rounds + 1):
-        qs, rs = q[use], r2[use]
+        qs, rs = q[use], r[use] ** 2
         q2 = (qs * qs).sum(1)
         a = qs - qs.mean(0)
         b = 0.5 * ((q2 - q2.mean()) - (rs - rs.mean()))
-        x = torch.nan_to_num(torch.linalg.pinv(a.T @ a) @ (a.T @ b))
-        miss = ((q - x).norm(dim=1) - r2.sqrt()).abs()
+        value, vector = torch.linalg.eigh(a.T @ a)  # pseudo-inverse of a 3 x 3 PSD matrix
+        inverse = torch.where(value > 1e-9 * value.max().clamp(min=1e-300), 1 / value, 0.0)
+        fit = torch.nan_to_num(vector @ (inverse * (vector.T @ (a.T @ b))))
+        moved = x is None or bool((fit - x).abs().max() > 0.25)
+        x = fit
+        if not moved:
+            break
+        miss = ((q - x).norm(dim=1) - r).abs()
         use = miss <= miss.median()
     shape = torch.tensor(grid.shape, device=q.device)
     idx, _ = _neighbourhood(x.round().long(), radius, grid.shape)
@@ -742,9 +770,8 @@ def _search_peak(grid: _Grid, k: int, budget: float):
             return None, (boxes, size, pairs)
         work += cost
         if slab:
-            alive = _slab_bounds(boxes, size, pairs, centroid) >= best
-            if not bool(alive.all()):
-                pairs, boxes = _select(pairs, alive), boxes[alive]
+            alive, useful = _slab_prune(boxes, size, pairs, centroid, best)
+            pairs, boxes = _select(pairs, alive, useful), boxes[alive]
         children, counts, hits = _split(grid, k, boxes, size, pairs)
         if size == 2:
             break

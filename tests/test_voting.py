@@ -103,8 +103,8 @@ def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, name)
     voters, radii = _small_one_sided(name, seed=len(name))
     oracle = voting.vote_bruteforce(voters, radii, 0.005)
     slabs = []
-    real_slab = voting._slab_bounds
-    monkeypatch.setattr(voting, "_slab_bounds", lambda *a: slabs.append(1) or real_slab(*a))
+    real_slab = voting._slab_prune
+    monkeypatch.setattr(voting, "_slab_prune", lambda *a: slabs.append(1) or real_slab(*a))
     for forced in (False, True):
         if forced:
             monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
@@ -138,7 +138,7 @@ def test_search_work_stays_within_its_budget(monkeypatch):
     voters, radii = _small_one_sided("sigma50mm+out10", seed=4)
     visits = []
     real_split = voting._split
-    real_slab = voting._slab_bounds
+    real_slab = voting._slab_prune
 
     def split(grid, k, boxes, size, pairs):
         visits.append(pairs.box.shape[0] + 8 * boxes.shape[0])
@@ -147,8 +147,8 @@ def test_search_work_stays_within_its_budget(monkeypatch):
     monkeypatch.setattr(voting, "_split", split)
     monkeypatch.setattr(
         voting,
-        "_slab_bounds",
-        lambda b, s, p, c: visits.append(p.box.shape[0]) or real_slab(b, s, p, c),
+        "_slab_prune",
+        lambda b, s, p, c, best: visits.append(p.box.shape[0]) or real_slab(b, s, p, c, best),
     )
     monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
     grid = voting._prepare(voters, radii, 0.005, "default", None, 2, 10**8)

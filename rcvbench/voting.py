@@ -543,12 +543,17 @@ def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> torch.T
             voter = pairs.voter[s:e]
             q = grid.qt.index_select(1, voter)
             i0 = first.index_select(0, pairs.box[s:e]).T
-            d = torch.stack([i0 - q, (i0 + 1.0) - q])  # fl(i - q), as the oracle
+            d = torch.empty(2, 3, e - s, dtype=q.dtype, device=q.device)
+            torch.sub(i0, q, out=d[0])  # fl(i - q), as the oracle
+            torch.sub(i0 + 1.0, q, out=d[1])
             d2 = _octant_sum(d.mul_(d))
             hit = _in_shell(d2, lo2.index_select(0, voter), hi2.index_select(0, voter), grid.open)
         else:
             u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
-            w = torch.stack([u + half / 2, u - half / 2]).abs_()  # to the child slabs' centres
+            w = torch.empty(2, 3, e - s, dtype=u.dtype, device=u.device)
+            torch.add(u, half / 2, out=w[0])  # offsets to the child slabs' centres
+            torch.sub(u, half / 2, out=w[1])
+            w.abs_()
             extent = (half - 1) / 2
             near = (w - extent).clamp_(min=0)
             far = w.add_(extent)
@@ -565,30 +570,42 @@ def _split(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
     exact vote count when children are voxels), -1 for children outside the grid. Child c
     of box b is box 2 b + (c >> 2, c >> 1 & 1, c & 1) at half the size."""
     hits = _child_hits(grid, k, boxes, size, pairs)
-    sums = torch.zeros(8, hits.shape[1] + 1, dtype=torch.int64, device=boxes.device)
-    torch.cumsum(hits, 1, out=sums[:, 1:])  # counts of a box = differences at its pair range
-    counts = sums.index_select(1, pairs.start[1:]) - sums.index_select(1, pairs.start[:-1])
+    n_pairs = hits.shape[1]
+    # a box's counts are differences of running hit counts at its pair range (one running
+    # count over the 8 rows back to back: contiguous, and rows never mix at range ends)
+    sums = torch.zeros(8 * n_pairs + 1, dtype=torch.int32, device=boxes.device)
+    torch.cumsum(hits.view(-1).view(torch.uint8), 0, dtype=torch.int32, out=sums[1:])
+    row = torch.arange(8, device=boxes.device)[:, None] * n_pairs
+    counts = sums[row + pairs.start[1:]] - sums[row + pairs.start[:-1]]
     children = boxes[None] * 2 + _OCTANTS.to(boxes.device)[:, None]
     n = torch.tensor(grid.shape, device=boxes.device)
     inside = (children * (size // 2) <= n - 1).all(2)
-    return children, torch.where(inside, counts, -1), hits
+    return children, torch.where(inside, counts.long(), -1), hits
 
 
 def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     """The pairs of the kept children (keep (8, B)), grouped by child in the order
     children[keep] lists them (child-major: (c, b) after (c, b') for b' < b)."""
     n_pairs = hits.shape[1]
-    flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
-    sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
-    idx = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
-    child = torch.repeat_interleave(torch.arange(8, device=idx.device), sel.sum(1))
-    p = idx - child * n_pairs
-    new_id = torch.cumsum(keep.view(-1), 0) - 1
-    box = new_id.index_select(0, child * keep.shape[1] + pairs.box.index_select(0, p))
+    lengths = counts[keep]
+    child, parent = keep.nonzero().unbind(1)  # kept children, child-major
+    parent_lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, parent)
+    if bool((lengths == parent_lengths).all()):  # every pair hits its kept children
+        box, p = _ragged_arange(pairs.start.index_select(0, parent), parent_lengths)
+        child = child.index_select(0, box)
+    else:
+        flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
+        sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
+        idx = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
+        child = torch.repeat_interleave(
+            torch.arange(8, device=idx.device), torch.count_nonzero(sel, dim=1)
+        )
+        p = idx - child * n_pairs
+        new_id = torch.cumsum(keep.view(-1), 0) - 1
+        box = new_id.index_select(0, child * keep.shape[1] + pairs.box.index_select(0, p))
     f = pairs.f.index_select(1, p)
     step = (1 - 2 * _OCTANTS.to(f.device)).T.to(f.dtype) * (size // 4)  # parent -> child centre
     f[0:3] += step.index_select(1, child)
-    lengths = counts[keep]
     start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=f.device)
     torch.cumsum(lengths, 0, out=start[1:])
     return _Pairs(box, pairs.voter.index_select(0, p), f, start)
@@ -711,9 +728,10 @@ def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
         q2 = (qs * qs).sum(1)
         a = qs - qs.mean(0)
         b = 0.5 * ((q2 - q2.mean()) - (rs - rs.mean()))
-        value, vector = torch.linalg.eigh(a.T @ a)  # pseudo-inverse of a 3 x 3 PSD matrix
-        inverse = torch.where(value > 1e-9 * value.max().clamp(min=1e-300), 1 / value, 0.0)
-        fit = torch.nan_to_num(vector @ (inverse * (vector.T @ (a.T @ b))))
+        normal = a.T @ a  # 3 x 3; a small ridge keeps it solvable (any x is a valid probe)
+        ridge = 1e-9 * normal.trace() + 1e-12
+        eye = torch.eye(3, dtype=normal.dtype, device=normal.device)
+        fit = torch.nan_to_num(torch.linalg.solve(normal + ridge * eye, a.T @ b))
         moved = x is None or bool((fit - x).abs().max() > 0.25)
         x = fit
         if not moved:

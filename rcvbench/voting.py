@@ -495,7 +495,8 @@ _BIN = 0.1  # bin width of the slab bound, voxels
 _SLAB_MARGIN = 0.02  # voxels added to every slab interval: far above float32 rounding
 _SLAB_ABOVE = 32768  # a level gets slab bounds once it has more pairs than this
 _SLAB_UP_TO = 8  # ... and its boxes are this small (larger ones gain little: eps ~ size)
-_DIVES = 4  # greedy dives from the best boxes, once a level keeps more than _DIVE_ABOVE
+_DIVES = 4  # dives start from this many of the best boxes, when a level has more than
+_BEAM = 8  # ... _DIVE_ABOVE boxes, and keep this many boxes on the way down
 _DIVE_ABOVE = 32
 _FLOAT32_UP_TO = 1024  # grid extents (voxels) up to which float32 bounds keep their margin
 # what the shell accumulator costs in the search's pair visits (CPU, measured: ~150 ns per
@@ -612,8 +613,8 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
 
 
 def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best: int):
-    """Slab bounds: which boxes can still hold a count >= best (B,), and which of their pairs
-    can still vote at such a voxel (P,). Both are bool.
+    """Slab bounds: each box's bound on the counts inside it (B,) int, and whether each pair
+    can still vote at a voxel whose bound is >= best (P,) bool.
 
     Box centre c, voxel centres c + delta, |delta_a| <= a = (size - 1) / 2, |delta| <= r =
     a sqrt(3). A voter at distance D > r from c, in direction n (voter to c), is at a distance
@@ -663,7 +664,7 @@ def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best: int):
     hot_before = torch.zeros(hot.numel() + 1, dtype=torch.int64, device=hot.device)
     torch.cumsum(hot.view(-1), 0, out=hot_before[1:])
     useful = hot_before.index_select(0, ends[1]) > hot_before.index_select(0, ends[0])
-    return hot.any(1), useful
+    return torch.where(own, bins, 0).amax(1), useful
 
 
 def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
@@ -680,35 +681,31 @@ def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
 
 
 def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> int:
-    """Greedy descent from each box into its best child down to one voxel: the largest
-    exact count found (a lower bound on the peak count, in practice near the peak)."""
+    """Beam descent from the boxes down to single voxels, keeping the ``_BEAM`` children
+    with the most pairs at each level: the largest exact count found (a lower bound on the
+    peak count, in practice near the peak)."""
     while True:
         children, counts, hits = _split(grid, k, boxes, size, pairs)
         if size == 2:
             return int(counts.max())
-        keep = torch.zeros(8, boxes.shape[0], dtype=torch.bool, device=boxes.device)
-        keep[counts.argmax(0), torch.arange(boxes.shape[0], device=boxes.device)] = True
+        keep = torch.zeros(counts.numel(), dtype=torch.bool, device=boxes.device)
+        keep[torch.topk(counts.view(-1), min(_BEAM, counts.numel())).indices] = True
+        keep = keep.view(8, -1) & (counts >= 0)
         pairs = _narrow(pairs, hits, keep, counts, size)
         boxes, size = children[keep], size // 2
 
 
-def _dive_from(grid: _Grid, k: int, children, counts, size: int, pairs: _Pairs, hits):
-    """:func:`_dive` from the ``_DIVES`` children with the most pairs (counts (8, B)): only
-    their parents' pairs (contiguous ranges, as pairs are grouped) are narrowed."""
-    top = torch.topk(counts.view(-1), min(_DIVES, counts.numel())).indices
-    n_boxes = counts.shape[1]
-    parents = torch.unique(top % n_boxes)
-    lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, parents)
-    _, p = _ragged_arange(pairs.start.index_select(0, parents), lengths)
-    start = torch.zeros(parents.shape[0] + 1, dtype=torch.int64, device=p.device)
+def _dive_from(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs, bounds) -> int:
+    """:func:`_dive` from the ``_DIVES`` boxes with the largest bounds (B,): only their pairs
+    (contiguous ranges, as pairs are grouped) go along."""
+    top = torch.topk(bounds, min(_DIVES, bounds.shape[0])).indices.sort().values
+    lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, top)
+    _, p = _ragged_arange(pairs.start.index_select(0, top), lengths)
+    start = torch.zeros(top.shape[0] + 1, dtype=torch.int64, device=p.device)
     torch.cumsum(lengths, 0, out=start[1:])
-    box = torch.repeat_interleave(torch.arange(parents.shape[0], device=p.device), lengths)
+    box = torch.repeat_interleave(torch.arange(top.shape[0], device=p.device), lengths)
     sub = _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
-    pick = torch.zeros(8, n_boxes, dtype=torch.bool, device=p.device)
-    pick.view(-1)[top] = True
-    pick = pick.index_select(1, parents)
-    sub = _narrow(sub, hits.index_select(1, p), pick, counts.index_select(1, parents), size)
-    return _dive(grid, k, children.index_select(1, parents)[pick], size // 2, sub)
+    return _dive(grid, k, boxes.index_select(0, top), size, sub)
 
 
 def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
@@ -787,16 +784,18 @@ def _search_peak(grid: _Grid, k: int, budget: float):
         if work + cost > budget:
             return None, (boxes, size, pairs)
         work += cost
+        bounds = pairs.start[1:] - pairs.start[:-1]  # pair counts
         if slab:
-            alive, useful = _slab_prune(boxes, size, pairs, centroid, best)
-            pairs, boxes = _select(pairs, alive, useful), boxes[alive]
+            slab_bounds, useful = _slab_prune(boxes, size, pairs, centroid, best)
+            bounds = torch.minimum(bounds, slab_bounds)
+            alive = bounds >= best
+            pairs, boxes, bounds = _select(pairs, alive, useful), boxes[alive], bounds[alive]
+        if boxes.shape[0] > _DIVE_ABOVE:  # many boxes left: look for a better `best`
+            best = max(best, _dive_from(grid, k, boxes, size, pairs, bounds))
         children, counts, hits = _split(grid, k, boxes, size, pairs)
         if size == 2:
             break
         keep = counts >= best
-        if int(keep.sum()) > _DIVE_ABOVE:  # many boxes left: look for a better `best`
-            best = max(best, _dive_from(grid, k, children, counts, size, pairs, hits))
-            keep = counts >= best
         pairs = _narrow(pairs, hits, keep, counts, size)
         boxes, size = children[keep], size // 2
     children, counts = children.reshape(-1, 3), counts.reshape(-1)

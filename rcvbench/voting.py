@@ -36,7 +36,7 @@ Three implementations, one answer:
   along it, binned; the fullest bin bounds the box, and voters whose bins are all below
   the best count so far leave the box). Boxes whose bound is below a count some voxel
   really has (first from the voxels around a trimmed least-squares intersection of the
-  spheres, then from greedy dives whenever many boxes are left) are dropped, the rest
+  spheres, then from beam dives whenever many boxes are left) are dropped, the rest
   split in 8, down to single voxels, where the pair count is the exact count. The answer
   (peak, count, refined keypoint) is the argmax of the full accumulator. The search counts
   its work as it goes; when the next level would cost more than the shell accumulator
@@ -680,14 +680,16 @@ def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
     return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
 
 
-def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> int:
+def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> tuple[int, int]:
     """Beam descent from the boxes down to single voxels, keeping the ``_BEAM`` children
-    with the most pairs at each level: the largest exact count found (a lower bound on the
-    peak count, in practice near the peak)."""
+    with the most pairs at each level: (the largest exact count found, pair visits). The
+    count is a lower bound on the peak count, in practice near the peak."""
+    visits = 0
     while True:
+        visits += pairs.box.shape[0] + 8 * boxes.shape[0]
         children, counts, hits = _split(grid, k, boxes, size, pairs)
         if size == 2:
-            return int(counts.max())
+            return int(counts.max()), visits
         keep = torch.zeros(counts.numel(), dtype=torch.bool, device=boxes.device)
         keep[torch.topk(counts.view(-1), min(_BEAM, counts.numel())).indices] = True
         keep = keep.view(8, -1) & (counts >= 0)
@@ -695,7 +697,7 @@ def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> int:
         boxes, size = children[keep], size // 2
 
 
-def _dive_from(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs, bounds) -> int:
+def _dive_from(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs, bounds):
     """:func:`_dive` from the ``_DIVES`` boxes with the largest bounds (B,): only their pairs
     (contiguous ranges, as pairs are grouped) go along."""
     top = torch.topk(bounds, min(_DIVES, bounds.shape[0])).indices.sort().values
@@ -762,12 +764,14 @@ def _search_peak(grid: _Grid, k: int, budget: float):
 
     Breadth-first over an octree of boxes, each carrying its pairs (:class:`_Pairs`).
     ``best`` is always a count some voxel really has (first from :func:`_probe`; once a level
-    keeps more than ``_DIVE_ABOVE`` boxes, also from greedy dives); a box is dropped when a
+    has more than ``_DIVE_ABOVE`` boxes, also from beam dives); a box is dropped when a
     bound on the counts inside it (its pair count, or its slab bound) is below ``best``, the
     rest are split, down to single voxels, whose pair count is the exact count.
 
-    budget: pair visits allowed (about the shell accumulator's cost). Returns None, with
-    the boxes left, when the next level would exceed it: (None, (boxes, size, pairs))."""
+    budget: pair visits allowed (about the shell accumulator's cost; a dive's visits count
+    once it has run, so the search ends at most one dive past it). Returns ((peak (3,),
+    count), None), or (None, (boxes, size, pairs)) with the boxes left when the next level
+    would exceed the budget."""
     dev = grid.q.device
     size = 2
     while size < max(grid.shape):
@@ -791,7 +795,10 @@ def _search_peak(grid: _Grid, k: int, budget: float):
             alive = bounds >= best
             pairs, boxes, bounds = _select(pairs, alive, useful), boxes[alive], bounds[alive]
         if boxes.shape[0] > _DIVE_ABOVE:  # many boxes left: look for a better `best`
-            best = max(best, _dive_from(grid, k, boxes, size, pairs, bounds))
+            found, visits = _dive_from(grid, k, boxes, size, pairs, bounds)
+            best, work = max(best, found), work + visits
+            if work > budget:  # past it by one dive at most
+                return None, (boxes, size, pairs)
         children, counts, hits = _split(grid, k, boxes, size, pairs)
         if size == 2:
             break

@@ -135,30 +135,41 @@ def test_search_over_its_budget_falls_back_to_the_exact_accumulator(monkeypatch,
 
 
 def test_search_work_stays_within_its_budget(monkeypatch):
+    # Pair visits (every split and slab bound, dives included) stop at the budget, give
+    # or take the last dive; a budget below what the search needs ends it early.
     voters, radii = _small_one_sided("sigma50mm+out10", seed=4)
-    visits = []
-    real_split = voting._split
-    real_slab = voting._slab_prune
+    visits, dives = [], []
+    real_split, real_slab, real_dive = voting._split, voting._slab_prune, voting._dive_from
 
     def split(grid, k, boxes, size, pairs):
         visits.append(pairs.box.shape[0] + 8 * boxes.shape[0])
         return real_split(grid, k, boxes, size, pairs)
 
+    def slab(boxes, size, pairs, centroid, best):
+        visits.append(pairs.box.shape[0])
+        return real_slab(boxes, size, pairs, centroid, best)
+
+    def dive(*args):
+        before = sum(visits)
+        found = real_dive(*args)
+        dives.append(sum(visits) - before)
+        return found
+
     monkeypatch.setattr(voting, "_split", split)
-    monkeypatch.setattr(
-        voting,
-        "_slab_prune",
-        lambda b, s, p, c, best: visits.append(p.box.shape[0]) or real_slab(b, s, p, c, best),
-    )
+    monkeypatch.setattr(voting, "_slab_prune", slab)
+    monkeypatch.setattr(voting, "_dive_from", dive)
     monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
+    monkeypatch.setattr(voting, "_DIVE_ABOVE", 4)
     grid = voting._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
     full, _ = voting._search_peak(grid, 0, float("inf"))
     needed = sum(visits)
-    visits.clear()
-    found, left = voting._search_peak(grid, 0, needed / 2)
-    assert found is None and left is not None
-    assert sum(visits) <= needed / 2
-    assert full is not None
+    assert full is not None and dives
+    for budget in (needed / 2, needed / 5):
+        visits.clear()
+        dives.clear()
+        found, left = voting._search_peak(grid, 0, budget)
+        assert found is None and left is not None
+        assert sum(visits) <= budget + (dives[-1] if dives else 0)
 
 
 @pytest.mark.parametrize("shell", voting.SHELLS)

@@ -525,8 +525,9 @@ def _octant_sum(t: torch.Tensor) -> torch.Tensor:
     return ((x[:, None, None] + y[None, :, None]) + z[None, None, :]).reshape(8, -1)
 
 
-def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> torch.Tensor:
-    """Which of its box's 8 half-size children each pair's voter can vote in: (8, P) bool.
+def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
+    """Which of its box's 8 half-size children each pair's voter can vote in: (8, P) bool,
+    and how many pairs hit each child: (8, B) int64.
 
     Children of size > 1: the padded shell [lo, hi] against the child's distance range
     (nearest / farthest voxel centre, per axis from the voter's offset to the child's
@@ -535,6 +536,7 @@ def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> torch.T
     half = size // 2
     n_pairs = pairs.box.shape[0]
     hits = torch.empty(8, n_pairs, dtype=torch.bool, device=boxes.device)
+    counts = torch.zeros(8, boxes.shape[0], dtype=torch.int64, device=boxes.device)
     if half == 1:
         first = (boxes * 2).double()
         lo2, hi2 = grid.lo2[:, k].contiguous(), grid.hi2[:, k].contiguous()
@@ -561,7 +563,23 @@ def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> torch.T
             hit = _octant_sum(near.mul_(near)) <= hi * hi
             hit &= _octant_sum(far.mul_(far)) >= lo * lo
         hits[:, s:e] = hit
-    return hits
+        _add_block_counts(counts, hit, pairs.start, s, e)
+    return hits, counts
+
+
+def _add_block_counts(counts, hit, start, s: int, e: int) -> None:
+    """Add the hits (8, e - s) of pairs s:e to their boxes' counts (8, B), in place: a box's
+    count is a difference of running hit counts at its pair range's ends, clipped to the
+    block (one running count over the 8 rows back to back; rows never mix at range ends)."""
+    n = e - s
+    running = torch.zeros(8 * n + 1, dtype=torch.int32, device=hit.device)
+    torch.cumsum(hit.reshape(-1).view(torch.uint8), 0, dtype=torch.int32, out=running[1:])
+    b0 = int(torch.searchsorted(start, s, right=True)) - 1  # boxes whose pairs meet s:e
+    b1 = int(torch.searchsorted(start, e, right=False))
+    lo = (start[b0:b1] - s).clamp_(0, n)
+    hi = (start[b0 + 1 : b1 + 1] - s).clamp_(0, n)
+    row = torch.arange(8, device=hit.device)[:, None] * n
+    counts[:, b0:b1] += running[row + hi] - running[row + lo]
 
 
 def _split(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
@@ -570,18 +588,11 @@ def _split(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
     counts: each child's number of pairs that hit it (an upper bound on its counts; the
     exact vote count when children are voxels), -1 for children outside the grid. Child c
     of box b is box 2 b + (c >> 2, c >> 1 & 1, c & 1) at half the size."""
-    hits = _child_hits(grid, k, boxes, size, pairs)
-    n_pairs = hits.shape[1]
-    # a box's counts are differences of running hit counts at its pair range (one running
-    # count over the 8 rows back to back: contiguous, and rows never mix at range ends)
-    sums = torch.zeros(8 * n_pairs + 1, dtype=torch.int32, device=boxes.device)
-    torch.cumsum(hits.view(-1).view(torch.uint8), 0, dtype=torch.int32, out=sums[1:])
-    row = torch.arange(8, device=boxes.device)[:, None] * n_pairs
-    counts = sums[row + pairs.start[1:]] - sums[row + pairs.start[:-1]]
+    hits, counts = _child_hits(grid, k, boxes, size, pairs)
     children = boxes[None] * 2 + _OCTANTS.to(boxes.device)[:, None]
     n = torch.tensor(grid.shape, device=boxes.device)
     inside = (children * (size // 2) <= n - 1).all(2)
-    return children, torch.where(inside, counts.long(), -1), hits
+    return children, torch.where(inside, counts, -1), hits
 
 
 def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:

@@ -215,10 +215,13 @@ def test_vote_runs_on_one_thread_and_restores_the_callers_setting(monkeypatch):
 
 
 def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
-    # Tiny blocks force every chunked loop (bounds, children, oracle) through many chunks.
+    # Tiny blocks force every chunked loop (pairs, slab bounds, counts, oracle) through many
+    # chunks, with boxes whose pairs straddle block ends.
     voters, radii = _random_case(30, m_max=40, k=2)
     whole = voting.vote(voters, radii, 0.004, return_accumulators=True)
     monkeypatch.setattr(voting, "_CHUNK", 64)
+    monkeypatch.setattr(voting, "_BLOCK", 7)
+    monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
     chunked = voting.vote(voters, radii, 0.004)
     oracle = voting.vote_bruteforce(voters, radii, 0.004, return_accumulators=True)
     assert torch.equal(chunked.peaks, whole.peaks) and torch.equal(chunked.counts, whole.counts)

@@ -495,9 +495,9 @@ _BIN = 0.1  # bin width of the slab bound, voxels
 _SLAB_MARGIN = 0.02  # voxels added to every slab interval: far above float32 rounding
 _SLAB_ABOVE = 32768  # a level gets slab bounds once it has more pairs than this
 _SLAB_UP_TO = 8  # ... and its boxes are this small (larger ones gain little: eps ~ size)
-_DIVES = 4  # dives start from this many of the best boxes, when a level has more than
-_BEAM = 8  # ... _DIVE_ABOVE boxes, and keep this many boxes on the way down
-_DIVE_ABOVE = 32
+_DIVES = 4  # dives start from this many of the best boxes and keep _BEAM on the way down,
+_BEAM = 4  # once a level has more than _DIVE_ABOVE boxes per level below it
+_DIVE_ABOVE = 8
 _FLOAT32_UP_TO = 1024  # grid extents (voxels) up to which float32 bounds keep their margin
 # what the shell accumulator costs in the search's pair visits (CPU, measured: ~150 ns per
 # visit, ~250 ns per estimated column, voxel passes included; the same ratio on CUDA is a guess)
@@ -774,8 +774,8 @@ def _search_peak(grid: _Grid, k: int, budget: float):
     """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
 
     Breadth-first over an octree of boxes, each carrying its pairs (:class:`_Pairs`).
-    ``best`` is always a count some voxel really has (first from :func:`_probe`; once a level
-    has more than ``_DIVE_ABOVE`` boxes, also from beam dives); a box is dropped when a
+    ``best`` is always a count some voxel really has (first from :func:`_probe`; when a level
+    has more boxes than a dive would split, also from beam dives); a box is dropped when a
     bound on the counts inside it (its pair count, or its slab bound) is below ``best``, the
     rest are split, down to single voxels, whose pair count is the exact count.
 
@@ -805,7 +805,8 @@ def _search_peak(grid: _Grid, k: int, budget: float):
             bounds = torch.minimum(bounds, slab_bounds)
             alive = bounds >= best
             pairs, boxes, bounds = _select(pairs, alive, useful), boxes[alive], bounds[alive]
-        if boxes.shape[0] > _DIVE_ABOVE:  # many boxes left: look for a better `best`
+        if size > 2 and boxes.shape[0] > _DIVE_ABOVE * size.bit_length():
+            # more boxes left than a dive splits (_BEAM per level below): a better `best`?
             found, visits = _dive_from(grid, k, boxes, size, pairs, bounds)
             best, work = max(best, found), work + visits
             if work > budget:  # past it by one dive at most

@@ -525,9 +525,9 @@ def _octant_sum(t: torch.Tensor) -> torch.Tensor:
     return ((x[:, None, None] + y[None, :, None]) + z[None, None, :]).reshape(8, -1)
 
 
-def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
+def _child_hits(grid: _Grid, boxes, kp, size: int, pairs: _Pairs):
     """Which of its box's 8 half-size children each pair's voter can vote in: (8, P) bool,
-    and how many pairs hit each child: (8, B) int64.
+    and how many pairs hit each child: (8, B) int64. kp: (B,) each box's keypoint.
 
     Children of size > 1: the padded shell [lo, hi] against the child's distance range
     (nearest / farthest voxel centre, per axis from the voter's offset to the child's
@@ -539,18 +539,20 @@ def _child_hits(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
     counts = torch.zeros(8, boxes.shape[0], dtype=torch.int64, device=boxes.device)
     if half == 1:
         first = (boxes * 2).double()
-        lo2, hi2 = grid.lo2[:, k].contiguous(), grid.hi2[:, k].contiguous()
+        n_keypoints = grid.lo2.shape[1]
+        lo2, hi2 = grid.lo2.reshape(-1), grid.hi2.reshape(-1)  # (voter, keypoint) flat
     for s in range(0, n_pairs, _BLOCK):
         e = min(s + _BLOCK, n_pairs)
         if half == 1:
-            voter = pairs.voter[s:e]
+            voter, box = pairs.voter[s:e], pairs.box[s:e]
             q = grid.qt.index_select(1, voter)
-            i0 = first.index_select(0, pairs.box[s:e]).T
+            i0 = first.index_select(0, box).T
             d = torch.empty(2, 3, e - s, dtype=q.dtype, device=q.device)
             torch.sub(i0, q, out=d[0])  # fl(i - q), as the oracle
             torch.sub(i0 + 1.0, q, out=d[1])
             d2 = _octant_sum(d.mul_(d))
-            hit = _in_shell(d2, lo2.index_select(0, voter), hi2.index_select(0, voter), grid.open)
+            shell = voter * n_keypoints + kp.index_select(0, box)
+            hit = _in_shell(d2, lo2.index_select(0, shell), hi2.index_select(0, shell), grid.open)
         else:
             u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
             w = torch.empty(2, 3, e - s, dtype=u.dtype, device=u.device)
@@ -582,13 +584,13 @@ def _add_block_counts(counts, hit, start, s: int, e: int) -> None:
     counts[:, b0:b1] += running[row + hi] - running[row + lo]
 
 
-def _split(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs):
+def _split(grid: _Grid, boxes, kp, size: int, pairs: _Pairs):
     """The 8 children of every box: (children (8, B, 3), counts (8, B) int64, hits (8, P)).
 
     counts: each child's number of pairs that hit it (an upper bound on its counts; the
     exact vote count when children are voxels), -1 for children outside the grid. Child c
     of box b is box 2 b + (c >> 2, c >> 1 & 1, c & 1) at half the size."""
-    hits, counts = _child_hits(grid, k, boxes, size, pairs)
+    hits, counts = _child_hits(grid, boxes, kp, size, pairs)
     children = boxes[None] * 2 + _OCTANTS.to(boxes.device)[:, None]
     n = torch.tensor(grid.shape, device=boxes.device)
     inside = (children * (size // 2) <= n - 1).all(2)
@@ -623,9 +625,9 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     return _Pairs(box, pairs.voter.index_select(0, p), f, start)
 
 
-def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best: int):
+def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best):
     """Slab bounds: each box's bound on the counts inside it (B,) int, and whether each pair
-    can still vote at a voxel whose bound is >= best (P,) bool.
+    can still vote at a voxel whose bound is >= its box's best (B,) (P,) bool.
 
     Box centre c, voxel centres c + delta, |delta_a| <= a = (size - 1) / 2, |delta| <= r =
     a sqrt(3). A voter at distance D > r from c, in direction n (voter to c), is at a distance
@@ -671,7 +673,7 @@ def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best: int):
     bins = hist.view(boxes.shape[0], n_bins + 1).cumsum(1)
     where = torch.arange(n_bins + 1, device=bins.device)
     own = (where >= t_lo[:, None]) & (where <= t_hi[:, None])
-    hot = own & (bins >= best)  # bins that may hold a candidate voxel
+    hot = own & (bins >= best[:, None])  # bins that may hold a candidate voxel
     hot_before = torch.zeros(hot.numel() + 1, dtype=torch.int64, device=hot.device)
     torch.cumsum(hot.view(-1), 0, out=hot_before[1:])
     useful = hot_before.index_select(0, ends[1]) > hot_before.index_select(0, ends[0])
@@ -691,14 +693,15 @@ def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
     return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
 
 
-def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> tuple[int, int]:
-    """Beam descent from the boxes down to single voxels, keeping the ``_BEAM`` children
-    with the most pairs at each level: (the largest exact count found, pair visits). The
-    count is a lower bound on the peak count, in practice near the peak."""
+def _dive(grid: _Grid, boxes, kp: int, size: int, pairs: _Pairs) -> tuple[int, int]:
+    """Beam descent from boxes of keypoint kp down to single voxels, keeping the ``_BEAM``
+    children with the most pairs at each level: (the largest exact count found, pair
+    visits). The count is a lower bound on the peak count, in practice near the peak."""
     visits = 0
     while True:
         visits += pairs.box.shape[0] + 8 * boxes.shape[0]
-        children, counts, hits = _split(grid, k, boxes, size, pairs)
+        box_kp = torch.full((boxes.shape[0],), kp, dtype=torch.int64, device=boxes.device)
+        children, counts, hits = _split(grid, boxes, box_kp, size, pairs)
         if size == 2:
             return int(counts.max()), visits
         keep = torch.zeros(counts.numel(), dtype=torch.bool, device=boxes.device)
@@ -708,17 +711,32 @@ def _dive(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs) -> tuple[int, in
         boxes, size = children[keep], size // 2
 
 
-def _dive_from(grid: _Grid, k: int, boxes, size: int, pairs: _Pairs, bounds):
-    """:func:`_dive` from the ``_DIVES`` boxes with the largest bounds (B,): only their pairs
-    (contiguous ranges, as pairs are grouped) go along."""
-    top = torch.topk(bounds, min(_DIVES, bounds.shape[0])).indices.sort().values
-    lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, top)
-    _, p = _ragged_arange(pairs.start.index_select(0, top), lengths)
-    start = torch.zeros(top.shape[0] + 1, dtype=torch.int64, device=p.device)
+def _subset(pairs: _Pairs, which: torch.Tensor) -> _Pairs:
+    """The pairs of the boxes ``which`` (sorted (W,) indices), renumbered 0..W-1; their
+    ranges are contiguous, as pairs are grouped."""
+    lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, which)
+    _, p = _ragged_arange(pairs.start.index_select(0, which), lengths)
+    start = torch.zeros(which.shape[0] + 1, dtype=torch.int64, device=p.device)
     torch.cumsum(lengths, 0, out=start[1:])
-    box = torch.repeat_interleave(torch.arange(top.shape[0], device=p.device), lengths)
-    sub = _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
-    return _dive(grid, k, boxes.index_select(0, top), size, sub)
+    box = torch.repeat_interleave(torch.arange(which.shape[0], device=p.device), lengths)
+    return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
+
+
+def _dive_from(grid: _Grid, boxes, kp, size: int, pairs: _Pairs, bounds, best):
+    """Dives (:func:`_dive`) for each keypoint that has more boxes than a dive splits
+    (``_BEAM`` per level below), from its ``_DIVES`` boxes with the largest bounds (B,):
+    (best (K,) raised to what they found, pair visits)."""
+    per_keypoint = torch.bincount(kp, minlength=best.shape[0]).tolist()
+    visits = 0
+    for k, n_boxes in enumerate(per_keypoint):
+        if n_boxes <= _DIVE_ABOVE * size.bit_length():
+            continue
+        mine = (kp == k).nonzero().squeeze(1)
+        top = mine[torch.topk(bounds[mine], min(_DIVES, n_boxes)).indices].sort().values
+        found, cost = _dive(grid, boxes.index_select(0, top), k, size, _subset(pairs, top))
+        best[k] = max(int(best[k]), found)
+        visits += cost
+    return best, visits
 
 
 def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
@@ -754,74 +772,87 @@ def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
     return int(_counts_at(grid, k, idx).max())
 
 
-def _root_pairs(grid: _Grid, k: int, size: int) -> _Pairs:
-    """Every voter paired with the root box (voxels [0, size - 1] on every axis)."""
+def _root_pairs(grid: _Grid, size: int) -> _Pairs:
+    """Every voter paired with each keypoint's root box (voxels [0, size - 1] on every axis):
+    box k holds keypoint k's pairs."""
     dev = grid.q.device
-    m = grid.q.shape[0]
+    m, n_keypoints = grid.lo2.shape
     dtype = torch.float32 if max(grid.shape) <= _FLOAT32_UP_TO else torch.float64
     # the shell widened by 0.01 voxel each side: far more than float32 rounding of positions
     # (~1e-4 voxel here, accumulated over levels) and of squares (~1e-7 relative) can move a
     # distance, so the float32 bounds stay valid
-    lo = (grid.lo2[:, k].sqrt() - 0.01).clamp(min=0)
-    hi = grid.hi2[:, k].sqrt() + 0.01
-    f = torch.cat([grid.qt - (size - 1) / 2, lo[None], hi[None]]).to(dtype)
-    box = torch.zeros(m, dtype=torch.int64, device=dev)
-    start = torch.tensor([0, m], device=dev)
-    return _Pairs(box, torch.arange(m, device=dev), f, start)
+    lo = (grid.lo2.T.sqrt() - 0.01).clamp(min=0).reshape(1, -1)
+    hi = (grid.hi2.T.sqrt() + 0.01).reshape(1, -1)
+    u = (grid.qt - (size - 1) / 2).repeat(1, n_keypoints)
+    f = torch.cat([u, lo, hi]).to(dtype)
+    box = torch.arange(n_keypoints, device=dev).repeat_interleave(m)
+    start = torch.arange(n_keypoints + 1, device=dev) * m
+    return _Pairs(box, torch.arange(m, device=dev).repeat(n_keypoints), f, start)
 
 
-def _search_peak(grid: _Grid, k: int, budget: float):
-    """Exact argmax (lowest flat index on ties) of keypoint k's accumulator, and its count.
+def _search_peaks(grid: _Grid, budget: float):
+    """Exact argmax (lowest flat index on ties) of every keypoint's accumulator, and its count.
 
-    Breadth-first over an octree of boxes, each carrying its pairs (:class:`_Pairs`).
-    ``best`` is always a count some voxel really has (first from :func:`_probe`; when a level
-    has more boxes than a dive would split, also from beam dives); a box is dropped when a
-    bound on the counts inside it (its pair count, or its slab bound) is below ``best``, the
+    Breadth-first over octrees of boxes, one per keypoint, searched together (boxes carry
+    their keypoint, kp), each box carrying its pairs (:class:`_Pairs`). best[k] is always a
+    count some voxel really has (first from :func:`_probe`; when a keypoint has more boxes
+    than a dive would split, also from beam dives); a box is dropped when a bound on the
+    counts inside it (its pair count, or its slab bound) is below its keypoint's best, the
     rest are split, down to single voxels, whose pair count is the exact count.
 
-    budget: pair visits allowed (about the shell accumulator's cost; a dive's visits count
-    once it has run, so the search ends at most one dive past it). Returns ((peak (3,),
-    count), None), or (None, (boxes, size, pairs)) with the boxes left when the next level
-    would exceed the budget."""
+    budget: pair visits allowed (about the shell accumulators' cost; a dive's visits count
+    once it has run, so the search ends at most one dive past it). Returns ([(peak (3,),
+    count)] * K, None), or (None, (boxes, kp, size, pairs)) with the boxes left when the
+    next level would exceed the budget."""
     dev = grid.q.device
+    n_keypoints = grid.lo2.shape[1]
     size = 2
     while size < max(grid.shape):
         size *= 2
-    boxes = torch.zeros(1, 3, dtype=torch.int64, device=dev)
-    pairs = _root_pairs(grid, k, size)
-    centroid = pairs.f[0:3].mean(1) + (size - 1) / 2
-    best = _probe(grid, k)
+    boxes = torch.zeros(n_keypoints, 3, dtype=torch.int64, device=dev)
+    kp = torch.arange(n_keypoints, device=dev)
+    pairs = _root_pairs(grid, size)
+    centroid = pairs.f[0:3, : grid.q.shape[0]].mean(1) + (size - 1) / 2
+    best = torch.tensor([_probe(grid, k) for k in range(n_keypoints)], device=dev)
     work = 0
     while True:
         n_pairs = pairs.box.shape[0]
         slab = size <= _SLAB_UP_TO and n_pairs > _SLAB_ABOVE
         cost = n_pairs * (2 if slab else 1) + 8 * boxes.shape[0]
         if work + cost > budget:
-            return None, (boxes, size, pairs)
+            return None, (boxes, kp, size, pairs)
         work += cost
         bounds = pairs.start[1:] - pairs.start[:-1]  # pair counts
         if slab:
-            slab_bounds, useful = _slab_prune(boxes, size, pairs, centroid, best)
+            slab_bounds, useful = _slab_prune(boxes, size, pairs, centroid, best[kp])
             bounds = torch.minimum(bounds, slab_bounds)
-            alive = bounds >= best
-            pairs, boxes, bounds = _select(pairs, alive, useful), boxes[alive], bounds[alive]
+            alive = bounds >= best[kp]
+            pairs = _select(pairs, alive, useful)
+            boxes, kp, bounds = boxes[alive], kp[alive], bounds[alive]
         if size > 2 and boxes.shape[0] > _DIVE_ABOVE * size.bit_length():
-            # more boxes left than a dive splits (_BEAM per level below): a better `best`?
-            found, visits = _dive_from(grid, k, boxes, size, pairs, bounds)
-            best, work = max(best, found), work + visits
+            best, visits = _dive_from(grid, boxes, kp, size, pairs, bounds, best)
+            work += visits
             if work > budget:  # past it by one dive at most
-                return None, (boxes, size, pairs)
-        children, counts, hits = _split(grid, k, boxes, size, pairs)
+                return None, (boxes, kp, size, pairs)
+        children, counts, hits = _split(grid, boxes, kp, size, pairs)
         if size == 2:
             break
-        keep = counts >= best
+        keep = counts >= best[kp]
         pairs = _narrow(pairs, hits, keep, counts, size)
-        boxes, size = children[keep], size // 2
-    children, counts = children.reshape(-1, 3), counts.reshape(-1)
-    count = int(counts.max())
-    winners = children[counts == count]
-    flat = (winners[:, 0] * grid.shape[1] + winners[:, 1]) * grid.shape[2] + winners[:, 2]
-    return (winners[int(torch.argmin(flat))], count), None
+        boxes, kp, size = children[keep], kp.expand(8, -1)[keep], size // 2
+    return _final_peaks(grid, children.reshape(-1, 3), counts.reshape(-1), kp.repeat(8)), None
+
+
+def _final_peaks(grid: _Grid, voxels, counts, kp):
+    """Per keypoint, the voxel with the largest exact count (lowest flat index on ties)."""
+    flat = (voxels[:, 0] * grid.shape[1] + voxels[:, 1]) * grid.shape[2] + voxels[:, 2]
+    out = []
+    for k in range(grid.lo2.shape[1]):
+        mine = torch.where(kp == k, counts, -1)
+        count = int(mine.max())
+        winner = torch.argmin(torch.where(mine == count, flat, flat.max() + 1))
+        out.append((voxels[winner], count))
+    return out
 
 
 # --- the public entry point ----------------------------------------------------------------------
@@ -846,25 +877,30 @@ def _one_intra_op_thread(device: torch.device):
         torch.set_num_threads(before)
 
 
-def _search_budget(grid: _Grid, k: int) -> float:
-    """The exact shell accumulator's work for keypoint k, in the search's pair visits: its
-    columns (upper estimate (2 reach + 3)^2 per voter) plus a pass over every voxel."""
-    columns = float(((2 * grid.hi2[:, k].sqrt() + 3) ** 2).sum())
-    voxels = grid.shape[0] * grid.shape[1] * grid.shape[2]
+def _search_budget(grid: _Grid) -> float:
+    """The exact shell accumulators' work for all keypoints, in the search's pair visits:
+    their columns (upper estimate (2 reach + 3)^2 per voter) plus a pass over every voxel."""
+    columns = float(((2 * grid.hi2.sqrt() + 3) ** 2).sum())
+    voxels = grid.shape[0] * grid.shape[1] * grid.shape[2] * grid.lo2.shape[1]
     return _VISITS_PER_COLUMN * columns + _VISITS_PER_VOXEL * voxels
 
 
-def _peak(grid: _Grid, k: int) -> tuple[torch.Tensor, int]:
-    """Keypoint k's peak voxel and count: the branch-and-bound search while it costs less
-    than the shell accumulator would, else the accumulator over the boxes it has left."""
-    found, left = _search_peak(grid, k, _search_budget(grid, k))
+def _peaks(grid: _Grid) -> list[tuple[torch.Tensor, int]]:
+    """Every keypoint's peak voxel and count: the branch-and-bound search while it costs less
+    than the shell accumulators would, else each accumulator over the boxes left for it."""
+    found, left = _search_peaks(grid, _search_budget(grid))
     if found is not None:
         return found
-    boxes, size, pairs = left
+    boxes, kp, size, pairs = left
     last = torch.tensor(grid.shape, device=boxes.device) - 1
-    lo = boxes.min(0).values * size
-    hi = torch.minimum(boxes.max(0).values * size + size - 1, last)
-    return _shell_peak(grid, k, lo, hi, torch.unique(pairs.voter))
+    out = []
+    for k in range(grid.lo2.shape[1]):
+        mine = (kp == k).nonzero().squeeze(1)
+        lo = boxes[mine].min(0).values * size
+        hi = torch.minimum(boxes[mine].max(0).values * size + size - 1, last)
+        voters = torch.unique(_subset(pairs, mine).voter)
+        out.append(_shell_peak(grid, k, lo, hi, voters))
+    return out
 
 
 def vote(
@@ -904,8 +940,7 @@ def _vote(grid: _Grid, refine_radius: int, return_accumulators: bool) -> VoteRes
         accs = [_accumulate_shells(grid, k) for k in range(n_keypoints)]
         return _from_accumulators(grid, accs, refine_radius, True)
     peaks, counts, keypoints = [], [], []
-    for k in range(n_keypoints):
-        peak, count = _peak(grid, k)
+    for k, (peak, count) in enumerate(_peaks(grid)):
         idx, inside = _neighbourhood(peak, refine_radius, grid.shape)
         w = torch.zeros(idx.shape[0], dtype=torch.int64, device=idx.device)
         w[inside] = _counts_at(grid, k, idx[inside])

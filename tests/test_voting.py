@@ -125,7 +125,7 @@ def test_search_over_its_budget_falls_back_to_the_exact_accumulator(monkeypatch,
     real_peak = voting._shell_peak
     monkeypatch.setattr(voting, "_shell_peak", lambda *a: fallbacks.append(1) or real_peak(*a))
     allowed = 0.0 if budget == "nothing" else 5.0 * voters.shape[0]
-    monkeypatch.setattr(voting, "_search_budget", lambda grid, k: allowed)
+    monkeypatch.setattr(voting, "_search_budget", lambda grid: allowed)
     monkeypatch.setattr(voting, "_SLAB_VOXELS", 50_000)  # the fallback works slab by slab
     fast = voting.vote(voters, radii, 0.005)
     assert len(fallbacks) == 2  # both keypoints
@@ -141,9 +141,9 @@ def test_search_work_stays_within_its_budget(monkeypatch):
     visits, dives = [], []
     real_split, real_slab, real_dive = voting._split, voting._slab_prune, voting._dive_from
 
-    def split(grid, k, boxes, size, pairs):
+    def split(grid, boxes, kp, size, pairs):
         visits.append(pairs.box.shape[0] + 8 * boxes.shape[0])
-        return real_split(grid, k, boxes, size, pairs)
+        return real_split(grid, boxes, kp, size, pairs)
 
     def slab(boxes, size, pairs, centroid, best):
         visits.append(pairs.box.shape[0])
@@ -159,15 +159,15 @@ def test_search_work_stays_within_its_budget(monkeypatch):
     monkeypatch.setattr(voting, "_slab_prune", slab)
     monkeypatch.setattr(voting, "_dive_from", dive)
     monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
-    monkeypatch.setattr(voting, "_DIVE_ABOVE", 4)
+    monkeypatch.setattr(voting, "_DIVE_ABOVE", 0)
     grid = voting._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
-    full, _ = voting._search_peak(grid, 0, float("inf"))
+    full, _ = voting._search_peaks(grid, float("inf"))
     needed = sum(visits)
     assert full is not None and dives
     for budget in (needed / 2, needed / 5):
         visits.clear()
         dives.clear()
-        found, left = voting._search_peak(grid, 0, budget)
+        found, left = voting._search_peaks(grid, budget)
         assert found is None and left is not None
         assert sum(visits) <= budget + (dives[-1] if dives else 0)
 

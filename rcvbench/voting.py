@@ -29,7 +29,8 @@ Three implementations, one answer:
   Where a square-root interval end lies within 1e-3 voxel of an integer, the end is moved
   onto the oracle's own test, so the counts are the oracle's exactly.
 - :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
-  search over an octree of boxes, each box carrying its *pairs*: the voters whose shell
+  search over an octree of boxes per keypoint (all K searched together, so each of its many
+  small torch ops serves every keypoint), each box carrying its *pairs*: the voters whose shell
   meets it, all that can vote inside it. A box's bound on any count inside it is its
   number of pairs, and for boxes of edge <= 8 voxels with many pairs also a *slab bound* (one
   direction per box; each voter's possible distances across the box become an interval

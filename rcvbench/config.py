@@ -311,8 +311,8 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
     many), M = 128 voters, the narrow ``smoke`` widths, ED_M's ball radii x3 (pointnet2's
     radii assume a unit scene; ED_M's voters are in object radii, where the first balls
     held about two voters), keypoints 1 half-extent out instead of 2 (the same radius
-    error moves them half as far; docs/decisions.md has both measured). 20 epochs of
-    validation and checkpoints;
+    error moves them half as far; docs/decisions.md has both measured). 10 epochs of
+    validation and checkpoints (20 made ED_S's validation ~20 % of its training);
     lr 1e-3 (the short budget starts 10x above the paper's 1e-4), x0.1 at 2/5 and 4/5;
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs.
     """
@@ -321,11 +321,11 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
         synth=synth,
         data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
         model=ModelConfig(size="smoke", reg_radius_scale=3.0),
-        loss=LossConfig(alpha_beta_switch_epoch=8),
+        loss=LossConfig(alpha_beta_switch_epoch=4),
         train=TrainConfig(
-            epochs=20,
+            epochs=10,
             lr=1e-3,
-            lr_step_epochs=8,
+            lr_step_epochs=4,
             batch_seg=8,
             batch_reg=16,
             seg_steps=seg_steps,
@@ -338,8 +338,9 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
 
 
 def _easy() -> Config:
-    # Does the pipeline learn: about ten minutes of training on 2 cores. 2,400 training
-    # frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
+    # Does the pipeline learn: ED_S 160 steps (~6 min on 2 quiet cores), ED_M 1,000 (~5
+    # min); ablations/easy_budget.toml measured the alternatives. 2,400 training frames of
+    # light clutter (~2 min to generate, once); 80 test frames of obj 1.
     synth = SynthConfig(
         level="easy",
         train_scenes=200,
@@ -349,7 +350,7 @@ def _easy() -> Config:
         objects_per_scene=3,
         distractors_per_scene=2,
     )
-    return _cpu("easy", synth, seg_steps=200, reg_steps=2000)
+    return _cpu("easy", synth, seg_steps=160, reg_steps=1000)
 
 
 def _medium() -> Config:
@@ -362,7 +363,7 @@ def _medium() -> Config:
         test_scenes=4,
         test_frames_per_scene=20,
     )
-    return _cpu("medium", synth, seg_steps=400, reg_steps=4000)
+    return _cpu("medium", synth, seg_steps=320, reg_steps=2000)
 
 
 def _lmo() -> Config:

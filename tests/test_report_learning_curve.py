@@ -64,3 +64,13 @@ def test_the_figure_is_written(tmp_path):
     paths = learning_curve.fig_learning_curve(_results(), tmp_path, save_figure)
     assert {p.name for p in paths} == {"learning_curve.png", "learning_curve.pdf"}
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_cells_sharing_one_ed_m_are_one_point_of_the_trend():
+    df = _results(noise=1.0)
+    one = df[(df["synth.level"] == "easy") & (df["train.reg_frames"] == 1200)]
+    twice = pd.concat([one.assign(**{"eval.seg_threshold": t}) for t in (0.5, 0.8)])
+    trend, reach = learning_curve.trend_of(one)
+    again, reach_again = learning_curve.trend_of(twice)
+    assert again.n == trend.n == 6  # 3 budgets x 2 objects, not 12
+    assert (reach_again[0].low, reach_again[0].high) == (reach[0].low, reach[0].high)

@@ -63,8 +63,11 @@ def points(df: Any, metric: str) -> tuple[list[float], list[float]]:
 
 def trend_of(df: Any) -> tuple[curves.Trend | None, list[curves.Reach]]:
     """The logit-log trend of validation VCS (fraction) over every (object, seed, budget)
-    point of ``df``, and the steps it needs for each of TARGETS; (None, []) if unfit."""
-    d = df[[STEPS, columns.TRAIN_VCS]].dropna()
+    point of ``df``, and the steps it needs for each of TARGETS; (None, []) if unfit.
+    Cells that share one ED_M (they differ in ED_S or evaluation only) are one point: their
+    validation is the same number, and counting it twice would narrow the interval."""
+    keys = [c for c in (columns.OBJ_ID, columns.SEED) if c in df.columns]
+    d = df[[*keys, STEPS, columns.TRAIN_VCS]].dropna().drop_duplicates()
     if d[STEPS].nunique() < 2:
         return None, []
     trend = curves.fit_trend(d[STEPS].to_numpy(), d[columns.TRAIN_VCS].to_numpy() / 100.0)
@@ -90,7 +93,7 @@ def curve_markdown(results: Any) -> str:
     lines += [
         "Validation VCS is on held-out training-distribution frames (rho = train.val_rho), "
         "test VCS on the level's test split through the whole cascade; ADD(S) with the "
-        "cell's ICP setting. Means over objects and seeds. Baselines that learn no shape: "
+        "cell's ICP setting. Means over objects, seeds and the matrix's other axes. Baselines that learn no shape: "
         "one constant radius per keypoint, and each frame's own mean radius.",
         "",
     ]

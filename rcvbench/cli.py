@@ -384,7 +384,9 @@ def _run_eval(args: argparse.Namespace) -> int:
 
 def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--preset", default="easy", help="ci (seconds) | easy (~15 min) | medium | lmo | paper"
+        "--preset",
+        default="easy",
+        help="ci (seconds) | easy (~21 min on 2 cores) | medium | lmo | paper",
     )
     p.add_argument("--out", type=Path, default=Path("demo"), help="everything goes here")
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")

@@ -93,8 +93,9 @@ def curve_markdown(results: Any) -> str:
     lines += [
         "Validation VCS is on held-out training-distribution frames (rho = train.val_rho), "
         "test VCS on the level's test split through the whole cascade; ADD(S) with the "
-        "cell's ICP setting. Means over objects, seeds and the matrix's other axes. Baselines that learn no shape: "
-        "one constant radius per keypoint, and each frame's own mean radius.",
+        "cell's ICP setting. Means over objects, seeds and the matrix's other axes. "
+        "Baselines that learn no shape: one constant radius per keypoint, and each "
+        "frame's own mean radius.",
         "",
     ]
     for level in _levels(results):

@@ -29,15 +29,6 @@ def _voting_case(noise: float = 0.002, m: int = 1024, seed: int = 0):
     return voters, radii.clamp(min=0)[:, None], keypoint
 
 
-@pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
-def threads(request):
-    """Torch intra-op threads for the voting benchmarks (restored afterwards)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(request.param)
-    yield request.param
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("noise", [0.0, 0.002, 0.005], ids=["noise0mm", "noise2mm", "noise5mm"])
 @pytest.mark.parametrize("shell", voting.SHELLS)
 def test_bench_vote_fast(benchmark, shell, noise, threads):

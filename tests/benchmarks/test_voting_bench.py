@@ -20,15 +20,6 @@ from rcvbench import voting
 _EXACT: dict[int, float] = {}  # threads -> min seconds of the exact case in this session
 
 
-@pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
-def threads(request):
-    """Torch intra-op threads of the caller (restored afterwards)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(request.param)
-    yield request.param
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("name", list(CASES))
 def test_bench_vote_one_sided(benchmark, name, threads):
     sigma, outliers = CASES[name]

@@ -71,6 +71,28 @@ def test_ball_query(benchmark, clouds, impl):
     assert idx.shape == (1, 1024, 32)
 
 
+def voter_batch(b: int = 16, m: int = 128) -> torch.Tensor:
+    """(b, m, 3): ED_M's input, M voters of one object in object radii (a unit ball)."""
+    g = torch.Generator().manual_seed(1)
+    v = torch.randn(b, m, 3, generator=g)
+    return v / v.norm(dim=-1, keepdim=True).clamp(min=1) * torch.rand(b, m, 1, generator=g)
+
+
+@pytest.mark.benchmark(group="ED_M searches: batch 16 of M=128 voters (ball r=0.3 k=16, 3-NN)")
+@pytest.mark.parametrize("op", ["ball_query", "knn"])
+@pytest.mark.parametrize("impl", ["auto", "kdtree", "torch"])
+def test_small_searches(benchmark, op, impl):
+    """What TORCH_BELOW chooses for ED_M's clouds ("auto") against both paths."""
+    v = voter_batch()
+    centres = gather(v, fps(v, 32))
+    if op == "ball_query":
+        call = lambda: ball_query(centres, v, 0.3, 16, impl=impl)  # noqa: E731
+    else:
+        call = lambda: knn(v, centres, 3, impl=impl)[1]  # noqa: E731
+    idx = benchmark.pedantic(call, rounds=20, iterations=1, warmup_rounds=2)
+    assert idx.shape[:2] == (16, 32 if op == "ball_query" else 128)
+
+
 @pytest.mark.benchmark(group="normals k=16 N=2^15")
 @pytest.mark.parametrize("impl", ["open3d", "kdtree", "torch"])
 def test_normals(benchmark, clouds, impl):

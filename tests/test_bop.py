@@ -392,3 +392,31 @@ def test_gt_info_length_mismatch(broken):
     info["0"] = info["0"][:1]
     p.write_text(json.dumps(info))
     _raises(lambda: BopDataset(broken).frame_keys("test"), str(p), "2 entries")
+
+
+def test_scenes_are_parsed_once_while_their_images_fit_the_bound(tiny_root, tmp_path, monkeypatch):
+    from rcvbench.data import bop
+
+    root = tmp_path / "bop"
+    shutil.copytree(tiny_root, root)
+    for s in (1, 2):  # three scenes of two images each
+        shutil.copytree(root / "test" / "000000", root / "test" / f"{s:06d}")
+    parsed = []
+    real = bop._per_image
+    monkeypatch.setattr(
+        bop,
+        "_per_image",
+        lambda path, expected: parsed.append(path.parent.name) or real(path, expected),
+    )
+    ds = BopDataset(root)
+    for _ in range(3):  # training order: every scene again and again
+        for s in (0, 1, 2):
+            ds.frame("test", s, 0)
+    assert len(parsed) == 3 * 3  # three JSON files per scene, each scene once
+    monkeypatch.setattr(bop, "_SCENE_CACHE_IMAGES", 2)  # room for one scene
+    parsed.clear()
+    ds = BopDataset(root)
+    for _ in range(2):
+        for s in (0, 1, 2):
+            ds.frame("test", s, 0)
+    assert len(parsed) == 3 * 6

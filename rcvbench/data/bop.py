@@ -37,7 +37,11 @@ from rcvbench.data.types import Frame, Instance, ObjectModel, Symmetry
 from rcvbench.errors import DatasetError
 
 MM = 1e-3  # BOP millimetres -> metres
-_SCENE_CACHE = 4  # parsed scenes kept in memory (train_pbr scenes hold ~1000 frames each)
+# Parsed scenes kept in memory, bounded by their images (a train_pbr scene holds ~1000, a
+# synthetic one 12): training draws frames from every scene at random, so a bound of a few
+# scenes re-read and re-checked three JSON files for nearly every frame (~8 ms of a 22 ms
+# sample build on the easy level's 200 scenes).
+_SCENE_CACHE_IMAGES = 10_000
 _TARGETS_FILE = "test_targets_bop19.json"
 
 
@@ -456,7 +460,7 @@ class BopDataset:
         for im_id, gt in gts.items():
             scene[im_id] = self._check_image(d, im_id, cams.get(im_id), gt, infos.get(im_id))
         self._scenes[key] = dict(sorted(scene.items()))
-        if len(self._scenes) > _SCENE_CACHE:
+        while len(self._scenes) > 1 and sum(map(len, self._scenes.values())) > _SCENE_CACHE_IMAGES:
             self._scenes.popitem(last=False)
         return self._scenes[key]
 

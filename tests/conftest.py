@@ -203,3 +203,12 @@ class _Exit:
     def __exit__(self, *exc):
         for fd in self.fds:
             os.close(fd)
+
+
+@pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
+def threads(request):
+    """Torch intra-op threads of the caller (restored afterwards): the benchmarks' axis."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(request.param)
+    yield request.param
+    torch.set_num_threads(before)

@@ -29,7 +29,10 @@ def test_bench_vote_one_sided(benchmark, name, threads):
     assert res.keypoints.shape == (3, 3) and bool(torch.isfinite(res.keypoints).all())
     if name == "exact":
         assert float((res.keypoints - keypoints).norm(dim=1).max()) < 0.005
-        _EXACT[threads] = benchmark.stats.stats.min
     benchmark.extra_info["peak_counts"] = res.counts.tolist()
+    if benchmark.stats is None:  # --benchmark-disable: ran once, nothing timed
+        return
+    if name == "exact":
+        _EXACT[threads] = benchmark.stats.stats.min
     if threads in _EXACT:
         benchmark.extra_info["vs_exact"] = benchmark.stats.stats.min / _EXACT[threads]

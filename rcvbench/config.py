@@ -304,7 +304,7 @@ def _paper() -> Config:
     return Config(preset="paper")
 
 
-def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Config:
+def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) -> Config:
     """A CPU preset: the paper's networks and losses at CPU sizes, budgets in steps.
 
     N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
@@ -314,11 +314,20 @@ def _cpu(name: str, synth: SynthConfig, seg_steps: int, reg_steps: int) -> Confi
     error moves them half as far; docs/decisions.md has both measured). 10 epochs of
     validation and checkpoints (20 made ED_S's validation ~20 % of its training);
     lr 1e-3 (the short budget starts 10x above the paper's 1e-4), x0.1 at 2/5 and 4/5;
-    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs.
+    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. The synthetic
+    set: ``train_scenes`` of 12 frames, 80 test frames of 4 scenes, the level named like
+    the preset, ``synth`` for the rest (clutter).
     """
     return Config(
         preset=name,
-        synth=synth,
+        synth=SynthConfig(
+            level=name,
+            train_scenes=train_scenes,
+            train_frames_per_scene=12,
+            test_scenes=4,
+            test_frames_per_scene=20,
+            **synth,
+        ),
         data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
         model=ModelConfig(size="smoke", reg_radius_scale=3.0),
         loss=LossConfig(alpha_beta_switch_epoch=4),
@@ -341,42 +350,19 @@ def _easy() -> Config:
     # Does the pipeline learn: ED_S 160 steps (~6 min on 2 quiet cores), ED_M 1,000 (~5
     # min); ablations/easy_budget.toml measured the alternatives. 2,400 training frames of
     # light clutter (~2 min to generate, once); 80 test frames of obj 1.
-    synth = SynthConfig(
-        level="easy",
-        train_scenes=200,
-        train_frames_per_scene=12,
-        test_scenes=4,
-        test_frames_per_scene=20,
-        objects_per_scene=3,
-        distractors_per_scene=2,
-    )
-    return _cpu("easy", synth, seg_steps=160, reg_steps=1000)
+    return _cpu("easy", 200, 160, 1000, objects_per_scene=3, distractors_per_scene=2)
 
 
 def _medium() -> Config:
     # CPU ablations: the easy budget x2 on LM-O's clutter (5 targets, 4 distractors) with
     # some occlusion; every object is in the 80 test frames of 4 scenes.
-    synth = SynthConfig(
-        level="medium",
-        train_scenes=200,
-        train_frames_per_scene=12,
-        test_scenes=4,
-        test_frames_per_scene=20,
-    )
-    return _cpu("medium", synth, seg_steps=320, reg_steps=2000)
+    return _cpu("medium", 200, 320, 2000)
 
 
 def _lmo() -> Config:
     # The LM-O-like level on a CPU: a learning curve's worth (ED_M ~1 h), not the paper's
     # budget (which is the paper preset, on a GPU). 4,800 training frames.
-    synth = SynthConfig(
-        level="lmo",
-        train_scenes=400,
-        train_frames_per_scene=12,
-        test_scenes=4,
-        test_frames_per_scene=20,
-    )
-    return _cpu("lmo", synth, seg_steps=480, reg_steps=12000)
+    return _cpu("lmo", 400, 480, 12000)
 
 
 def _ci() -> Config:

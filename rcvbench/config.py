@@ -93,13 +93,21 @@ LOSS_VARIANTS = {
 LOSSES = tuple(LOSS_VARIANTS)
 
 
-def setting(default: Any, *scope: str, views: dict[str, Any] | None = None) -> Any:
+def setting(
+    default: Any,
+    *scope: str,
+    views: dict[str, Any] | None = None,
+    omit_default: bool = False,
+) -> Any:
     """A config field with its scope (see above). ``views`` maps a scope to a function of
-    the value giving what that scope sees of it (default: the value itself)."""
+    the value giving what that scope sees of it (default: the value itself).
+    ``omit_default``: the field is left out of ids while it holds its default, for an
+    option added after ids were published whose default is what the code did before it
+    (the stored networks without it are the same networks, and keep their ids)."""
     unknown = set(scope) - set(SCOPES)
     if unknown:
         raise ValueError(f"unknown scope {unknown}")
-    meta = {"scope": frozenset(scope), "views": dict(views or {})}
+    meta = {"scope": frozenset(scope), "views": dict(views or {}), "omit_default": omit_default}
     if isinstance(default, (list, dict, set)):
         raise TypeError("config defaults must be immutable")
     return field(default=default, metadata=meta)
@@ -165,6 +173,11 @@ class ModelConfig:
     # for ED_S / ED_SM on the normalised scene and for ED_M on the voters in object radii.
     seg_radius_scale: float = setting(1.0, *_SEG_NETS)
     reg_radius_scale: float = setting(1.0, ED_M)
+    # Foreground prior p of the segmentation output (0: the backend's own init, the
+    # paper's). The output bias starts at log(p / (1 - p)), so an untrained ED_S predicts
+    # the foreground's share instead of 0.5 and does not spend its first steps learning
+    # how rare the object is (docs/decisions.md has the measured effect).
+    seg_prior: float = setting(0.0, *_SEG_NETS, omit_default=True)
 
 
 @dataclass(frozen=True)
@@ -264,7 +277,8 @@ class Config:
 
 def scoped(obj: Any, *scopes: str, prefix: str = "") -> dict[str, Any]:
     """``{dotted key: value}`` of the fields of ``obj`` (a Config or one of its sections)
-    whose scope meets ``scopes``, each seen through its view for the first scope it has."""
+    whose scope meets ``scopes``, each seen through its view for the first scope it has;
+    an ``omit_default`` field at its default is left out."""
     out: dict[str, Any] = {}
     for f in fields(obj):
         value = getattr(obj, f.name)
@@ -272,6 +286,8 @@ def scoped(obj: Any, *scopes: str, prefix: str = "") -> dict[str, Any]:
             out.update(scoped(value, *scopes, prefix=f"{prefix}{f.name}."))
             continue
         hit = [s for s in scopes if s in f.metadata["scope"]]
+        if f.metadata["omit_default"] and value == f.default:
+            continue
         if hit:
             # A view applies only when every scope asked for sees the field through it.
             views = {f.metadata["views"].get(s) for s in hit}
@@ -490,6 +506,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
     ):
         if getattr(cfg.train, key) < 0:
             raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
+    if not 0.0 <= cfg.model.seg_prior < 1.0:
+        raise ConfigError(
+            f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "
+            "(a foreground share; 0 keeps the backend's init)"
+        )
     if not cfg.data.objects:
         raise ConfigError(f"{source}: data.objects is empty (expected at least one obj_id)")
     if cfg.synth.objects_per_scene > cfg.synth.n_objects:

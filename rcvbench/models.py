@@ -29,6 +29,7 @@ Any registered backend plugs into either (:func:`build_model`).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,7 +38,8 @@ import torch
 from torch import nn
 
 from rcvbench.backends import build_backend
-from rcvbench.config import Config
+from rcvbench.config import Config, ModelConfig
+from rcvbench.errors import ConfigError
 
 STAGES = ("segment", "sample", "regress")
 # ED_M's unit of length when the object is not known (a LINEMOD-sized object's radius).
@@ -353,6 +355,26 @@ class Parallel(nn.Module):
         return Prediction(probs, voters, radii, valid, index, clock.timings)
 
 
+def init_seg_prior(net: nn.Module, m: ModelConfig) -> nn.Module:
+    """Start the foreground logit (output channel 0) at log(p / (1 - p)), p = m.seg_prior.
+
+    The output layer is the backend's last Linear / Conv1d; its bias for channel 0 is set,
+    its weights are kept, so the untrained network's mean foreground probability is about
+    p instead of 0.5. ``seg_prior = 0`` leaves the backend's init (the paper's).
+    """
+    if m.seg_prior <= 0.0:
+        return net
+    layers = [mod for mod in net.modules() if isinstance(mod, (nn.Linear, nn.Conv1d))]
+    if not layers or layers[-1].bias is None:
+        raise ConfigError(
+            f"model.seg_prior: backend {m.backend!r} has no output bias to start from "
+            "(use seg_prior = 0)"
+        )
+    with torch.no_grad():
+        layers[-1].bias[0] = math.log(m.seg_prior / (1.0 - m.seg_prior))
+    return net
+
+
 def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | Parallel:
     """The architecture ``cfg.model.architecture`` with backend ``cfg.model.backend``.
 
@@ -363,11 +385,11 @@ def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | 
     m, d = cfg.model, cfg.data
     k = d.n_keypoints
     if m.architecture == "cascade":
-        seg_net = build_backend(m.backend, 0, 1, m.size, m.seg_radius_scale)
+        seg_net = init_seg_prior(build_backend(m.backend, 0, 1, m.size, m.seg_radius_scale), m)
         reg_net = build_backend(m.backend, 0, k, m.size, m.reg_radius_scale)
         scale = DEFAULT_VOTER_SCALE if object_diameter is None else object_diameter / 2
         return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale)
-    net = build_backend(m.backend, 0, 1 + k, m.size, m.seg_radius_scale)
+    net = init_seg_prior(build_backend(m.backend, 0, 1 + k, m.size, m.seg_radius_scale), m)
     return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
 
 

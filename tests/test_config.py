@@ -55,6 +55,7 @@ def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
         ("[data]\nn_keypoints = 2\n", "data.n_keypoints"),
         ("[data]\nn_foreground = 99999999\n", "data.n_foreground"),
         ("[voting]\nrho = -1.0\n", "voting.rho"),
+        ("[model]\nseg_prior = 1.0\n", "model.seg_prior"),
         ('preset = "huge"\n', "preset"),
         ("[train\n", "not valid TOML"),
     ],
@@ -148,6 +149,7 @@ MOVES = {
     "model.size": ("smoke", TRAINING),
     "model.seg_radius_scale": (2.0, SEG),
     "model.reg_radius_scale": (2.0, {"ed_m", "training", "group", "cell"}),
+    "model.seg_prior": (0.03, {"ed_s", "ed_sm", "training", "group", "cell"}),
     "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
     "loss.alpha_beta_switch_epoch": (2, REG),
     "loss.alpha_beta_before": ((0.5, 0.5), REG),
@@ -230,6 +232,16 @@ def test_changing_each_field_moves_exactly_its_ids(tmp_path):
         after = _ids(changed, tmp_path)
         moved = {k for k in before if after[k] != before[k]}
         assert moved == expected, f"{key}: moved {sorted(moved)}, expected {sorted(expected)}"
+
+
+def test_an_option_added_later_keeps_every_id_while_at_its_default(tmp_path):
+    base = config.preset("ci")
+    omitted = [f for f in dataclasses.fields(config.ModelConfig) if f.metadata["omit_default"]]
+    assert omitted, "model.seg_prior is declared omit_default"
+    ids = config.scoped(base, *config.SCOPES)
+    assert not any(f"model.{f.name}" in ids for f in omitted)
+    explicit = config.from_dict({"model": {"seg_prior": 0.0}}, base=base)
+    assert _ids(explicit, tmp_path) == _ids(base, tmp_path)
 
 
 def test_a_segmentation_loss_change_moves_ed_s_too(tmp_path):

@@ -220,3 +220,20 @@ def test_each_network_gets_its_own_neighbourhood_radius_scale():
     reg = [layer.radii for layer in model.reg_net.sa]
     assert seg == [tuple(1.5 * r for r in radii) for radii in base]
     assert reg == [tuple(3.0 * r for r in radii) for radii in base]
+
+
+@pytest.mark.parametrize("architecture", ["cascade", "parallel"])
+@pytest.mark.parametrize("backend", sorted(REGISTRY))
+def test_a_seg_prior_starts_every_backend_at_that_foreground_share(architecture, backend):
+    cfg = preset("ci")
+    model_cfg = replace(cfg.model, architecture=architecture, backend=backend)
+    batch = fake_batch(b=2, n=256)
+    probs = {}
+    for prior in (0.0, 0.03):
+        torch.manual_seed(0)
+        cfg = replace(cfg, model=replace(model_cfg, seg_prior=prior))
+        model = models.build_model(cfg).eval()
+        with torch.no_grad():
+            probs[prior] = model.predict(batch, threshold=0.0).probs.mean().item()
+    assert abs(probs[0.03] - 0.03) < 0.01  # the untrained network says "3 % foreground"
+    assert abs(probs[0.0] - 0.03) > 0.1  # the backend's own init does not

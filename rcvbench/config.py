@@ -329,7 +329,9 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     held about two voters), keypoints 1 half-extent out instead of 2 (the same radius
     error moves them half as far; docs/decisions.md has both measured). 10 epochs of
     validation and checkpoints (20 made ED_S's validation ~20 % of its training);
-    lr 1e-3 (the short budget starts 10x above the paper's 1e-4), x0.1 at 2/5 and 4/5;
+    lr 3e-3 (the paper starts at 1e-4 for 250 epochs), x0.1 once, at 4/5 (a decay at 2/5
+    left ED_S 64 steps at full rate, and it had only just left "all background"); ED_S's
+    output starts at a 3 % foreground prior (``model.seg_prior``, the easy level's share);
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. The synthetic
     set: ``train_scenes`` of 12 frames, 80 test frames of 4 scenes, the level named like
     the preset, ``synth`` for the rest (clutter).
@@ -345,12 +347,12 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
             **synth,
         ),
         data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
-        model=ModelConfig(size="smoke", reg_radius_scale=3.0),
+        model=ModelConfig(size="smoke", reg_radius_scale=3.0, seg_prior=0.03),
         loss=LossConfig(alpha_beta_switch_epoch=4),
         train=TrainConfig(
             epochs=10,
-            lr=1e-3,
-            lr_step_epochs=4,
+            lr=3e-3,
+            lr_step_epochs=8,
             batch_seg=8,
             batch_reg=16,
             seg_steps=seg_steps,

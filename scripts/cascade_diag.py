@@ -1,0 +1,113 @@
+"""Where a trained cascade loses its frames: ED_S's foreground by threshold, and ADD(S) by mIoU.
+
+For one run directory (``rcvbench train`` / ``demo``'s ``run/``, or an ablation cell's
+training) and one object, on the first ``--frames`` frames of a split (evenly spaced):
+
+- ED_S alone: mean precision, recall and foreground IoU of ``sigmoid >= t`` for a few
+  thresholds t, and the *voter purity* of the cascade's own sampling (the share of the M
+  sampled voters that are on the object, per frame);
+- with ``results.parquet`` in the run directory (what evaluation wrote): ADD(S) after
+  ICP, VCS and the median keypoint error of the frames binned by their test mIoU.
+
+Example (the numbers of reports/README.md, "The easy level")::
+
+    python scripts/cascade_diag.py demo-easy/run --obj 1
+
+after ``nox -s demo -- --preset easy --out demo-easy``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from rcvbench import config, runs
+from rcvbench.data.bop import BopDataset
+from rcvbench.data.open import sample_source
+
+THRESHOLDS = (0.2, 0.3, 0.5, 0.7, 0.9)
+MIOU_BINS = [0.0, 0.6, 0.7, 0.8, 0.9, 1.0]
+
+
+def foreground_by_threshold(model, samples, frames: np.ndarray) -> tuple[pd.DataFrame, np.ndarray]:
+    """Per threshold: mean precision / recall / IoU over ``frames``; and each frame's purity."""
+    rows, purity = [], []
+    for i in frames:
+        x = samples[int(i)]
+        with torch.no_grad():
+            p = torch.sigmoid(model.segment(x["points"][None]))[0].numpy()
+            pred = model.predict(x, torch.Generator().manual_seed(0))
+        y = x["labels"].numpy() > 0.5
+        for t in THRESHOLDS:
+            hit = p >= t
+            tp, fp, fn = (hit & y).sum(), (hit & ~y).sum(), (~hit & y).sum()
+            rows.append(
+                {
+                    "threshold": t,
+                    "precision": tp / max(tp + fp, 1),
+                    "recall": tp / max(tp + fn, 1),
+                    "fg_iou": tp / max(tp + fp + fn, 1),
+                    "predicted": int(hit.sum()),
+                }
+            )
+        voters = pred.voter_index[0][pred.voter_valid[0]].numpy()
+        purity.append(y[voters].mean() if len(voters) else np.nan)
+    table = (
+        pd.DataFrame(rows)
+        .groupby("threshold")
+        .agg(
+            precision=("precision", "mean"),
+            recall=("recall", "mean"),
+            fg_iou=("fg_iou", "mean"),
+            predicted_median=("predicted", "median"),
+        )
+    )
+    return table, np.array(purity)
+
+
+def adds_by_miou(results: pd.DataFrame) -> pd.DataFrame:
+    """ADD(S) after ICP, VCS and median keypoint error of the frames, binned by test mIoU."""
+    bins = pd.cut(results["miou"], MIOU_BINS, include_lowest=True)
+    return results.groupby(bins, observed=True).agg(
+        frames=("correct_icp", "size"),
+        adds_icp=("correct_icp", "mean"),
+        vcs=("vcs", "mean"),
+        kp_err_mm=("kp_err_mm", "median"),
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run", type=Path, help="a run directory with config.toml and checkpoints/")
+    p.add_argument("--obj", type=int, default=1)
+    p.add_argument("--split", default="test")
+    p.add_argument("--frames", type=int, default=80)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+
+    cfg = config.load(args.run / "config.toml")
+    model = runs.load_trained(cfg, args.run, args.obj, device="cpu")
+    source = sample_source(cfg, args.run, BopDataset(Path(cfg.data.root)), progress=False)
+    samples = source(args.split, args.obj)
+    frames = np.linspace(0, len(samples) - 1, min(len(samples), args.frames)).astype(int)
+    table, purity = foreground_by_threshold(model, samples, frames)
+    print(f"ED_S on {len(frames)} {args.split} frames of obj {args.obj}:")
+    print(table.round(3).to_string())
+    print(
+        f"voter purity: mean {np.nanmean(purity):.3f}, median {np.nanmedian(purity):.3f}; "
+        f"frames below 0.9: {(purity < 0.9).sum()}, below 0.7: {(purity < 0.7).sum()}"
+    )
+    results_path = args.run / "results.parquet"
+    if results_path.exists():
+        results = pd.read_parquet(results_path)
+        results = results[results["obj_id"] == args.obj]
+        print("\nframes by test mIoU (results.parquet):")
+        print(adds_by_miou(results).round(3).to_string())
+
+
+if __name__ == "__main__":
+    main()

@@ -335,9 +335,8 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. ED_S's
     foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
     ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
-    its 4 budgets). The synthetic
-    set: ``train_scenes`` of 12 frames, 80 test frames of 4 scenes, the level named like
-    the preset, ``synth`` for the rest (clutter).
+    its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 4
+    scenes, the level named like the preset, ``synth`` for the rest (clutter).
     """
     return Config(
         preset=name,
@@ -369,9 +368,9 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
 
 
 def _easy() -> Config:
-    # Does the pipeline learn: ED_S 160 steps (~6 min on 2 quiet cores), ED_M 1,000 (~5
-    # min); ablations/easy_budget.toml measured the alternatives. 2,400 training frames of
-    # light clutter (~2 min to generate, once); 80 test frames of obj 1.
+    # Does the pipeline learn: ED_S 160 steps (~7 min on 2 quiet cores), ED_M 1,000 (~5
+    # min); ablations/easy_budget.toml and easy_steps.toml measured the alternatives. 2,400
+    # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
     return _cpu("easy", 200, 160, 1000, objects_per_scene=3, distractors_per_scene=2)
 
 

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from rcvbench import config, runs
+from rcvbench import config, metrics, runs
 from rcvbench.data.bop import BopDataset
 from rcvbench.data.open import sample_source
 
@@ -34,37 +34,35 @@ MIOU_BINS = [0.0, 0.6, 0.7, 0.8, 0.9, 1.0]
 
 
 def foreground_by_threshold(model, samples, frames: np.ndarray) -> tuple[pd.DataFrame, np.ndarray]:
-    """Per threshold: mean precision / recall / IoU over ``frames``; and each frame's purity."""
+    """Per threshold: mean precision / recall / IoU over ``frames`` (valid points only, as
+    evaluation counts them); and each frame's voter purity."""
     rows, purity = [], []
     for i in frames:
         x = samples[int(i)]
         with torch.no_grad():
-            p = torch.sigmoid(model.segment(x["points"][None]))[0].numpy()
             pred = model.predict(x, torch.Generator().manual_seed(0))
-        y = x["labels"].numpy() > 0.5
+        valid = x["point_valid"].numpy()
+        p = pred.probs[0].numpy()[valid]
+        y = x["labels"].numpy()[valid] > 0.5
         for t in THRESHOLDS:
             hit = p >= t
-            tp, fp, fn = (hit & y).sum(), (hit & ~y).sum(), (~hit & y).sum()
+            tp = np.count_nonzero(hit & y)
             rows.append(
                 {
                     "threshold": t,
-                    "precision": tp / max(tp + fp, 1),
-                    "recall": tp / max(tp + fn, 1),
-                    "fg_iou": tp / max(tp + fp + fn, 1),
+                    "precision": tp / max(np.count_nonzero(hit), 1),
+                    "recall": tp / max(np.count_nonzero(y), 1),
+                    "fg_iou": metrics.iou(hit, y),
                     "predicted": int(hit.sum()),
                 }
             )
         voters = pred.voter_index[0][pred.voter_valid[0]].numpy()
-        purity.append(y[voters].mean() if len(voters) else np.nan)
-    table = (
-        pd.DataFrame(rows)
-        .groupby("threshold")
-        .agg(
-            precision=("precision", "mean"),
-            recall=("recall", "mean"),
-            fg_iou=("fg_iou", "mean"),
-            predicted_median=("predicted", "median"),
-        )
+        purity.append(x["labels"].numpy()[voters].mean() if len(voters) else np.nan)
+    table = pd.DataFrame(rows).groupby("threshold").agg(
+        precision=("precision", "mean"),
+        recall=("recall", "mean"),
+        fg_iou=("fg_iou", "mean"),
+        predicted_median=("predicted", "median"),
     )
     return table, np.array(purity)
 

@@ -58,11 +58,15 @@ def foreground_by_threshold(model, samples, frames: np.ndarray) -> tuple[pd.Data
             )
         voters = pred.voter_index[0][pred.voter_valid[0]].numpy()
         purity.append(x["labels"].numpy()[voters].mean() if len(voters) else np.nan)
-    table = pd.DataFrame(rows).groupby("threshold").agg(
-        precision=("precision", "mean"),
-        recall=("recall", "mean"),
-        fg_iou=("fg_iou", "mean"),
-        predicted_median=("predicted", "median"),
+    table = (
+        pd.DataFrame(rows)
+        .groupby("threshold")
+        .agg(
+            precision=("precision", "mean"),
+            recall=("recall", "mean"),
+            fg_iou=("fg_iou", "mean"),
+            predicted_median=("predicted", "median"),
+        )
     )
     return table, np.array(purity)
 

@@ -392,6 +392,9 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")
     p.add_argument("--no-record", action="store_true", help="no recording.rrd")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--threads", type=int, default=0, help="torch threads (default 0: one per core)"
+    )
 
 
 @command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary", _args_demo)
@@ -405,6 +408,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 
     cfg = replace(config.preset(args.preset), name="demo", seed=args.seed)
     cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", backend="pointnet2"))
+    cfg = config.validate(replace(cfg, train=replace(cfg.train, threads=args.threads)), "--threads")
     start = time.perf_counter()
     root = args.out / "dataset"
     print(f"[1/3] synthetic BOP dataset -> {root}")

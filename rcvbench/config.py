@@ -508,6 +508,7 @@ def validate(cfg: Config, source: str = "config") -> Config:
         "reg_frames",
         "seg_val_samples",
         "reg_val_samples",
+        "threads",
     ):
         if getattr(cfg.train, key) < 0:
             raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")

@@ -71,6 +71,15 @@ def test_an_unknown_preset_is_blamed_on_the_option_not_the_file(tmp_path, capsys
     assert not (tmp_path / "run").exists()
 
 
+def test_a_negative_demo_thread_count_is_refused_before_any_work(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "--preset", "ci", "--threads", "-1", "--out", str(out)]) == 2
+    assert _one_error_line(capsys) == (
+        "rcvbench demo: error: --threads: train.threads = -1 must be >= 0"
+    )
+    assert not out.exists()
+
+
 def test_a_refused_training_leaves_no_config_behind(tmp_path, capsys):
     config = tmp_path / "run.toml"
     config.write_text(f'preset = "ci"\n[data]\nroot = "{tmp_path / "no_dataset"}"\n')

@@ -603,27 +603,47 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     children[keep] lists them (child-major: (c, b) after (c, b') for b' < b)."""
     n_pairs = hits.shape[1]
     lengths = counts[keep]
+    start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=lengths.device)
+    torch.cumsum(lengths, 0, out=start[1:])
     child, parent = keep.nonzero().unbind(1)  # kept children, child-major
     parent_lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, parent)
     if bool((lengths == parent_lengths).all()):  # every pair hits its kept children
         box, p = _ragged_arange(pairs.start.index_select(0, parent), parent_lengths)
-        child = child.index_select(0, box)
-    else:
-        flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
-        sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
-        idx = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
-        child = torch.repeat_interleave(
-            torch.arange(8, device=idx.device), torch.count_nonzero(sel, dim=1)
-        )
-        p = idx - child * n_pairs
-        new_id = torch.cumsum(keep.view(-1), 0) - 1
-        box = new_id.index_select(0, child * keep.shape[1] + pairs.box.index_select(0, p))
+        f = pairs.f.index_select(1, p)
+        f[0:3] += _child_steps(size, f).index_select(1, child.index_select(0, box))
+        return _Pairs(box, pairs.voter.index_select(0, p), f, start)
+    flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
+    sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
+    p = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
+    # child c's pairs are one contiguous run of p (its kept boxes' pair ranges), so neither
+    # a per-pair child index nor a box lookup is needed: new box ids are the runs' ranks
+    first_box = torch.zeros(9, dtype=torch.int64, device=keep.device)
+    torch.cumsum(keep.sum(1), 0, out=first_box[1:])
+    runs = start.index_select(0, first_box).tolist()
+    steps = _child_steps(size, pairs.f)
+    for c in range(1, 8):
+        p[runs[c] : runs[c + 1]] -= c * n_pairs
     f = pairs.f.index_select(1, p)
-    step = (1 - 2 * _OCTANTS.to(f.device)).T.to(f.dtype) * (size // 4)  # parent -> child centre
-    f[0:3] += step.index_select(1, child)
-    start = torch.zeros(lengths.shape[0] + 1, dtype=torch.int64, device=f.device)
-    torch.cumsum(lengths, 0, out=start[1:])
-    return _Pairs(box, pairs.voter.index_select(0, p), f, start)
+    for c in range(8):
+        f[0:3, runs[c] : runs[c + 1]] += steps[:, c : c + 1]
+    return _Pairs(_group_ids(start), pairs.voter.index_select(0, p), f, start)
+
+
+def _group_ids(start: torch.Tensor) -> torch.Tensor:
+    """(P,) int64 group of every element of groups laid end to end, group g being
+    start[g]:start[g + 1] ((G + 1,) non-decreasing, start[0] = 0; empty groups allowed): a
+    running count of the group starts (cheaper than repeat_interleave at these sizes)."""
+    n = int(start[-1])
+    marks = torch.zeros(n + 1, dtype=torch.int64, device=start.device)
+    inner = start[1:-1]
+    marks.index_add_(0, inner, torch.ones_like(inner))
+    return marks[:n].cumsum_(0)
+
+
+def _child_steps(size: int, like: torch.Tensor) -> torch.Tensor:
+    """(3, 8) offset from a box's centre to each child's, as the pairs' u = voter - centre
+    changes: parent u -> child u (child c = 4i + 2j + k)."""
+    return (1 - 2 * _OCTANTS.to(like.device)).T.to(like.dtype) * (size // 4)
 
 
 def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best):
@@ -665,12 +685,11 @@ def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best):
         first = torch.where(far, (lo - dist - kappa - eps - _SLAB_MARGIN + reach) / _BIN, 0.0)
         after = torch.where(far, (hi - dist + eps + _SLAB_MARGIN + reach) / _BIN, n_bins - 1.0)
         row = box * (n_bins + 1)
-        first = first.clamp_(0, n_bins).long().add_(row)  # >= 0: truncation is floor
-        after = after.clamp_(-1, n_bins - 1).floor_().long().add_(row + 1)
+        first = torch.add(first.clamp_(0, n_bins).long(), row, out=ends[0, s:e])  # floor: >= 0
+        after = torch.add(after.clamp_(-1, n_bins - 1).floor_().long(), row + 1, out=ends[1, s:e])
         ones = torch.ones(box.shape[0], dtype=hist.dtype, device=hist.device)
         hist.index_add_(0, first, ones)
         hist.index_add_(0, after, ones, alpha=-1)
-        ends[0, s:e], ends[1, s:e] = first, after
     bins = hist.view(boxes.shape[0], n_bins + 1).cumsum(1)
     where = torch.arange(n_bins + 1, device=bins.device)
     own = (where >= t_lo[:, None]) & (where <= t_hi[:, None])
@@ -689,8 +708,7 @@ def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
     torch.cumsum(keep, 0, out=before[1:])
     last = torch.ones(1, dtype=torch.bool, device=p.device)
     start = before.index_select(0, pairs.start)[torch.cat([alive, last])]
-    new_id = torch.cumsum(alive, 0) - 1
-    box = new_id.index_select(0, pairs.box.index_select(0, p))
+    box = _group_ids(start)  # a dead box keeps no pair: the kept pairs stay grouped
     return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
 
 

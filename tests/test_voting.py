@@ -373,3 +373,11 @@ def test_accumulator_windows_equal_the_full_accumulators_there():
         sx, sy, sz = counts.shape
         assert counts.shape[0] <= 9 and counts.numel() > 0
         assert torch.equal(counts, full.accumulators[k][x : x + sx, y : y + sy, z : z + sz])
+
+
+def test_group_ids_label_every_element_with_its_group_empty_groups_included():
+    lengths = torch.tensor([0, 3, 0, 0, 2, 1, 0])
+    start = torch.cat([torch.zeros(1, dtype=torch.int64), lengths.cumsum(0)])
+    expected = torch.repeat_interleave(torch.arange(7), lengths)
+    assert torch.equal(voting._group_ids(start), expected)
+    assert voting._group_ids(torch.zeros(3, dtype=torch.int64)).shape == (0,)

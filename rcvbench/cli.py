@@ -39,7 +39,18 @@ def _args_synth(p: argparse.ArgumentParser) -> None:
     p.add_argument("--level", help="easy | medium | lmo (default: the preset's synth.level)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same files)")
     p.add_argument("--no-noise", action="store_true", help="exact ray-cast depth, no sensor model")
+    p.add_argument("--train-scenes", type=int, help="train scenes (default: the preset's)")
+    p.add_argument("--test-scenes", type=int, help="test scenes (default: the preset's)")
+    p.add_argument("--test-frames", type=int, help="frames per test scene (default: the preset's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+# synth options that set a SynthConfig field of the same meaning
+_SYNTH_SIZES = {
+    "train_scenes": "train_scenes",
+    "test_scenes": "test_scenes",
+    "test_frames": "test_frames_per_scene",
+}
 
 
 @command("synth", "generate the built-in synthetic BOP dataset", _args_synth)
@@ -48,12 +59,22 @@ def _run_synth(args: argparse.Namespace) -> int:
 
     from rcvbench.config import preset
     from rcvbench.data import synth
+    from rcvbench.errors import ConfigError
 
     cfg = preset(args.preset).synth
     if args.level:
         cfg = replace(cfg, level=synth.level(args.level).name)
     if args.no_noise:
         cfg = replace(cfg, noise=False)
+    for option, field in _SYNTH_SIZES.items():
+        value = getattr(args, option)
+        if value is None:
+            continue
+        least = 0 if option == "train_scenes" else 1  # a test split needs a scene
+        if value < least:
+            flag = "--" + option.replace("_", "-")
+            raise ConfigError(f"{flag}: expected a count >= {least}, got {value}")
+        cfg = replace(cfg, **{field: value})
     report = synth.generate(args.out, cfg, seed=args.seed, progress=not args.quiet)
     print(synth.format_report(report))
     return 0
@@ -324,6 +345,15 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-icp", action="store_true", help="skip the ICP refinement")
     p.add_argument(
+        "--data",
+        type=Path,
+        help="evaluate on this BOP dataset's test split instead of the run's (needs --out)",
+    )
+    p.add_argument("--out", type=Path, help="where the results go (default: the run directory)")
+    p.add_argument(
+        "--seg-threshold", type=float, help="ED_S foreground probability (default: the run's)"
+    )
+    p.add_argument(
         "--no-record",
         action="store_true",
         help="leave recording.rrd as it is (default: its evaluation is replaced by this one)",
@@ -340,7 +370,8 @@ def _run_eval(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from rcvbench import config, evaluate
-    from rcvbench.errors import CheckpointError
+    from rcvbench.data.bop import BopDataset
+    from rcvbench.errors import CheckpointError, ConfigError
     from rcvbench.pipeline import record_history, run_id
     from rcvbench.recording import open_recorder
     from rcvbench.runs import load_history
@@ -357,8 +388,18 @@ def _run_eval(args: argparse.Namespace) -> int:
     cfg = config.load(args.run / "config.toml")
     if args.no_icp:
         cfg = replace(cfg, eval=replace(cfg.eval, icp=False))
+    if args.seg_threshold is not None:
+        cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=args.seg_threshold))
+        cfg = config.validate(cfg, "--seg-threshold")
+    dataset = None
+    if args.data is not None:  # the run's own results stay those of its own test split
+        if args.out is None:
+            raise ConfigError(f"--data {args.data}: needs --out (where its results go)")
+        dataset = BopDataset(args.data)
+    out = args.out or args.run
+    out.mkdir(parents=True, exist_ok=True)
     rec = open_recorder(  # the run's training stays in it; this evaluation replaces the last
-        args.run / "recording.rrd",
+        out / "recording.rrd",
         run_id(cfg),
         config=cfg.record,
         enabled=not args.no_record,
@@ -369,13 +410,16 @@ def _run_eval(args: argparse.Namespace) -> int:
         summary = evaluate.evaluate(
             args.run,
             cfg,
+            dataset=dataset,
             oracle=args.oracle,
             recorder=rec,
             progress=not args.quiet,
+            out_dir=out,
+            cache_dir=None if dataset is None else out / "cache",
             oracle_noise=args.oracle_noise_mm / 1000.0,
         )
     print(evaluate.format_summary(summary))
-    print(f"results -> {args.run}/results.parquet, summary.json, bop_results.csv")
+    print(f"results -> {out}/results.parquet, summary.json, bop_results.csv")
     return 0
 
 
@@ -392,9 +436,7 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")
     p.add_argument("--no-record", action="store_true", help="no recording.rrd")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument(
-        "--threads", type=int, default=0, help="torch threads (default 0: one per core)"
-    )
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: one per core)")
 
 
 @command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary", _args_demo)

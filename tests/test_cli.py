@@ -80,6 +80,19 @@ def test_a_negative_demo_thread_count_is_refused_before_any_work(tmp_path, capsy
     assert not out.exists()
 
 
+def test_synth_split_sizes_come_from_the_options(tmp_path, capsys):
+    out = tmp_path / "ds"
+    argv = ["synth", "--preset", "ci", "--out", str(out), "--quiet", "--train-scenes", "0"]
+    assert cli.main([*argv, "--test-scenes", "3", "--test-frames", "1"]) == 0
+    assert sorted(p.name for p in (out / "test").iterdir()) == ["000000", "000001", "000002"]
+    assert not (out / "train").exists() or not any((out / "train").iterdir())
+    capsys.readouterr()
+    assert cli.main([*argv, "--test-scenes", "0"]) == 2
+    assert _one_error_line(capsys) == (
+        "rcvbench synth: error: --test-scenes: expected a count >= 1, got 0"
+    )
+
+
 def test_a_refused_training_leaves_no_config_behind(tmp_path, capsys):
     config = tmp_path / "run.toml"
     config.write_text(f'preset = "ci"\n[data]\nroot = "{tmp_path / "no_dataset"}"\n')

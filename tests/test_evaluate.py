@@ -167,6 +167,45 @@ def test_eval_command_reevaluates_a_run_and_replaces_its_recordings_evaluation(c
     assert timeline_range(rrd, "frame") == (0, summary["n_rows"] - 1)
 
 
+def test_eval_on_another_dataset_writes_only_to_out(ci_run, tmp_path, capsys):
+    # A test-only dataset of the same objects, seeded apart: the run's own results and
+    # recording stay those of its own test split.
+    _, run_dir, _ = ci_run
+    before = {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()}
+    other = tmp_path / "wide"
+    argv = ["synth", "--preset", "ci", "--out", str(other), "--seed", "7", "--quiet"]
+    assert cli.main([*argv, "--train-scenes", "0", "--test-scenes", "2", "--test-frames", "2"]) == 0
+    out = tmp_path / "on_wide"
+    argv = ["eval", str(run_dir), "--data", str(other), "--out", str(out), "--quiet"]
+    assert cli.main([*argv, "--seg-threshold", "0.0", "--no-icp"]) == 0
+    capsys.readouterr()
+    rows = pd.read_parquet(out / "results.parquet")
+    assert sorted(rows["scene_id"].unique()) == [0, 1] and len(rows) >= 2
+    assert (out / "summary.json").is_file() and (out / "recording.rrd").is_file()
+    assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == before
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--data", "{other}"], "--data {other}: needs --out (where its results go)"),
+        (["--seg-threshold", "1.5"], "eval.seg_threshold = 1.5 must lie in [0, 1]"),
+        (["--data", "{missing}", "--out", "{out}"], "{missing}"),
+    ],
+)
+def test_eval_refuses_bad_options_before_writing_anything(ci_run, tmp_path, capsys, extra, message):
+    _, run_dir, _ = ci_run
+    paths = {"other": tmp_path / "other", "missing": tmp_path / "missing", "out": tmp_path / "out"}
+    (paths["other"]).mkdir()
+    extra = [a.format(**paths) for a in extra]
+    before = {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()}
+    assert cli.main(["eval", str(run_dir), *extra, "--quiet"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("rcvbench eval: error: ") and message.format(**paths) in line
+    assert not paths["out"].exists()
+    assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == before
+
+
 def test_an_empty_prediction_is_a_failed_row_and_the_run_goes_on(ci_run, clean_dataset, tmp_path):
     cfg, run_dir, _ = ci_run
     cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=1.0))  # nothing passes

@@ -335,8 +335,11 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. ED_S's
     foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
     ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
-    its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 4
-    scenes, the level named like the preset, ``synth`` for the rest (clutter).
+    its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 20
+    scenes (4 each: frames of a scene share its layout, and on 4 scenes of 20 frames one
+    cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40 scenes of 4;
+    reports/easy_steps_wide_split.csv), the level named like the preset, ``synth`` for the
+    rest (clutter).
     """
     return Config(
         preset=name,
@@ -344,8 +347,8 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
             level=name,
             train_scenes=train_scenes,
             train_frames_per_scene=12,
-            test_scenes=4,
-            test_frames_per_scene=20,
+            test_scenes=20,
+            test_frames_per_scene=4,
             **synth,
         ),
         data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
@@ -376,7 +379,7 @@ def _easy() -> Config:
 
 def _medium() -> Config:
     # CPU ablations: the easy budget x2 on LM-O's clutter (5 targets, 4 distractors) with
-    # some occlusion; every object is in the 80 test frames of 4 scenes.
+    # some occlusion; obj 1 is in all 80 test frames, the others in some.
     return _cpu("medium", 200, 320, 2000)
 
 

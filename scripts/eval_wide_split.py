@@ -6,7 +6,9 @@ trainings whose floats differ (reports/easy_steps.md). This script generates a t
 dataset of the matrix's level with more scenes and fewer frames each (seeded apart from the
 training scenes), evaluates every cell's networks on it at the cell's own evaluation
 settings, and writes one row per (cell, split) with the ADD(S) and its standard error over
-scenes (frames of a scene are not independent). Example::
+scenes (frames of a scene are not independent), and beside it (``*_by_miou.csv``) each
+cell's ADD(S) on the wide split by the frames' test mIoU, and (``*_paired.csv``) the paired
+difference of every two cells that differ in one axis. Example::
 
     python scripts/eval_wide_split.py runs/easy_steps --test-scenes 40 --test-frames 4 \\
         --out runs/wide/easy_steps --csv reports/easy_steps_wide_split.csv
@@ -59,6 +61,62 @@ def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:
     }
 
 
+MIOU_BINS = (0.0, 0.6, 0.7, 0.8, 0.9, 1.0)
+
+
+def by_miou(frames: pd.DataFrame, cell: dict) -> pd.DataFrame:
+    """ADD(S) after ICP, VCS and keypoint error by each frame's test mIoU (where frames are
+    lost: segmentation or radii)."""
+    bins = pd.cut(frames[C.MIOU], MIOU_BINS, include_lowest=True)
+    out = frames.groupby(bins, observed=True).agg(
+        frames=(C.CORRECT + C.ICP, "size"),
+        add_s_icp=(C.CORRECT + C.ICP, "mean"),
+        vcs=(C.VCS, "mean"),
+        kp_err_mm_median=(C.KP_ERR_MM, "median"),
+    )
+    out["add_s_icp"] *= 100
+    out["vcs"] *= 100
+    out = out.reset_index().rename(columns={C.MIOU: "miou_bin"})
+    out["miou_bin"] = out["miou_bin"].astype(str)
+    return out.assign(cell_id=cell["cell_id"], **cell["values"])
+
+
+def paired(frames: dict[str, pd.DataFrame], cells: list[dict]) -> pd.DataFrame:
+    """ADD(S) after ICP of every two cells that differ in one axis, paired frame by frame on
+    the wide split: the mean difference (b - a, points) and its standard error over scenes."""
+    rows = []
+    for i, a in enumerate(cells):
+        for b in cells[i + 1 :]:
+            changed = [k for k in a["values"] if a["values"][k] != b["values"][k]]
+            if len(changed) != 1:
+                continue
+            key = [C.SCENE_ID, C.IM_ID, C.OBJ_ID]
+            fa = frames[a["cell_id"]].set_index(key)[C.CORRECT + C.ICP].astype(float)
+            fb = frames[b["cell_id"]].set_index(key)[C.CORRECT + C.ICP].astype(float)
+            d = (fb - fa.reindex(fb.index)) * 100
+            per_scene = d.groupby(level=C.SCENE_ID).mean()
+            rows.append(
+                {
+                    "a": a["cell_id"],
+                    "b": b["cell_id"],
+                    **{k: "" if k in changed else v for k, v in a["values"].items()},
+                    "axis": changed[0],
+                    "from": a["values"][changed[0]],
+                    "to": b["values"][changed[0]],
+                    "diff_add_s_icp": float(d.mean()),
+                    "se": float(per_scene.std(ddof=1) / math.sqrt(len(per_scene))),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def write_csv(table: pd.DataFrame, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    table.to_csv(tmp, index=False, float_format="%.2f")
+    tmp.replace(path)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("store", type=Path, help="an ablation run store, e.g. runs/easy_steps")
@@ -81,7 +139,7 @@ def main() -> None:
     root = args.out / "dataset"
     synth.ensure(root, wide, seed=args.seed, progress=False)
     dataset = BopDataset(root)
-    rows = []
+    rows, bins, wide_frames = [], [], {}
     for cell in cells:
         own = pd.read_parquet(args.store / "cells" / cell["cell_id"] / "results.parquet")
         rows.append(row_of(own, "own", cell))
@@ -99,12 +157,14 @@ def main() -> None:
                 cache_dir=args.out / "cache",
             )
             print(f"{cell['cell_id']} {cell['values']}: {time.perf_counter() - start:.0f} s")
-        rows.append(row_of(pd.read_parquet(out / "results.parquet"), "wide", cell))
+        frames = pd.read_parquet(out / "results.parquet")
+        rows.append(row_of(frames, "wide", cell))
+        bins.append(by_miou(frames, cell))
+        wide_frames[cell["cell_id"]] = frames
     table = pd.DataFrame(rows)
-    args.csv.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.csv.with_suffix(".tmp")
-    table.to_csv(tmp, index=False, float_format="%.2f")
-    tmp.replace(args.csv)
+    write_csv(table, args.csv)
+    write_csv(pd.concat(bins), args.csv.with_name(args.csv.stem + "_by_miou.csv"))
+    write_csv(paired(wide_frames, cells), args.csv.with_name(args.csv.stem + "_paired.csv"))
     print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
 
 

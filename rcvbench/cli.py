@@ -353,6 +353,11 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seg-threshold", type=float, help="ED_S foreground probability (default: the run's)"
     )
+    from rcvbench.config import CHECKPOINTS  # light: no torch
+
+    p.add_argument(
+        "--checkpoint", choices=CHECKPOINTS, help="which epoch of each network (default: best)"
+    )
     p.add_argument(
         "--no-record",
         action="store_true",
@@ -391,6 +396,8 @@ def _run_eval(args: argparse.Namespace) -> int:
     if args.seg_threshold is not None:
         cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=args.seg_threshold))
         cfg = config.validate(cfg, "--seg-threshold")
+    if args.checkpoint is not None:
+        cfg = replace(cfg, eval=replace(cfg.eval, checkpoint=args.checkpoint))
     dataset = None
     if args.data is not None:  # the run's own results stay those of its own test split
         if args.out is None:

@@ -49,6 +49,7 @@ KEYPOINT_STRATEGIES = ("disperse", "fps", "bbox")
 SHELLS = ("default", "reference")
 ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
+CHECKPOINTS = ("best", "last")  # which epoch eval.checkpoint loads (runs.load_trained)
 LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
 
 
@@ -242,6 +243,10 @@ class EvalConfig:
     icp_mode: str = setting("point_to_plane", EVAL)
     icp_max_corr_rel: float = setting(0.1, EVAL)  # max correspondence, fraction of diameter
     icp_iterations: int = setting(30, EVAL)
+    # Which epoch of each network is evaluated: "best" (its validation ranks it, train.py)
+    # or "last" (the end of the schedule; a small validation subset can rank a lucky epoch
+    # of a still-swinging network first).
+    checkpoint: str = setting("best", EVAL, omit_default=True)
 
 
 @dataclass(frozen=True)
@@ -440,6 +445,7 @@ _CHOICES = {
     "data.keypoint_strategy": KEYPOINT_STRATEGIES,
     "voting.shell": SHELLS,
     "eval.icp_mode": ICP_MODES,
+    "eval.checkpoint": CHECKPOINTS,
     "train.device": DEVICES,
     "synth.level": LEVELS,
 }

@@ -445,7 +445,11 @@ def _evaluate(
     for obj_id in cfg.data.objects:
         samples = source(cfg.data.test_split, obj_id)
         obj = samples.model
-        model = None if oracle else runs.load_trained(cfg, run_dir, obj_id, device=device)
+        model = (
+            None
+            if oracle
+            else runs.load_trained(cfg, run_dir, obj_id, which=cfg.eval.checkpoint, device=device)
+        )
         gen = torch.Generator(device=device).manual_seed(
             runs.derive_seed(cfg.seed, obj_id, "eval") % 2**63
         )

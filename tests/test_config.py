@@ -56,6 +56,7 @@ def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
         ("[data]\nn_foreground = 99999999\n", "data.n_foreground"),
         ("[voting]\nrho = -1.0\n", "voting.rho"),
         ("[model]\nseg_prior = 1.0\n", "model.seg_prior"),
+        ('[eval]\ncheckpoint = "first"\n', "eval.checkpoint"),
         ('preset = "huge"\n', "preset"),
         ("[train\n", "not valid TOML"),
     ],
@@ -180,6 +181,7 @@ MOVES = {
     "eval.icp_mode": ("point_to_point", {"cell"}),
     "eval.icp_max_corr_rel": (0.2, {"cell"}),
     "eval.icp_iterations": (5, {"cell"}),
+    "eval.checkpoint": ("last", {"cell"}),
     "record.enabled": (False, {"cell"}),
     "record.detail_first": (1, {"cell"}),
     "record.detail_worst": (2, {"cell"}),
@@ -236,11 +238,17 @@ def test_changing_each_field_moves_exactly_its_ids(tmp_path):
 
 def test_an_option_added_later_keeps_every_id_while_at_its_default(tmp_path):
     base = config.preset("ci")
-    omitted = [f for f in dataclasses.fields(config.ModelConfig) if f.metadata["omit_default"]]
-    assert omitted, "model.seg_prior is declared omit_default"
+    omitted = [
+        f"{section}.{f.name}"
+        for section, cls in (("model", config.ModelConfig), ("eval", config.EvalConfig))
+        for f in dataclasses.fields(cls)
+        if f.metadata["omit_default"]
+    ]
+    assert {"model.seg_prior", "eval.checkpoint"} <= set(omitted)
     ids = config.scoped(base, *config.SCOPES)
-    assert not any(f"model.{f.name}" in ids for f in omitted)
-    explicit = config.from_dict({"model": {"seg_prior": 0.0}}, base=base)
+    assert not any(key in ids for key in omitted)
+    at_default = {"model": {"seg_prior": 0.0}, "eval": {"checkpoint": "best"}}
+    explicit = config.from_dict(at_default, base=base)
     assert _ids(explicit, tmp_path) == _ids(base, tmp_path)
 
 

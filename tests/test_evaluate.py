@@ -206,6 +206,20 @@ def test_eval_refuses_bad_options_before_writing_anything(ci_run, tmp_path, caps
     assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == before
 
 
+def test_eval_checkpoint_last_evaluates_the_last_epoch(ci_run, tmp_path, monkeypatch, capsys):
+    _, run_dir, _ = ci_run
+    loaded = []
+    real = runs.load_trained
+    monkeypatch.setattr(
+        runs, "load_trained", lambda *a, **k: loaded.append(k["which"]) or real(*a, **k)
+    )
+    argv = ["eval", str(run_dir), "--out", str(tmp_path), "--no-record", "--no-icp", "--quiet"]
+    assert cli.main([*argv, "--checkpoint", "last"]) == 0
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    assert loaded == ["last", "best"]
+
+
 def test_an_empty_prediction_is_a_failed_row_and_the_run_goes_on(ci_run, clean_dataset, tmp_path):
     cfg, run_dir, _ = ci_run
     cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=1.0))  # nothing passes

@@ -214,6 +214,12 @@ class TrainConfig:
     # keep validation near a tenth of its training.
     seg_val_samples: int = setting(0, *_SEG_NETS)
     reg_val_samples: int = setting(0, ED_M)
+    # Before each validation, BatchNorm's running statistics re-estimated at the current
+    # weights from this many training batches (train mode, no gradient, each batch weighing
+    # the same); 0: PyTorch's running averages, the paper's. At a high learning rate the
+    # running averages trail the weights, and validation (and the test) then run a network
+    # normalised for an older one (docs/decisions.md has the measured effect).
+    bn_batches: int = setting(0, *_ALL_NETS, omit_default=True)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation
@@ -517,6 +523,7 @@ def validate(cfg: Config, source: str = "config") -> Config:
         "reg_frames",
         "seg_val_samples",
         "reg_val_samples",
+        "bn_batches",
         "threads",
     ):
         if getattr(cfg.train, key) < 0:

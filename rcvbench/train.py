@@ -258,8 +258,20 @@ def fit(
                 )
         scheduler.step()
 
-        # validation, checkpoints, history
+        # validation (BatchNorm statistics first, when asked), checkpoints, history
         t_val = time.perf_counter()
+        if cfg.train.bn_batches:
+            _batch_norm_at_weights(
+                model,
+                network,
+                train_set,
+                cfg,
+                obj_id,
+                epoch,
+                device,
+                step_loss,
+                (variant, alpha, beta),
+            )
         val = validate(model, network, val_set, cfg, device, variant, alpha, beta, batch_size)
         t_val = time.perf_counter() - t_val
         row = {
@@ -317,7 +329,7 @@ def _loader(
     cfg: Config,
     obj_id: int,
     network: str,
-    epoch: int,
+    epoch: int | str,
 ) -> DataLoader:
     """This epoch's ``n_samples`` draws (whole permutations of ``dataset`` as long as they
     last), shuffled by a generator seeded from (seed, obj, network, epoch), so the order does
@@ -377,6 +389,50 @@ class Budget:
             return val_set
         pick = np.random.default_rng([seed, obj_id, 1]).choice(n, self.val_samples, False)
         return Subset(val_set, sorted(pick.tolist()))
+
+
+def _batch_norm_at_weights(
+    model: Cascade | Parallel,
+    network: str,
+    train_set: Dataset,
+    cfg: Config,
+    obj_id: int,
+    epoch: int,
+    device: torch.device,
+    step_loss: Callable[..., Any],
+    loss: tuple[losses.LossVariant, float, float],
+) -> None:
+    """``train.bn_batches`` seeded training batches of this epoch through
+    :func:`recompute_batch_norm` (``loss``: the step's (variant, alpha, beta))."""
+    batch = Budget.of(cfg, network).batch
+    n = cfg.train.bn_batches * batch
+    batches = _loader(train_set, batch, n, cfg, obj_id, network, f"bn/{epoch}")
+    forward = lambda b: step_loss(model, runs.to_device(b, device), *loss)  # noqa: E731
+    recompute_batch_norm(model.networks()[network], forward, batches)
+
+
+@torch.no_grad()
+def recompute_batch_norm(
+    module: torch.nn.Module, forward: Callable[[Any], Any], batches: Any
+) -> None:
+    """Re-estimate every BatchNorm's running mean and variance in ``module`` at its current
+    weights: reset, then the cumulative average (each batch weighing the same) of the batch
+    statistics of ``forward(batch)`` over ``batches``, in train mode and without gradient.
+    The parameters do not change; each layer's momentum is restored after."""
+    norms = [m for m in module.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms:
+        return
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # None: a cumulative average over the forward passes
+    module.train()
+    try:
+        for batch in batches:
+            forward(batch)
+    finally:
+        for m, momentum in zip(norms, momenta):
+            m.momentum = momentum
 
 
 # --- losses of one step, per network ------------------------------------------------------

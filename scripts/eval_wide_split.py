@@ -14,7 +14,8 @@ difference of every two cells that differ in one axis. Example::
         --out runs/wide/easy_steps --csv reports/easy_steps_wide_split.csv
 
 The dataset goes to ``<out>/dataset`` (generated once), each evaluation to
-``<out>/<cell id>/``; a cell already evaluated there is read back, not run again.
+``<out>/<cell id>/`` (``<cell id>_last/`` with ``--checkpoint last``: every network's last
+epoch instead of its best-validated one); a cell already evaluated there is read back.
 """
 
 from __future__ import annotations
@@ -124,6 +125,9 @@ def main() -> None:
     p.add_argument("--test-frames", type=int, default=4, help="frames per test scene")
     p.add_argument("--seed", type=int, default=1, help="dataset seed (not the training one)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--checkpoint", choices=config.CHECKPOINTS, default="best", help="eval.checkpoint"
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--csv", type=Path, required=True, help="the table to write")
     args = p.parse_args()
@@ -142,11 +146,14 @@ def main() -> None:
     rows, bins, wide_frames = [], [], {}
     for cell in cells:
         own = pd.read_parquet(args.store / "cells" / cell["cell_id"] / "results.parquet")
-        rows.append(row_of(own, "own", cell))
-        out = args.out / cell["cell_id"]
+        if args.checkpoint == "best":  # what the matrix evaluated
+            rows.append(row_of(own, "own", cell))
+        suffix = "" if args.checkpoint == "best" else f"_{args.checkpoint}"
+        out = args.out / (cell["cell_id"] + suffix)
         if not (out / "results.parquet").is_file():
             cfg = config.validate(config.from_dict(cell["config"], "cells.json"))
             cfg = replace(cfg, train=replace(cfg.train, threads=args.threads))
+            cfg = replace(cfg, eval=replace(cfg.eval, checkpoint=args.checkpoint))
             start = time.perf_counter()
             evaluate.evaluate(
                 args.store / "train" / cell["group"],
@@ -161,7 +168,7 @@ def main() -> None:
         rows.append(row_of(frames, "wide", cell))
         bins.append(by_miou(frames, cell))
         wide_frames[cell["cell_id"]] = frames
-    table = pd.DataFrame(rows)
+    table = pd.DataFrame(rows).assign(checkpoint=args.checkpoint)
     write_csv(table, args.csv)
     write_csv(pd.concat(bins), args.csv.with_name(args.csv.stem + "_by_miou.csv"))
     write_csv(paired(wide_frames, cells), args.csv.with_name(args.csv.stem + "_paired.csv"))

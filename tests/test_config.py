@@ -156,6 +156,7 @@ MOVES = {
     "loss.alpha_beta_before": ((0.5, 0.5), REG),
     "loss.alpha_beta_after": ((0.5, 0.5), REG),
     "train.epochs": (3, TRAINING),
+    "train.bn_batches": (4, TRAINING),
     "train.lr": (1e-2, TRAINING),
     "train.lr_decay": (0.5, TRAINING),
     "train.lr_step_epochs": (2, TRAINING),

@@ -206,6 +206,64 @@ def test_resumed_training_ends_with_the_same_weights(mlp_backend, tmp_path):
     assert drop(result.history[1]["ed_m"]) == drop(straight["obj_000001"]["ed_m"])
 
 
+def test_recompute_batch_norm_gives_the_average_batch_statistics_at_the_current_weights():
+    torch.manual_seed(0)
+    module = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4)).eval()
+    weights = {k: v.clone() for k, v in module.named_parameters()}
+    batches = [torch.randn(6, 3) * (1 + i) + i for i in range(5)]
+    train.recompute_batch_norm(module, module, batches)
+    bn = module[1]
+    with torch.no_grad():
+        outputs = [module[0](b) for b in batches]
+    assert torch.allclose(bn.running_mean, torch.stack([o.mean(0) for o in outputs]).mean(0))
+    assert torch.allclose(bn.running_var, torch.stack([o.var(0) for o in outputs]).mean(0))
+    assert bn.momentum == 0.1 and int(bn.num_batches_tracked) == len(batches)
+    for k, v in weights.items():
+        assert torch.equal(module.state_dict()[k], v), k
+
+
+class PointMLPWithNorm(torch.nn.Module):
+    """A backend stand-in with a BatchNorm layer (conftest's PointMLP has none)."""
+
+    def __init__(self, in_channels: int, out_channels: int, width: int = 8):
+        super().__init__()
+        self.local = torch.nn.Linear(3 + in_channels, width)
+        self.norm = torch.nn.BatchNorm1d(width)
+        self.head = torch.nn.Linear(width, out_channels)
+
+    def forward(self, xyz, features=None):
+        x = xyz if features is None else torch.cat([xyz, features], -1)
+        h = self.local(x)
+        h = self.norm(h.reshape(-1, h.shape[-1])).reshape(h.shape).relu()
+        return self.head(h)
+
+
+def test_batch_norm_statistics_at_each_validation_resume_exactly(monkeypatch, tmp_path):
+    monkeypatch.setattr(
+        models, "build_backend", lambda n, cin, cout, *a, **k: PointMLPWithNorm(cin, cout)
+    )
+    source = fake_source()
+    runs_of = {}
+    for name, bn_batches in (("plain", 0), ("straight", 2), ("resumed", 2)):
+        cfg = small_cfg(bn_batches=bn_batches)
+        if name == "resumed":  # interrupted in ED_S's second epoch, then resumed
+            with pytest.raises(Interrupt):
+                train.train(
+                    cfg,
+                    tmp_path / name,
+                    dataset=source,
+                    progress=False,
+                    recorder=Recorder(stop_at=("obj_000001/ed_s", 4)),
+                )
+        train.train(cfg, tmp_path / name, dataset=source, progress=False)
+        runs_of[name] = _last_weights(tmp_path / name, ("ed_s", "ed_m"))
+    for network in ("ed_s", "ed_m"):
+        straight, resumed = runs_of["straight"][network], runs_of["resumed"][network]
+        assert all(torch.equal(straight[k], resumed[k]) for k in straight), network
+        mean = "norm.running_mean"
+        assert not torch.equal(straight[mean], runs_of["plain"][network][mean]), network
+
+
 def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_path):
     cfg = small_cfg(
         epochs=3,

@@ -343,7 +343,10 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     lr 3e-3 (the paper starts at 1e-4 for 250 epochs), x0.1 once, at 4/5 (a decay at 2/5
     left ED_S 64 steps at full rate, and it had only just left "all background"); ED_S's
     output starts at a 3 % foreground prior (``model.seg_prior``, the easy level's share);
-    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. ED_S's
+    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. BatchNorm's
+    statistics re-estimated from 8 training batches before each validation
+    (``train.bn_batches``): with the running averages an ED_S validated as "all background"
+    for its first 64 of 160 steps and swung by up to 0.3 mIoU between epochs. ED_S's
     foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
     ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
     its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 20
@@ -375,6 +378,7 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
             reg_steps=reg_steps,
             seg_val_samples=16,
             reg_val_samples=48,
+            bn_batches=8,
         ),
         voting=VotingConfig(rho=0.005),
         eval=EvalConfig(seg_threshold=0.3),

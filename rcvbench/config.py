@@ -624,7 +624,12 @@ def _merge(obj: Any, overrides: dict[str, Any], source: str, prefix: str = "") -
 
 
 def from_dict(d: dict[str, Any], source: str = "config", base: Config | None = None) -> Config:
-    """A validated Config: ``base`` (else the preset named in ``d``, else paper) + ``d``."""
+    """A validated Config: ``base`` (else the preset named in ``d``, else paper) + ``d``.
+
+    A whole config as :func:`dumps` writes it (every field but ``omit_default`` ones, e.g. a
+    run's config.toml) goes onto the fields' defaults instead of its preset: an option it
+    lacks was added after it was written, so it had the option's default (the old
+    behaviour), whatever the preset says now."""
     d = dict(d)
     name = d.get("preset", base.preset if base else "paper")
     if not isinstance(name, str):
@@ -632,8 +637,24 @@ def from_dict(d: dict[str, Any], source: str = "config", base: Config | None = N
     if base is None:
         if name not in _PRESET_FACTORIES:
             raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
-        base = preset(name)
+        base = Config(preset=name) if _is_whole(d) else preset(name)
     return validate(_merge(base, d, source), source)
+
+
+def _required_keys(obj: Any, prefix: str = "") -> set[str]:
+    """Dotted keys of every field a whole config holds (``omit_default`` ones excepted)."""
+    keys: set[str] = set()
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if is_dataclass(value):
+            keys |= _required_keys(value, f"{prefix}{f.name}.")
+        elif not f.metadata["omit_default"]:
+            keys.add(f"{prefix}{f.name}")
+    return keys
+
+
+def _is_whole(d: dict[str, Any]) -> bool:
+    return _required_keys(Config()) <= set(flatten(d))
 
 
 def load(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> Config:

@@ -437,7 +437,7 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--preset",
         default="easy",
-        help="ci (seconds) | easy (~14 min on 2 cores) | medium | lmo | paper",
+        help="ci (seconds) | easy (~13 min on 2 cores) | medium | lmo | paper",
     )
     p.add_argument("--out", type=Path, default=Path("demo"), help="everything goes here")
     p.add_argument("--seed", type=int, default=0, help="run seed (dataset and training)")

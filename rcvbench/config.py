@@ -29,6 +29,7 @@ declarations here and nowhere else.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -641,6 +642,11 @@ def from_dict(d: dict[str, Any], source: str = "config", base: Config | None = N
     return validate(_merge(base, d, source), source)
 
 
+@functools.cache
+def _whole_keys() -> frozenset[str]:
+    return frozenset(_required_keys(Config()))
+
+
 def _required_keys(obj: Any, prefix: str = "") -> set[str]:
     """Dotted keys of every field a whole config holds (``omit_default`` ones excepted)."""
     keys: set[str] = set()
@@ -654,7 +660,7 @@ def _required_keys(obj: Any, prefix: str = "") -> set[str]:
 
 
 def _is_whole(d: dict[str, Any]) -> bool:
-    return _required_keys(Config()) <= set(flatten(d))
+    return _whole_keys() <= set(flatten(d))
 
 
 def load(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> Config:

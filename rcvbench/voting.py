@@ -619,13 +619,13 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     # a per-pair child index nor a box lookup is needed: new box ids are the runs' ranks
     first_box = torch.zeros(9, dtype=torch.int64, device=keep.device)
     torch.cumsum(keep.sum(1), 0, out=first_box[1:])
-    runs = start.index_select(0, first_box).tolist()
+    run = start.index_select(0, first_box).tolist()  # child c: pairs run[c]:run[c + 1]
     steps = _child_steps(size, pairs.f)
     for c in range(1, 8):
-        p[runs[c] : runs[c + 1]] -= c * n_pairs
+        p[run[c] : run[c + 1]] -= c * n_pairs
     f = pairs.f.index_select(1, p)
     for c in range(8):
-        f[0:3, runs[c] : runs[c + 1]] += steps[:, c : c + 1]
+        f[0:3, run[c] : run[c + 1]] += steps[:, c : c + 1]
     return _Pairs(_group_ids(start), pairs.voter.index_select(0, p), f, start)
 
 
@@ -734,10 +734,9 @@ def _subset(pairs: _Pairs, which: torch.Tensor) -> _Pairs:
     """The pairs of the boxes ``which`` (sorted (W,) indices), renumbered 0..W-1; their
     ranges are contiguous, as pairs are grouped."""
     lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, which)
-    _, p = _ragged_arange(pairs.start.index_select(0, which), lengths)
+    box, p = _ragged_arange(pairs.start.index_select(0, which), lengths)
     start = torch.zeros(which.shape[0] + 1, dtype=torch.int64, device=p.device)
     torch.cumsum(lengths, 0, out=start[1:])
-    box = torch.repeat_interleave(torch.arange(which.shape[0], device=p.device), lengths)
     return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
 
 

@@ -112,10 +112,7 @@ def paired(frames: dict[str, pd.DataFrame], cells: list[dict]) -> pd.DataFrame:
 
 
 def write_csv(table: pd.DataFrame, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    table.to_csv(tmp, index=False, float_format="%.2f")
-    tmp.replace(path)
+    config.atomic_write_text(path, table.to_csv(index=False, float_format="%.2f"))
 
 
 def main() -> None:

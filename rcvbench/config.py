@@ -1,4 +1,5 @@
-"""Typed configuration, the presets, and TOML loading with validation.
+"""Typed configuration, run identity, and TOML loading with validation (the presets'
+values are in :mod:`rcvbench.presets`).
 
 A run is described by one :class:`Config`: nested frozen dataclasses, one per pipeline
 stage. Presets differ in sizes and budgets (points, steps, widths, dataset size and level),
@@ -328,121 +329,12 @@ def networks_of(cfg: Config) -> tuple[str, ...]:
     return NETWORKS_OF[cfg.model.architecture]
 
 
-def _paper() -> Config:
-    return Config(preset="paper")
-
-
-def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) -> Config:
-    """A CPU preset: the paper's networks and losses at CPU sizes, budgets in steps.
-
-    N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
-    many), M = 128 voters, the narrow ``smoke`` widths, ED_M's ball radii x3 (pointnet2's
-    radii assume a unit scene; ED_M's voters are in object radii, where the first balls
-    held about two voters), keypoints 1 half-extent out instead of 2 (the same radius
-    error moves them half as far; docs/decisions.md has both measured). 10 epochs of
-    validation and checkpoints (20 made ED_S's validation ~20 % of its training);
-    lr 3e-3 (the paper starts at 1e-4 for 250 epochs), x0.1 once, at 4/5 (a decay at 2/5
-    left ED_S 64 steps at full rate, and it had only just left "all background"); ED_S's
-    output starts at a 3 % foreground prior (``model.seg_prior``, the easy level's share);
-    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. BatchNorm's
-    statistics re-estimated from 8 training batches before each validation
-    (``train.bn_batches``): with the running averages an ED_S validated as "all background"
-    for its first 64 of 160 steps and swung by up to 0.3 mIoU between epochs. ED_S's
-    foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
-    ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
-    its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 20
-    scenes (4 each: frames of a scene share its layout, and on 4 scenes of 20 frames one
-    cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40 scenes of 4;
-    reports/easy_steps_wide_split.csv), the level named like the preset, ``synth`` for the
-    rest (clutter).
-    """
-    return Config(
-        preset=name,
-        synth=SynthConfig(
-            level=name,
-            train_scenes=train_scenes,
-            train_frames_per_scene=12,
-            test_scenes=20,
-            test_frames_per_scene=4,
-            **synth,
-        ),
-        data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
-        model=ModelConfig(size="smoke", reg_radius_scale=3.0, seg_prior=0.03),
-        loss=LossConfig(alpha_beta_switch_epoch=4),
-        train=TrainConfig(
-            epochs=10,
-            lr=3e-3,
-            lr_step_epochs=8,
-            batch_seg=8,
-            batch_reg=16,
-            seg_steps=seg_steps,
-            reg_steps=reg_steps,
-            seg_val_samples=16,
-            reg_val_samples=48,
-            bn_batches=8,
-        ),
-        voting=VotingConfig(rho=0.005),
-        eval=EvalConfig(seg_threshold=0.3),
-    )
-
-
-def _easy() -> Config:
-    # Does the pipeline learn: ED_S 160 steps (~7 min on 2 quiet cores), ED_M 1,000 (~5
-    # min); ablations/easy_budget.toml and easy_steps.toml measured the alternatives. 2,400
-    # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
-    return _cpu("easy", 200, 160, 1000, objects_per_scene=3, distractors_per_scene=2)
-
-
-def _medium() -> Config:
-    # CPU ablations: the easy budget x2 on LM-O's clutter (5 targets, 4 distractors) with
-    # some occlusion; obj 1 is in all 80 test frames, the others in some.
-    return _cpu("medium", 200, 320, 2000)
-
-
-def _lmo() -> Config:
-    # The LM-O-like level on a CPU: a learning curve's worth (ED_M ~1 h), not the paper's
-    # budget (which is the paper preset, on a GPU). 4,800 training frames.
-    return _cpu("lmo", 400, 480, 12000)
-
-
-def _ci() -> Config:
-    # Seconds on 2 cores: enough to exercise every stage, not to learn much.
-    return Config(
-        preset="ci",
-        synth=SynthConfig(
-            train_scenes=2,
-            train_frames_per_scene=3,
-            test_scenes=1,
-            test_frames_per_scene=3,
-            objects_per_scene=4,
-            distractors_per_scene=2,
-        ),
-        data=DataConfig(n_points=1024, n_foreground=128),
-        model=ModelConfig(size="ci"),
-        loss=LossConfig(alpha_beta_switch_epoch=1),
-        train=TrainConfig(
-            epochs=2, lr=1e-3, lr_step_epochs=1, batch_seg=4, batch_reg=4, val_rho=0.01
-        ),
-        voting=VotingConfig(rho=0.01),
-        eval=EvalConfig(icp_iterations=10),
-        record=RecordConfig(detail_first=2, detail_worst=1),
-    )
-
-
-_PRESET_FACTORIES = {
-    "ci": _ci,
-    "easy": _easy,
-    "medium": _medium,
-    "lmo": _lmo,
-    "paper": _paper,
-}
-
-
 def preset(name: str) -> Config:
-    """The named preset's config (one of :data:`PRESETS`)."""
-    if name not in _PRESET_FACTORIES:
-        raise ConfigError(f"preset: unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
-    return _PRESET_FACTORIES[name]()
+    """The named preset's config (one of :data:`PRESETS`; they are built in
+    :mod:`rcvbench.presets`)."""
+    from rcvbench import presets  # it builds on this module's dataclasses
+
+    return presets.preset(name)
 
 
 # --- validation ------------------------------------------------------------------------
@@ -636,7 +528,7 @@ def from_dict(d: dict[str, Any], source: str = "config", base: Config | None = N
     if not isinstance(name, str):
         raise ConfigError(f"{source}: preset = {name!r} must be a string")
     if base is None:
-        if name not in _PRESET_FACTORIES:
+        if name not in PRESETS:
             raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
         base = Config(preset=name) if _is_whole(d) else preset(name)
     return validate(_merge(base, d, source), source)

@@ -12,6 +12,8 @@ from voting_cases import CASES, one_sided_case  # tests/ is on sys.path (rootdir
 
 from rcvbench import voting
 from rcvbench.errors import InputError
+from rcvbench.voting import accumulators, api, search
+from rcvbench.voting import grid as grid_module
 
 
 def _random_case(seed: int, m_max: int = 30, k: int = 2):
@@ -67,9 +69,9 @@ def test_peak_search_exact_from_any_first_bound(monkeypatch, bound):
     # The search must stay exact whatever its first lower bound: none at all, or the
     # greedy dives forced at the first level.
     if bound == "no-probe":
-        monkeypatch.setattr(voting, "_probe", lambda grid, k: 0)
+        monkeypatch.setattr(search, "_probe", lambda grid, k: 0)
     else:
-        monkeypatch.setattr(voting, "_DIVE_ABOVE", 0)
+        monkeypatch.setattr(search, "_DIVE_ABOVE", 0)
     for seed in (20, 21):
         voters, radii = _random_case(seed, m_max=50, k=2)
         fast = voting.vote(voters, radii, 0.004, shell="default" if seed % 2 else "reference")
@@ -103,12 +105,12 @@ def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, name)
     voters, radii = _small_one_sided(name, seed=len(name))
     oracle = voting.vote_bruteforce(voters, radii, 0.005)
     slabs = []
-    real_slab = voting._slab_prune
-    monkeypatch.setattr(voting, "_slab_prune", lambda *a: slabs.append(1) or real_slab(*a))
+    real_slab = search._slab_prune
+    monkeypatch.setattr(search, "_slab_prune", lambda *a: slabs.append(1) or real_slab(*a))
     for forced in (False, True):
         if forced:
-            monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
-            monkeypatch.setattr(voting, "_SLAB_UP_TO", 1 << 20)
+            monkeypatch.setattr(search, "_SLAB_ABOVE", 0)
+            monkeypatch.setattr(search, "_SLAB_UP_TO", 1 << 20)
         fast = voting.vote(voters, radii, 0.005)
         assert torch.equal(fast.counts, oracle.counts)
         assert torch.equal(fast.peaks, oracle.peaks)
@@ -122,11 +124,11 @@ def test_search_over_its_budget_falls_back_to_the_exact_accumulator(monkeypatch,
     voters, radii = _small_one_sided(name, seed=3)
     oracle = voting.vote_bruteforce(voters, radii, 0.005)
     fallbacks = []
-    real_peak = voting._shell_peak
-    monkeypatch.setattr(voting, "_shell_peak", lambda *a: fallbacks.append(1) or real_peak(*a))
+    real_peak = search._shell_peak
+    monkeypatch.setattr(search, "_shell_peak", lambda *a: fallbacks.append(1) or real_peak(*a))
     allowed = 0.0 if budget == "nothing" else 5.0 * voters.shape[0]
-    monkeypatch.setattr(voting, "_search_budget", lambda grid: allowed)
-    monkeypatch.setattr(voting, "_SLAB_VOXELS", 50_000)  # the fallback works slab by slab
+    monkeypatch.setattr(search, "_search_budget", lambda grid: allowed)
+    monkeypatch.setattr(accumulators, "_SLAB_VOXELS", 50_000)  # the fallback works slab by slab
     fast = voting.vote(voters, radii, 0.005)
     assert len(fallbacks) == 2  # both keypoints
     assert torch.equal(fast.counts, oracle.counts)
@@ -139,7 +141,7 @@ def test_search_work_stays_within_its_budget(monkeypatch):
     # or take the last dive; a budget below what the search needs ends it early.
     voters, radii = _small_one_sided("sigma50mm+out10", seed=4)
     visits, dives = [], []
-    real_split, real_slab, real_dive = voting._split, voting._slab_prune, voting._dive_from
+    real_split, real_slab, real_dive = search._split, search._slab_prune, search._dive_from
 
     def split(grid, boxes, kp, size, pairs):
         visits.append(pairs.box.shape[0] + 8 * boxes.shape[0])
@@ -155,19 +157,19 @@ def test_search_work_stays_within_its_budget(monkeypatch):
         dives.append(sum(visits) - before)
         return found
 
-    monkeypatch.setattr(voting, "_split", split)
-    monkeypatch.setattr(voting, "_slab_prune", slab)
-    monkeypatch.setattr(voting, "_dive_from", dive)
-    monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
-    monkeypatch.setattr(voting, "_DIVE_ABOVE", 0)
-    grid = voting._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
-    full, _ = voting._search_peaks(grid, float("inf"))
+    monkeypatch.setattr(search, "_split", split)
+    monkeypatch.setattr(search, "_slab_prune", slab)
+    monkeypatch.setattr(search, "_dive_from", dive)
+    monkeypatch.setattr(search, "_SLAB_ABOVE", 0)
+    monkeypatch.setattr(search, "_DIVE_ABOVE", 0)
+    grid = grid_module._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
+    full, _ = search._search_peaks(grid, float("inf"))
     needed = sum(visits)
     assert full is not None and dives
     for budget in (needed / 2, needed / 5):
         visits.clear()
         dives.clear()
-        found, left = voting._search_peaks(grid, budget)
+        found, left = search._search_peaks(grid, budget)
         assert found is None and left is not None
         assert sum(visits) <= budget + (dives[-1] if dives else 0)
 
@@ -179,7 +181,7 @@ def test_shell_accumulator_is_exact_on_shell_edges(shell):
     g = torch.Generator().manual_seed(5)
     voters = torch.rand(30, 3, generator=g, dtype=torch.float64) * 0.02
     radii = 0.01 + torch.rand(30, 1, generator=g, dtype=torch.float64) * 0.01
-    grid = voting._prepare(voters, radii, 0.001, shell, None, 2, 10**8)
+    grid = grid_module._prepare(voters, radii, 0.001, shell, None, 2, 10**8)
     q = grid.q
 
     def d2_at(offset):
@@ -188,17 +190,17 @@ def test_shell_accumulator_is_exact_on_shell_edges(shell):
 
     a, b = d2_at([3.0, 5.0, 7.0]), d2_at([-4.0, 2.0, 1.0])
     grid = replace(grid, lo2=torch.minimum(a, b)[:, None], hi2=torch.maximum(a, b)[:, None])
-    shells = voting._accumulate_shells(grid, 0)
-    oracle = voting._accumulate_bruteforce(grid, 0)
+    shells = accumulators._accumulate_shells(grid, 0)
+    oracle = accumulators._accumulate_bruteforce(grid, 0)
     assert int(oracle.sum()) > 0
     assert torch.equal(shells, oracle)
 
 
 def test_vote_runs_on_one_thread_and_restores_the_callers_setting(monkeypatch):
     seen = []
-    real_vote = voting._vote
+    real_vote = api._vote
     monkeypatch.setattr(
-        voting, "_vote", lambda *a: seen.append(torch.get_num_threads()) or real_vote(*a)
+        api, "_vote", lambda *a: seen.append(torch.get_num_threads()) or real_vote(*a)
     )
     voters, radii = _random_case(9)
     before = torch.get_num_threads()
@@ -206,7 +208,7 @@ def test_vote_runs_on_one_thread_and_restores_the_callers_setting(monkeypatch):
         torch.set_num_threads(2)
         voting.vote(voters, radii, 0.004)
         assert seen == [1] and torch.get_num_threads() == 2
-        monkeypatch.setattr(voting, "_vote", lambda *a: 1 / 0)
+        monkeypatch.setattr(api, "_vote", lambda *a: 1 / 0)
         with pytest.raises(ZeroDivisionError):
             voting.vote(voters, radii, 0.004)
         assert torch.get_num_threads() == 2
@@ -219,9 +221,10 @@ def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
     # chunks, with boxes whose pairs straddle block ends.
     voters, radii = _random_case(30, m_max=40, k=2)
     whole = voting.vote(voters, radii, 0.004, return_accumulators=True)
-    monkeypatch.setattr(voting, "_CHUNK", 64)
-    monkeypatch.setattr(voting, "_BLOCK", 7)
-    monkeypatch.setattr(voting, "_SLAB_ABOVE", 0)
+    for module in (grid_module, accumulators):  # counts at voxels; the oracle
+        monkeypatch.setattr(module, "_CHUNK", 64)
+    monkeypatch.setattr(search, "_BLOCK", 7)
+    monkeypatch.setattr(search, "_SLAB_ABOVE", 0)
     chunked = voting.vote(voters, radii, 0.004)
     oracle = voting.vote_bruteforce(voters, radii, 0.004, return_accumulators=True)
     assert torch.equal(chunked.peaks, whole.peaks) and torch.equal(chunked.counts, whole.counts)
@@ -379,5 +382,5 @@ def test_group_ids_label_every_element_with_its_group_empty_groups_included():
     lengths = torch.tensor([0, 3, 0, 0, 2, 1, 0])
     start = torch.cat([torch.zeros(1, dtype=torch.int64), lengths.cumsum(0)])
     expected = torch.repeat_interleave(torch.arange(7), lengths)
-    assert torch.equal(voting._group_ids(start), expected)
-    assert voting._group_ids(torch.zeros(3, dtype=torch.int64)).shape == (0,)
+    assert torch.equal(search._group_ids(start), expected)
+    assert search._group_ids(torch.zeros(3, dtype=torch.int64)).shape == (0,)

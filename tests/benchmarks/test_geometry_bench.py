@@ -35,7 +35,8 @@ def test_bench_vote_fast(benchmark, shell, noise, threads):
     voters, radii, keypoint = _voting_case(noise)
     res = benchmark(voting.vote, voters, radii, 0.005, shell=shell)
     assert float((res.keypoints[0] - keypoint).norm()) < 0.005
-    _TIMES[f"fast-{shell}-{noise}-{threads}"] = benchmark.stats.stats.min
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        _TIMES[f"fast-{shell}-{noise}-{threads}"] = benchmark.stats.stats.min
     benchmark.extra_info["peak_count"] = int(res.counts[0])
 
 

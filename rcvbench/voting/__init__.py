@@ -1,0 +1,66 @@
+"""Radial voting: per-voter predicted radii -> one accumulator per keypoint -> keypoints.
+
+DESIGN.md, "Radial voting, precisely". For keypoint i each voter p_m (camera frame,
+metres) with predicted radius r_mi votes for every voxel centre c of the accumulator
+whose distance d = |c - p_m| lies in a thin shell around r_mi:
+
+- ``shell="default"``:   | d - r | <= h * rho,  h = sqrt(3)/4 (closed shell);
+- ``shell="reference"``: RCVPose's rule, in voxel units: R = round(r / rho) (half to
+  even, like ``np.around``) and a vote where 0 < R - d < sqrt(3)/4 (open shell).
+
+The accumulator (shared by all K keypoints, so one ``origin``) spans the valid voters'
+bounding box grown by max(r) + ``margin_voxels`` * rho on every side, edge ``rho``; voxel
+[i, j, k] has its centre at ``origin + rho * (i, j, k)``. The peak is the argmax (ties ->
+lowest flat index of the C-ordered (X, Y, Z) grid), refined to sub-voxel precision by the
+vote-weighted centroid of its (2 * refine_radius + 1)^3 neighbourhood.
+
+Every shell test is the same float64 expression, in voxel units:
+``d2 = ((i - qx)^2 + (j - qy)^2) + (k - qz)^2`` against per-voter bounds
+``lo2 <=(<) d2 <=(<) hi2`` (squared shell radii), where q = (p - origin) / rho is the
+voter's exact continuous position (not snapped to a voxel).
+
+Three implementations, one answer:
+
+- :func:`vote_bruteforce`, the oracle: the test at every voxel of the grid.
+- :func:`vote` with ``return_accumulators=True``: the full accumulator, visiting only each
+  voter's shell: for every (x, y) column the sphere crosses, the shell's z-interval(s)
+  are solved analytically and written as +1/-1 into a difference array; a cumulative sum
+  along z gives the counts (cost ~ (2r/rho)^2 columns per voter, not the shell volume).
+  Where a square-root interval end lies within 1e-3 voxel of an integer, the end is moved
+  onto the oracle's own test, so the counts are the oracle's exactly.
+- :func:`vote` without accumulators (the fast path): an exact branch-and-bound peak
+  search over an octree of boxes per keypoint (all K searched together, so each of its many
+  small torch ops serves every keypoint), each box carrying its *pairs*: the voters whose shell
+  meets it, all that can vote inside it. A box's bound on any count inside it is its
+  number of pairs, and for boxes of edge <= 8 voxels with many pairs also a *slab bound* (one
+  direction per box; each voter's possible distances across the box become an interval
+  along it, binned; the fullest bin bounds the box, and voters whose bins are all below
+  the best count so far leave the box). Boxes whose bound is below a count some voxel
+  really has (first from the voxels around a trimmed least-squares intersection of the
+  spheres, then from beam dives whenever many boxes are left) are dropped, the rest
+  split in 8, down to single voxels, where the pair count is the exact count. The answer
+  (peak, count, refined keypoint) is the argmax of the full accumulator. The search counts
+  its work as it goes; when the next level would cost more than the shell accumulator
+  would (its columns and voxels, in the same units), it stops and the accumulator is run
+  over the boxes left (slab by slab along x, so memory stays bounded): a weak peak costs
+  at most about twice the accumulator, a strong one far less.
+
+All three use torch ops only and run unchanged on CPU and CUDA tensors (outputs live on
+the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exists). On
+CPU :func:`vote` and :func:`accumulator_windows` run on one intra-op thread (the caller's
+setting is restored): they are thousands of small ops, each of which an OpenMP thread
+team would have to wake up for.
+
+Modules: :mod:`~rcvbench.voting.grid` (:class:`VoteResult`, input checks, the grid, the
+shell test, exact counts at voxels, peak refinement), :mod:`~rcvbench.voting.accumulators`
+(the exact accumulators: the oracle's every-voxel test, the shell-column accumulator,
+windows of the grid and the search's fallback over a box), :mod:`~rcvbench.voting.search`
+(the branch-and-bound peak search, its tuning constants and budget) and
+:mod:`~rcvbench.voting.api` (the entry points :func:`vote`, :func:`vote_bruteforce` and
+:func:`accumulator_windows`, on one intra-op thread).
+"""
+
+from rcvbench.voting.api import accumulator_windows, vote, vote_bruteforce
+from rcvbench.voting.grid import SHELLS, H, VoteResult
+
+__all__ = ["VoteResult", "vote", "vote_bruteforce", "accumulator_windows", "H", "SHELLS"]

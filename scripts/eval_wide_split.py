@@ -13,6 +13,12 @@ difference of every two cells that differ in one axis. Example::
     python scripts/eval_wide_split.py runs/easy_steps --test-scenes 40 --test-frames 4 \\
         --out runs/wide/easy_steps --csv reports/easy_steps_wide_split.csv
 
+``--cells ID ...`` evaluates only those cells (e.g. one level of a learning-curve store:
+the wide split is generated at the first chosen cell's level). ``--vary KEY=V1,V2,...``
+evaluates each cell at every value of one evaluation setting (an ``eval``-scope key, e.g.
+``eval.icp_max_corr_rel=0.1,0.2,0.3``: the networks are unchanged), as if it were an axis:
+the paired table then compares the values frame by frame.
+
 The dataset goes to ``<out>/dataset`` (generated once), each evaluation to
 ``<out>/<cell id>/`` (``<cell id>_last/`` with ``--checkpoint last``: every network's last
 epoch instead of its best-validated one); a cell already evaluated there is read back.
@@ -24,6 +30,7 @@ import argparse
 import json
 import math
 import time
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
@@ -111,6 +118,49 @@ def paired(frames: dict[str, pd.DataFrame], cells: list[dict]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def parse_vary(text: str, cfg: config.Config) -> tuple[str, list]:
+    """``"eval.icp_max_corr_rel=0.1,0.2"`` -> (key, [0.1, 0.2]); the key must be a setting
+    that leaves the networks alone (config.EVAL scope), each value valid for it."""
+    key, _, values = text.partition("=")
+    key = key.strip()
+    if key not in config.scoped(cfg, config.EVAL) or not values:
+        raise SystemExit(f"--vary: expected KEY=V1,V2,... with an evaluation setting, got {text!r}")
+    out = [tomllib.loads(f"v = {v.strip()}")["v"] for v in values.split(",")]
+    for v in out:
+        config.validate(_with(cfg, key, v), f"--vary {key}={v}")
+    return key, out
+
+
+def _with(cfg: config.Config, key: str, value) -> config.Config:
+    node: dict = {}
+    top = node
+    *parents, leaf = key.split(".")
+    for name in parents:
+        node = node.setdefault(name, {})
+    node[leaf] = value
+    return config.from_dict(top, "--vary", base=cfg)
+
+
+def variants(cells: list[dict], vary: tuple[str, list] | None) -> list[dict]:
+    """Each cell at each value of the varied setting (its id suffixed ``@key=value``)."""
+    if vary is None:
+        return cells
+    key, values = vary
+    out = []
+    for cell in cells:
+        for v in values:
+            cfg = config.validate(config.from_dict(cell["config"], "cells.json"))
+            out.append(
+                {
+                    **cell,
+                    "cell_id": f"{cell['cell_id']}@{key}={v}",
+                    "values": {**cell["values"], key: v},
+                    "config": config.to_dict(_with(cfg, key, v)),
+                }
+            )
+    return out
+
+
 def write_csv(table: pd.DataFrame, path: Path) -> None:
     config.atomic_write_text(path, table.to_csv(index=False, float_format="%.2f"))
 
@@ -125,12 +175,20 @@ def main() -> None:
     p.add_argument(
         "--checkpoint", choices=config.CHECKPOINTS, default="best", help="eval.checkpoint"
     )
+    p.add_argument("--cells", nargs="+", help="only these cell ids (default: every cell)")
+    p.add_argument("--vary", help="KEY=V1,V2,...: evaluate each cell at every value")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--csv", type=Path, required=True, help="the table to write")
     args = p.parse_args()
 
     cells = json.loads((args.store / "cells.json").read_text())
+    if args.cells:
+        unknown = set(args.cells) - {c["cell_id"] for c in cells}
+        if unknown:
+            raise SystemExit(f"--cells: not cells of {args.store}: {', '.join(sorted(unknown))}")
+        cells = [c for c in cells if c["cell_id"] in args.cells]
     base = config.validate(config.from_dict(cells[0]["config"], "cells.json"))
+    cells = variants(cells, parse_vary(args.vary, base) if args.vary else None)
     wide = replace(
         base.synth,
         train_scenes=0,
@@ -142,11 +200,11 @@ def main() -> None:
     dataset = BopDataset(root)
     rows, bins, wide_frames = [], [], {}
     for cell in cells:
-        own = pd.read_parquet(args.store / "cells" / cell["cell_id"] / "results.parquet")
-        if args.checkpoint == "best":  # what the matrix evaluated
+        if args.checkpoint == "best" and not args.vary:  # what the matrix evaluated
+            own = pd.read_parquet(args.store / "cells" / cell["cell_id"] / "results.parquet")
             rows.append(row_of(own, "own", cell))
         suffix = "" if args.checkpoint == "best" else f"_{args.checkpoint}"
-        out = args.out / (cell["cell_id"] + suffix)
+        out = args.out / (cell["cell_id"].replace("@", "_").replace("=", "_") + suffix)
         if not (out / "results.parquet").is_file():
             cfg = config.validate(config.from_dict(cell["config"], "cells.json"))
             cfg = replace(cfg, train=replace(cfg.train, threads=args.threads))

@@ -822,7 +822,8 @@ def test_the_learning_curve_matrix_expands_as_declared():
         assert (s.objects_per_scene, s.distractors_per_scene) == levels[s.level]
     budgets = {(c.config.train.reg_frames, c.config.train.reg_steps) for c in cells}
     assert budgets == {(f, s) for f in (600, 4800) for s in (250, 1000, 3000)}
-    assert {c.config.train.seg_steps for c in cells} == {160}
+    seg_steps = {"easy": 160, "medium": 320, "lmo": 480}  # each level's preset ED_S
+    assert all(c.config.train.seg_steps == seg_steps[c.config.synth.level] for c in cells)
     # one ED_S per level, shared by its budgets; every cell its own ED_M
     assert len({network_id(c.config, "ed_s") for c in cells}) == len(levels)
     assert len({network_id(c.config, "ed_m") for c in cells}) == len(cells)

@@ -251,6 +251,10 @@ class EvalConfig:
     icp_mode: str = setting("point_to_plane", EVAL)
     icp_max_corr_rel: float = setting(0.1, EVAL)  # max correspondence, fraction of diameter
     icp_iterations: int = setting(30, EVAL)
+    # > 0: ICP first at this max correspondence (fraction of the diameter), then from there
+    # at icp_max_corr_rel: a wider basin for a keypoint pose a few centimetres off, the fine
+    # stage's accuracy (0: one stage, the paper's "a few ICP iterations")
+    icp_coarse_rel: float = setting(0.0, EVAL, omit_default=True)
     # Which epoch of each network is evaluated: "best" (its validation ranks it, train.py)
     # or "last" (the end of the schedule; a small validation subset can rank a lucky epoch
     # of a still-swinging network first).
@@ -425,6 +429,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
     ):
         if getattr(cfg.train, key) < 0:
             raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
+    if cfg.eval.icp_coarse_rel < 0:
+        raise ConfigError(
+            f"{source}: eval.icp_coarse_rel = {cfg.eval.icp_coarse_rel!r} must be >= 0 "
+            "(0: one ICP stage)"
+        )
     if not 0.0 <= cfg.model.seg_prior < 1.0:
         raise ConfigError(
             f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "

@@ -105,22 +105,26 @@ def vote_keypoints(
 def refine_icp(
     obj: Any, scene: np.ndarray, R: np.ndarray, t: np.ndarray, cfg: Config
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """ICP of the model onto the predicted foreground (cfg.eval); (R, t, fitness, rmse).
-    Fewer than 3 scene points leave the pose as it is."""
+    """ICP of the model onto the predicted foreground (cfg.eval); (R, t, fitness, rmse) of
+    the last stage: one at icp_max_corr_rel, or first one at icp_coarse_rel when that is
+    set. Fewer than 3 scene points leave the pose as it is."""
     if len(scene) < 3:
         return R, t, 0.0, 0.0
-    icp = pose.icp(
-        obj.points,
-        scene,
-        R,
-        t,
-        obj.diameter,
-        mode=cfg.eval.icp_mode,
-        max_corr_rel=cfg.eval.icp_max_corr_rel,
-        iterations=cfg.eval.icp_iterations,
-        src_normals=obj.normals,
-    )
-    return _np(icp.R), _np(icp.t), float(icp.fitness), float(icp.rmse)
+    stages = [cfg.eval.icp_coarse_rel] if cfg.eval.icp_coarse_rel > 0 else []
+    for max_corr_rel in [*stages, cfg.eval.icp_max_corr_rel]:
+        icp = pose.icp(
+            obj.points,
+            scene,
+            R,
+            t,
+            obj.diameter,
+            mode=cfg.eval.icp_mode,
+            max_corr_rel=max_corr_rel,
+            iterations=cfg.eval.icp_iterations,
+            src_normals=obj.normals,
+        )
+        R, t = _np(icp.R), _np(icp.t)
+    return R, t, float(icp.fitness), float(icp.rmse)
 
 
 def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0):

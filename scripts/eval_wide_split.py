@@ -27,6 +27,7 @@ epoch instead of its best-validated one); a cell already evaluated there is read
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -90,31 +91,27 @@ def by_miou(frames: pd.DataFrame, cell: dict) -> pd.DataFrame:
 
 
 def paired(frames: dict[str, pd.DataFrame], cells: list[dict]) -> pd.DataFrame:
-    """ADD(S) after ICP of every two cells that differ in one axis, paired frame by frame on
-    the wide split: the mean difference (b - a, points) and its standard error over scenes."""
+    """ADD(S) after and before ICP of every two cells that differ in one axis, paired frame by
+    frame on the wide split: the mean difference (b - a, points) and its standard error over
+    scenes."""
     rows = []
     for i, a in enumerate(cells):
         for b in cells[i + 1 :]:
             changed = [k for k in a["values"] if a["values"][k] != b["values"][k]]
             if len(changed) != 1:
                 continue
-            key = [C.SCENE_ID, C.IM_ID, C.OBJ_ID]
-            fa = frames[a["cell_id"]].set_index(key)[C.CORRECT + C.ICP].astype(float)
-            fb = frames[b["cell_id"]].set_index(key)[C.CORRECT + C.ICP].astype(float)
-            d = (fb - fa.reindex(fb.index)) * 100
-            per_scene = d.groupby(level=C.SCENE_ID).mean()
-            rows.append(
-                {
-                    "a": a["cell_id"],
-                    "b": b["cell_id"],
-                    **{k: "" if k in changed else v for k, v in a["values"].items()},
-                    "axis": changed[0],
-                    "from": a["values"][changed[0]],
-                    "to": b["values"][changed[0]],
-                    "diff_add_s_icp": float(d.mean()),
-                    "se": float(per_scene.std(ddof=1) / math.sqrt(len(per_scene))),
-                }
-            )
+            row = {
+                "a": a["cell_id"],
+                "b": b["cell_id"],
+                **{k: "" if k in changed else v for k, v in a["values"].items()},
+                "axis": changed[0],
+                "from": a["values"][changed[0]],
+                "to": b["values"][changed[0]],
+            }
+            for name, column in (("diff_add_s_icp", C.CORRECT + C.ICP), ("diff_add_s", C.CORRECT)):
+                mean, se = _paired_diff(frames[a["cell_id"]], frames[b["cell_id"]], column)
+                row[name], row[name.replace("diff", "se")] = mean, se
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -123,12 +120,24 @@ def parse_vary(text: str, cfg: config.Config) -> tuple[str, list]:
     that leaves the networks alone (config.EVAL scope), each value valid for it."""
     key, _, values = text.partition("=")
     key = key.strip()
-    if key not in config.scoped(cfg, config.EVAL) or not values:
+    if config.EVAL not in _scopes_of(cfg, key) or not values:
         raise SystemExit(f"--vary: expected KEY=V1,V2,... with an evaluation setting, got {text!r}")
     out = [tomllib.loads(f"v = {v.strip()}")["v"] for v in values.split(",")]
     for v in out:
         config.validate(_with(cfg, key, v), f"--vary {key}={v}")
     return key, out
+
+
+def _scopes_of(cfg: config.Config, key: str) -> tuple[str, ...]:
+    """The scopes of a dotted config key (() if there is no such setting)."""
+    node = cfg
+    *parents, leaf = key.split(".")
+    for name in parents:
+        node = getattr(node, name, None)
+        if not dataclasses.is_dataclass(node):
+            return ()
+    field = next((f for f in dataclasses.fields(node) if f.name == leaf), None)
+    return tuple(field.metadata.get("scope", ())) if field else ()
 
 
 def _with(cfg: config.Config, key: str, value) -> config.Config:
@@ -161,8 +170,19 @@ def variants(cells: list[dict], vary: tuple[str, list] | None) -> list[dict]:
     return out
 
 
+def _paired_diff(fa: pd.DataFrame, fb: pd.DataFrame, column: str) -> tuple[float, float]:
+    """Mean of b - a of a per-frame 0/1 column over the frames both have (points), and its
+    standard error over scenes."""
+    key = [C.SCENE_ID, C.IM_ID, C.OBJ_ID]
+    a = fa.set_index(key)[column].astype(float)
+    b = fb.set_index(key)[column].astype(float)
+    d = (b - a.reindex(b.index)) * 100
+    per_scene = d.groupby(level=C.SCENE_ID).mean()
+    return float(d.mean()), float(per_scene.std(ddof=1) / math.sqrt(len(per_scene)))
+
+
 def write_csv(table: pd.DataFrame, path: Path) -> None:
-    config.atomic_write_text(path, table.to_csv(index=False, float_format="%.2f"))
+    config.atomic_write_text(path, table.to_csv(index=False, float_format="%.4g"))
 
 
 def main() -> None:

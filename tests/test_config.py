@@ -182,6 +182,7 @@ MOVES = {
     "eval.icp_mode": ("point_to_point", {"cell"}),
     "eval.icp_max_corr_rel": (0.2, {"cell"}),
     "eval.icp_iterations": (5, {"cell"}),
+    "eval.icp_coarse_rel": (0.3, {"cell"}),
     "eval.checkpoint": ("last", {"cell"}),
     "record.enabled": (False, {"cell"}),
     "record.detail_first": (1, {"cell"}),

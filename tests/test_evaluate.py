@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rcvbench import cli, config, evaluate, export, pipeline, runs
+from rcvbench import cli, config, evaluate, export, metrics, pipeline, runs
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 
@@ -372,3 +372,32 @@ def test_a_resumed_training_records_the_epochs_before_the_kill_too(clean_dataset
         path = f"train/obj_000001/{network}/train_loss"
         logged = read_component(run_dir / "recording.rrd", path, "Scalars:scalars", "epoch")
         assert [t for t, _ in logged] == [0, 1], network
+
+
+def test_a_coarse_icp_stage_recovers_a_pose_the_fine_one_cannot():
+    """A keypoint pose ~0.25 diameters off: ICP at 0.1 diameters stalls (0.2 d left), a first
+    stage at 0.3 d brings it into the fine stage's basin (exact on a noise-free view)."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+    from test_pose import _l_shape_points
+
+    rng = np.random.default_rng(5)
+    model = _l_shape_points(2000, rng)
+    R_gt = Rotation.from_euler("xyz", [20, -30, 45], degrees=True).as_matrix()
+    t_gt = np.array([0.05, -0.02, 0.6])
+    scene = model @ R_gt.T + t_gt
+    scene = scene[scene[:, 2] < np.median(scene[:, 2]) + 0.01]  # the near side
+    obj = SimpleNamespace(points=model, diameter=0.13, normals=None)
+    R0 = Rotation.from_euler("xyz", [8, -6, 10], degrees=True).as_matrix() @ R_gt
+    t0 = t_gt + np.array([0.02, -0.02, 0.01])
+    cfg = config.preset("easy")
+    errors = {}
+    for coarse in (0.0, 0.3):
+        c = replace(cfg, eval=replace(cfg.eval, icp_coarse_rel=coarse))
+        R, t, fitness, _ = evaluate.refine_icp(obj, scene, R0, t0, c)
+        errors[coarse] = metrics.add(R, t, R_gt, t_gt, model) / obj.diameter
+        assert 0.0 < fitness <= 1.0
+    assert metrics.add(R0, t0, R_gt, t_gt, model) / obj.diameter > 0.2
+    assert errors[0.0] > 0.1  # one stage: not correct by ADD's 0.1 d
+    assert errors[0.3] < 1e-6

@@ -44,11 +44,15 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     for its first 64 of 160 steps and swung by up to 0.3 mIoU between epochs. ED_S's
     foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
     ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
-    its 4 budgets). The synthetic set: ``train_scenes`` of 12 frames, 80 test frames of 20
-    scenes (4 each: frames of a scene share its layout, and on 4 scenes of 20 frames one
-    cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40 scenes of 4;
-    reports/easy_steps_wide_split.csv), the level named like the preset, ``synth`` for the
-    rest (clutter).
+    its 4 budgets). ICP in two stages, first at 0.2 diameters of max correspondence, then at
+    0.1 (``eval.icp_coarse_rel``): a keypoint pose 0.1-0.25 diameters off is outside the
+    fine stage's basin, and CPU-trained radii leave many there (on 160 frames of 40 scenes,
+    four networks: +1.9 to +12.5 points after ICP, medium +5.6 +- 2.1;
+    reports/eval_levers_paired.csv). The synthetic set: ``train_scenes`` of 12 frames, 80
+    test frames of 20 scenes (4 each: frames of a scene share its layout, and on 4 scenes of
+    20 frames one cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40
+    scenes of 4; reports/easy_steps_wide_split.csv), the level named like the preset,
+    ``synth`` for the rest (clutter).
     """
     return Config(
         preset=name,
@@ -76,7 +80,7 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
             bn_batches=8,
         ),
         voting=VotingConfig(rho=0.005),
-        eval=EvalConfig(seg_threshold=0.3),
+        eval=EvalConfig(seg_threshold=0.3, icp_coarse_rel=0.2),
     )
 
 

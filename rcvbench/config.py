@@ -52,6 +52,7 @@ SHELLS = ("default", "reference")
 ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
 CHECKPOINTS = ("best", "last")  # which epoch eval.checkpoint loads (runs.load_trained)
+VOTER_CENTRES = ("bbox", "median")  # where ED_M's voter cloud is centred (models)
 LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
 
 
@@ -181,6 +182,11 @@ class ModelConfig:
     # the foreground's share instead of 0.5 and does not spend its first steps learning
     # how rare the object is (docs/decisions.md has the measured effect).
     seg_prior: float = setting(0.0, *_SEG_NETS, omit_default=True)
+    # Where the cascade's ED_M centres each voter cloud: its bounding box's centre (ours so
+    # far; the paper does not say) or the voters' per-axis median, which a few voters
+    # ED_S let through from a neighbour barely move (the box's centre moves by half their
+    # offset, and with it every radius ED_M regresses).
+    voter_centre: str = setting("bbox", ED_M, omit_default=True)
 
 
 @dataclass(frozen=True)
@@ -351,6 +357,7 @@ _CHOICES = {
     "loss.name": LOSSES,
     "data.keypoint_strategy": KEYPOINT_STRATEGIES,
     "voting.shell": SHELLS,
+    "model.voter_centre": VOTER_CENTRES,
     "eval.icp_mode": ICP_MODES,
     "eval.checkpoint": CHECKPOINTS,
     "train.device": DEVICES,

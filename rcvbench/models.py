@@ -73,12 +73,14 @@ class Prediction:
 
 
 def normalise_voters(
-    points: torch.Tensor, valid: torch.Tensor, scale: float | None = None
+    points: torch.Tensor, valid: torch.Tensor, scale: float | None = None, centre: str = "bbox"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per-cloud normalisation of the voters, batched.
 
     points: (B, M, 3) metres.  valid: (B, M) bool.  scale: metres, or None.
-    Each cloud is re-centred on its valid points' bounding-box centre and divided by
+    centre: "bbox" or "median" (config.VOTER_CENTRES).
+    Each cloud is re-centred on its valid points' bounding-box centre (or their per-axis
+    median, the lower middle value of an even count) and divided by
     ``scale`` (coordinates clamped to +-VOTER_CLAMP), or, with ``scale=None``, by the
     largest absolute coordinate after centring as ``data.cloud.normalise`` does it (scale 1
     for a single repeated point or an empty cloud; coordinates in [-1, 1]). Padded rows are
@@ -92,7 +94,13 @@ def normalise_voters(
     lo = torch.where(v, points, big).amin(dim=1)
     hi = torch.where(v, points, -big).amax(dim=1)
     any_valid = valid.any(dim=1)
-    center = torch.where(any_valid[:, None], (lo + hi) / 2, torch.zeros_like(lo))
+    if centre == "median":
+        middle = torch.where(v, points, torch.nan).nanmedian(dim=1).values
+    elif centre == "bbox":
+        middle = (lo + hi) / 2
+    else:
+        raise ValueError(f"centre: {centre!r} is not one of bbox, median")
+    center = torch.where(any_valid[:, None], middle, torch.zeros_like(lo))
     centred = points - center[:, None, :]
     if scale is None:
         scales = torch.where(v, centred.abs(), 0.0).amax(dim=(1, 2))
@@ -203,7 +211,8 @@ class Cascade(nn.Module):
 
     seg_net: backend (B, N, 3) -> (B, N, 1).  reg_net: backend (B, M, 3) -> (B, M, K).
     n_foreground: M, the most voters sampled at inference.  seg_threshold: default
-    foreground threshold on the sigmoid probability.  voter_scale: ED_M's unit of length
+    foreground threshold on the sigmoid probability.  voter_centre: where each voter cloud
+    is centred for ED_M (:func:`normalise_voters`).  voter_scale: ED_M's unit of length
     in metres, the object's radius (see the module docstring): a float64 buffer () of the
     cascade, so it moves and is saved with the model but is no part of ``reg_net``'s state
     dict, which an ED_M checkpoint holds beside it (``rcvbench.runs.load_network``).
@@ -219,8 +228,10 @@ class Cascade(nn.Module):
         n_keypoints: int,
         seg_threshold: float = 0.5,
         voter_scale: float = DEFAULT_VOTER_SCALE,
+        voter_centre: str = "bbox",
     ):
         super().__init__()
+        self.voter_centre = voter_centre
         self.seg_net = seg_net
         self.reg_net = reg_net
         self.n_foreground = n_foreground
@@ -255,10 +266,12 @@ class Cascade(nn.Module):
         rows = torch.nonzero(valid.any(dim=1)).squeeze(1)  # clouds with at least one voter
         unit = float(self.voter_scale)
         if len(rows) == len(valid):
-            voters_n, _, scale = normalise_voters(voters, valid, unit)
+            voters_n, _, scale = normalise_voters(voters, valid, unit, self.voter_centre)
             radii = self.regress(voters_n)
         elif len(rows):
-            voters_n, _, scale_rows = normalise_voters(voters[rows], valid[rows], unit)
+            voters_n, _, scale_rows = normalise_voters(
+                voters[rows], valid[rows], unit, self.voter_centre
+            )
             radii = radii.index_put((rows,), self.regress(voters_n))
             scale = scale.index_put((rows,), scale_rows)
         return radii, scale
@@ -388,7 +401,9 @@ def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | 
         seg_net = init_seg_prior(build_backend(m.backend, 0, 1, m.size, m.seg_radius_scale), m)
         reg_net = build_backend(m.backend, 0, k, m.size, m.reg_radius_scale)
         scale = DEFAULT_VOTER_SCALE if object_diameter is None else object_diameter / 2
-        return Cascade(seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale)
+        return Cascade(
+            seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale, m.voter_centre
+        )
     net = init_seg_prior(build_backend(m.backend, 0, 1 + k, m.size, m.seg_radius_scale), m)
     return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
 

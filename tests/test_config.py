@@ -151,6 +151,7 @@ MOVES = {
     "model.seg_radius_scale": (2.0, SEG),
     "model.reg_radius_scale": (2.0, {"ed_m", "training", "group", "cell"}),
     "model.seg_prior": (0.03, {"ed_s", "ed_sm", "training", "group", "cell"}),
+    "model.voter_centre": ("median", {"ed_m", "training", "group", "cell"}),
     "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
     "loss.alpha_beta_switch_epoch": (2, REG),
     "loss.alpha_beta_before": ((0.5, 0.5), REG),

@@ -69,6 +69,32 @@ def test_normalise_voters_survives_an_empty_cloud():
     assert torch.isfinite(out).all() and scale[1] == 1 and torch.all(out[1] == 0)
 
 
+def test_a_median_centre_barely_moves_for_a_few_stray_voters():
+    # ED_S letting 3 of 40 voters through from a neighbour 0.3 m away moves the box's centre
+    # by ~half that; the per-axis median moves by about one voter spacing
+    g = torch.Generator().manual_seed(3)
+    pts = torch.rand(1, 40, 3, generator=g) * 0.1 + 0.5
+    valid = torch.ones(1, 40, dtype=torch.bool)
+    stray = pts.clone()
+    stray[0, :3] += torch.tensor([0.3, 0.0, 0.0])
+    moved = {}
+    for centre in ("bbox", "median"):
+        _, clean, _ = models.normalise_voters(pts, valid, 0.1, centre)
+        _, dirty, _ = models.normalise_voters(stray, valid, 0.1, centre)
+        moved[centre] = float((dirty - clean).norm())
+    assert moved["bbox"] > 0.1 and moved["median"] < 0.02
+    # invalid rows do not count towards the median; an empty cloud stays at 0
+    valid[0, 20:] = False
+    _, c, _ = models.normalise_voters(pts, valid, 0.1, "median")
+    assert torch.allclose(c[0], pts[0, :20].median(dim=0).values)
+    none = torch.zeros(1, 40, dtype=torch.bool)
+    out, c, _ = models.normalise_voters(pts, none, 0.1, "median")
+    assert torch.all(c == 0) and torch.all(out == 0)
+    cfg = preset("ci")
+    cfg = replace(cfg, model=replace(cfg.model, voter_centre="median"))
+    assert models.build_model(cfg).voter_centre == "median"  # ED_M trains and infers so
+
+
 def test_voters_at_a_fixed_scale_keep_their_metric_shape_whatever_is_visible():
     # ED_M's inputs and targets must not depend on how much of the object is visible: the
     # same surface, half hidden, is only shifted (re-centred), never stretched.

@@ -184,6 +184,13 @@ def fig_learning_curve(results: Any, out: Path, save) -> list[Path]:
             ax.plot([PAPER_STEPS], [100 * PAPER_VCS], "k*", ms=10, label="paper (estimate)")
             ax.set_ylim(0, 100)
         ax.set_xscale("log")
+        # the budgets as the ticks: a log axis spanning less than a decade labels its minor
+        # ticks (2x10^2, 3x10^2, ...) on top of each other
+        budgets = sorted(float(s) for s in results[STEPS].unique())
+        if ylabel.startswith("VCS"):
+            budgets.append(float(PAPER_STEPS))
+        ax.set_xticks(budgets, [f"{b:,.0f}" for b in budgets])
+        ax.xaxis.set_minor_formatter(plt.NullFormatter())
         ax.set_xlabel("ED_M steps")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)

@@ -1,4 +1,4 @@
-"""Per-stage inference time on CPU at the smoke and paper sizes.
+"""Per-stage inference time on CPU at the CPU presets' size (medium) and the paper's.
 
 The networks' stages (segment, sample, regress) run the cascade with untrained weights,
 which costs the same as trained ones. The geometric stages (vote, fit, ICP) run on the
@@ -39,7 +39,7 @@ def _sample(dataset, cfg):
     return samples[0], samples.model
 
 
-@pytest.mark.parametrize("size", ["smoke", "paper"])
+@pytest.mark.parametrize("size", ["medium", "paper"])
 def test_bench_network_stages(benchmark, dataset, size):
     torch.set_num_threads(2)
     cfg = config.preset(size)
@@ -59,7 +59,7 @@ def test_bench_network_stages(benchmark, dataset, size):
     )
 
 
-@pytest.mark.parametrize("size", ["smoke", "paper"])
+@pytest.mark.parametrize("size", ["medium", "paper"])
 def test_bench_geometric_stages(benchmark, dataset, size):
     cfg = config.preset(size)
     sample, obj = _sample(dataset, cfg)

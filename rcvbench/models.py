@@ -89,18 +89,17 @@ def normalise_voters(
     Returns ``points_n`` (B, M, 3) float32, ``center`` (B, 3), ``scale`` (B,) metres.
     """
     points = points.float()
-    big = torch.finfo(points.dtype).max
     v = valid.unsqueeze(-1)
-    lo = torch.where(v, points, big).amin(dim=1)
-    hi = torch.where(v, points, -big).amax(dim=1)
-    any_valid = valid.any(dim=1)
     if centre == "median":
         middle = torch.where(v, points, torch.nan).nanmedian(dim=1).values
     elif centre == "bbox":
+        big = torch.finfo(points.dtype).max
+        lo = torch.where(v, points, big).amin(dim=1)
+        hi = torch.where(v, points, -big).amax(dim=1)
         middle = (lo + hi) / 2
     else:
         raise ValueError(f"centre: {centre!r} is not one of bbox, median")
-    center = torch.where(any_valid[:, None], middle, torch.zeros_like(lo))
+    center = torch.where(valid.any(dim=1)[:, None], middle, torch.zeros_like(middle))
     centred = points - center[:, None, :]
     if scale is None:
         scales = torch.where(v, centred.abs(), 0.0).amax(dim=(1, 2))

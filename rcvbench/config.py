@@ -470,6 +470,30 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """``{"model.backend": x}`` -> ``{"model": {"backend": x}}`` (for :func:`from_dict`)."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def scopes_of(key: str) -> tuple[str, ...]:
+    """The scopes of the setting at dotted ``key`` (``()`` for no such setting)."""
+    node: Any = Config()
+    *parents, leaf = key.split(".")
+    for name in parents:
+        node = getattr(node, name, None)
+        if not is_dataclass(node):
+            return ()
+    hit = next((f for f in fields(node) if f.name == leaf), None)
+    return tuple(hit.metadata.get("scope", ())) if hit else ()  # a section has none
+
+
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested and dotted keys alike -> ``{"model.backend": x}``."""
     out: dict[str, Any] = {}
@@ -672,6 +696,8 @@ __all__ = [
     "save",
     "validate",
     "flatten",
+    "nest",
+    "scopes_of",
     "to_dict",
     "atomic_write_text",
     "atomic_write_bytes",

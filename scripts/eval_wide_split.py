@@ -27,7 +27,6 @@ epoch instead of its best-validated one); a cell already evaluated there is read
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import time
@@ -120,7 +119,7 @@ def parse_vary(text: str, cfg: config.Config) -> tuple[str, list]:
     that leaves the networks alone (config.EVAL scope), each value valid for it."""
     key, _, values = text.partition("=")
     key = key.strip()
-    if config.EVAL not in _scopes_of(cfg, key) or not values:
+    if config.EVAL not in config.scopes_of(key) or not values:
         raise SystemExit(f"--vary: expected KEY=V1,V2,... with an evaluation setting, got {text!r}")
     out = [tomllib.loads(f"v = {v.strip()}")["v"] for v in values.split(",")]
     for v in out:
@@ -128,26 +127,8 @@ def parse_vary(text: str, cfg: config.Config) -> tuple[str, list]:
     return key, out
 
 
-def _scopes_of(cfg: config.Config, key: str) -> tuple[str, ...]:
-    """The scopes of a dotted config key (() if there is no such setting)."""
-    node = cfg
-    *parents, leaf = key.split(".")
-    for name in parents:
-        node = getattr(node, name, None)
-        if not dataclasses.is_dataclass(node):
-            return ()
-    field = next((f for f in dataclasses.fields(node) if f.name == leaf), None)
-    return tuple(field.metadata.get("scope", ())) if field else ()
-
-
 def _with(cfg: config.Config, key: str, value) -> config.Config:
-    node: dict = {}
-    top = node
-    *parents, leaf = key.split(".")
-    for name in parents:
-        node = node.setdefault(name, {})
-    node[leaf] = value
-    return config.from_dict(top, "--vary", base=cfg)
+    return config.from_dict(config.nest({key: value}), "--vary", base=cfg)
 
 
 def variants(cells: list[dict], vary: tuple[str, list] | None) -> list[dict]:

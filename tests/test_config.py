@@ -282,3 +282,11 @@ def test_a_segmentation_loss_change_moves_ed_s_too(tmp_path):
     base = config.preset("ci")
     other = config.from_dict({"loss": {"name": "Ls"}}, base=base)
     assert _ids(other, tmp_path)["ed_s"] != _ids(base, tmp_path)["ed_s"]
+
+
+def test_nest_inverts_flatten_and_scopes_of_names_a_settings_scopes():
+    cfg = config.preset("ci")
+    flat = config.flatten(config.to_dict(cfg))
+    assert config.flatten(config.nest(flat)) == flat
+    assert config.scopes_of("eval.icp_coarse_rel") == (config.EVAL,)
+    assert config.scopes_of("eval") == () and config.scopes_of("eval.nope") == ()

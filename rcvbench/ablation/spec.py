@@ -16,7 +16,16 @@ from pathlib import Path
 from typing import Any
 
 from rcvbench import columns
-from rcvbench.config import OBJECTS, SCOPES, Config, digest, flatten, from_dict, networks_of
+from rcvbench.config import (
+    OBJECTS,
+    SCOPES,
+    Config,
+    digest,
+    flatten,
+    from_dict,
+    nest,
+    networks_of,
+)
 from rcvbench.errors import AblationError, ConfigError
 
 SPEC_KEYS = (
@@ -189,18 +198,6 @@ def parse_matrix(
     return matrix
 
 
-def _nest(flat: dict[str, Any]) -> dict[str, Any]:
-    """``{"model.backend": x}`` -> ``{"model": {"backend": x}}``."""
-    out: dict[str, Any] = {}
-    for key, value in flat.items():
-        *parents, leaf = key.split(".")
-        node = out
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    return out
-
-
 def _is_config_key(key: str) -> bool:
     node: Any = Config()
     for part in key.split("."):
@@ -229,7 +226,7 @@ def _check_axes(m: Matrix) -> None:
             raise AblationError(f"{m.path}: axes.{key} must be a non-empty list of values")
         for v in values:
             try:
-                from_dict(_nest({key: v}), f"{m.path}: axes", base=base)
+                from_dict(nest({key: v}), f"{m.path}: axes", base=base)
             except ConfigError as e:  # it names the key and value itself: once is enough
                 said, text = f"{m.path}: axes: {key} = {v!r}", str(e)
                 if text.startswith(said):
@@ -278,7 +275,7 @@ def expand(m: Matrix) -> list[Cell]:
         if any(all(values[k] == v for k, v in ex.items()) for ex in m.excludes):
             continue
         try:
-            cfg = from_dict(_nest(values), f"{m.path}: cell {values}", base=base)
+            cfg = from_dict(nest(values), f"{m.path}: cell {values}", base=base)
         except ConfigError as e:
             raise AblationError(str(e)) from None
         cid = cell_id(cfg, m.dataset_label)

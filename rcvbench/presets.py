@@ -26,7 +26,14 @@ def _paper() -> Config:
     return Config(preset="paper")
 
 
-def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) -> Config:
+def _cpu(
+    name: str,
+    train_scenes: int,
+    seg_steps: int,
+    reg_steps: int,
+    voter_centre: str = "bbox",
+    **synth,
+) -> Config:
     """A CPU preset: the paper's networks and losses at CPU sizes, budgets in steps.
 
     N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
@@ -52,7 +59,8 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
     test frames of 20 scenes (4 each: frames of a scene share its layout, and on 4 scenes of
     20 frames one cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40
     scenes of 4; reports/easy_steps_wide_split.csv), the level named like the preset,
-    ``synth`` for the rest (clutter).
+    ``synth`` for the rest (clutter). ``voter_centre``: where ED_M's voter clouds are
+    centred (``model.voter_centre``; docs/decisions.md).
     """
     return Config(
         preset=name,
@@ -65,7 +73,9 @@ def _cpu(name: str, train_scenes: int, seg_steps: int, reg_steps: int, **synth) 
             **synth,
         ),
         data=DataConfig(n_points=4096, n_foreground=128, keypoint_scale=1.0),
-        model=ModelConfig(size="smoke", reg_radius_scale=3.0, seg_prior=0.03),
+        model=ModelConfig(
+            size="smoke", reg_radius_scale=3.0, seg_prior=0.03, voter_centre=voter_centre
+        ),
         loss=LossConfig(alpha_beta_switch_epoch=4),
         train=TrainConfig(
             epochs=10,
@@ -93,8 +103,10 @@ def _easy() -> Config:
 
 def _medium() -> Config:
     # CPU ablations: the easy budget x2 on LM-O's clutter (5 targets, 4 distractors) with
-    # some occlusion; obj 1 is in all 80 test frames, the others in some.
-    return _cpu("medium", 200, 320, 2000)
+    # some occlusion; obj 1 is in all 80 test frames, the others in some. ED_M's voters
+    # centred on their median: a neighbour's stray voters move the box's centre, and at
+    # this level that cost 3.1-10.6 points of ADD(S) after ICP (reports/voter_centre.md).
+    return _cpu("medium", 200, 320, 2000, voter_centre="median")
 
 
 def _lmo() -> Config:

@@ -16,7 +16,8 @@ import pytest
 from PIL import Image
 
 from rcvbench.cli import main
-from rcvbench.data.bop import BopDataset, format_info, read_ply
+from rcvbench.data.bop import BopDataset, format_info
+from rcvbench.data.ply import read_ply
 from rcvbench.errors import DatasetError
 
 H, W = 48, 64

@@ -384,3 +384,20 @@ def test_group_ids_label_every_element_with_its_group_empty_groups_included():
     expected = torch.repeat_interleave(torch.arange(7), lengths)
     assert torch.equal(search._group_ids(start), expected)
     assert search._group_ids(torch.zeros(3, dtype=torch.int64)).shape == (0,)
+
+
+@pytest.mark.parametrize("dtype", [torch.bool, torch.int64, torch.float32, torch.float64])
+def test_the_search_index_kernels_equal_torch_on_views_and_every_dtype(dtype):
+    from rcvbench.voting import kernels
+
+    g = torch.Generator().manual_seed(3)
+    t = (torch.rand(7, 50, generator=g) * 10).to(dtype)
+    idx = torch.randint(0, 50, (40,), generator=g)
+    for view in (t, t.T.contiguous().T, t[:, ::2]):  # contiguous, column-major, strided
+        for dim in (0, 1):
+            i = idx % view.shape[dim]
+            got = kernels.index_select(view, dim, i)
+            assert got.dtype == view.dtype and torch.equal(got, view.index_select(dim, i))
+    mask = torch.rand(6, 9, generator=g) > 0.5
+    for m in (mask, mask.T, mask[:, ::2], torch.zeros(0, dtype=torch.bool)):
+        assert torch.equal(kernels.flatnonzero(m), m.reshape(-1).nonzero().squeeze(1))

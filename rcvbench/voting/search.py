@@ -11,6 +11,7 @@ import torch
 
 from rcvbench.voting.accumulators import _ragged_arange, _shell_peak
 from rcvbench.voting.grid import _counts_at, _Grid, _in_shell, _neighbourhood
+from rcvbench.voting.kernels import flatnonzero, index_select
 
 # --- exact branch-and-bound peak search over voter-box pairs ----------------------------------
 
@@ -70,14 +71,14 @@ def _child_hits(grid: _Grid, boxes, kp, size: int, pairs: _Pairs):
         e = min(s + _BLOCK, n_pairs)
         if half == 1:
             voter, box = pairs.voter[s:e], pairs.box[s:e]
-            q = grid.qt.index_select(1, voter)
-            i0 = first.index_select(0, box).T
+            q = index_select(grid.qt, 1, voter)
+            i0 = index_select(first, 0, box).T
             d = torch.empty(2, 3, e - s, dtype=q.dtype, device=q.device)
             torch.sub(i0, q, out=d[0])  # fl(i - q), as the oracle
             torch.sub(i0 + 1.0, q, out=d[1])
             d2 = _octant_sum(d.mul_(d))
-            shell = voter * n_keypoints + kp.index_select(0, box)
-            hit = _in_shell(d2, lo2.index_select(0, shell), hi2.index_select(0, shell), grid.open)
+            shell = voter * n_keypoints + index_select(kp, 0, box)
+            hit = _in_shell(d2, index_select(lo2, 0, shell), index_select(hi2, 0, shell), grid.open)
         else:
             u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
             w = torch.empty(2, 3, e - s, dtype=u.dtype, device=u.device)
@@ -99,7 +100,8 @@ def _add_block_counts(counts, hit, start, s: int, e: int) -> None:
     count is a difference of running hit counts at its pair range's ends, clipped to the
     block (one running count over the 8 rows back to back; rows never mix at range ends)."""
     n = e - s
-    running = torch.zeros(8 * n + 1, dtype=torch.int32, device=hit.device)
+    running = torch.empty(8 * n + 1, dtype=torch.int32, device=hit.device)
+    running[0] = 0
     torch.cumsum(hit.reshape(-1).view(torch.uint8), 0, dtype=torch.int32, out=running[1:])
     b0 = int(torch.searchsorted(start, s, right=True)) - 1  # boxes whose pairs meet s:e
     b1 = int(torch.searchsorted(start, e, right=False))
@@ -132,25 +134,25 @@ def _narrow(pairs: _Pairs, hits, keep, counts, size: int) -> _Pairs:
     child, parent = keep.nonzero().unbind(1)  # kept children, child-major
     parent_lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, parent)
     if bool((lengths == parent_lengths).all()):  # every pair hits its kept children
-        box, p = _ragged_arange(pairs.start.index_select(0, parent), parent_lengths)
-        f = pairs.f.index_select(1, p)
-        f[0:3] += _child_steps(size, f).index_select(1, child.index_select(0, box))
-        return _Pairs(box, pairs.voter.index_select(0, p), f, start)
+        box, p = _ragged_arange(index_select(pairs.start, 0, parent), parent_lengths)
+        f = index_select(pairs.f, 1, p)
+        f[0:3] += index_select(_child_steps(size, f), 1, index_select(child, 0, box))
+        return _Pairs(box, index_select(pairs.voter, 0, p), f, start)
     flags = keep.T.reshape(-1).view(torch.int64)  # a box's 8 flags as one word
-    sel = hits & flags.index_select(0, pairs.box).view(torch.bool).view(n_pairs, 8).T
-    p = sel.view(-1).nonzero().squeeze(1)  # child-major, then pair order: grouped
+    sel = hits & index_select(flags, 0, pairs.box).view(torch.bool).view(n_pairs, 8).T
+    p = flatnonzero(sel)  # child-major, then pair order: grouped
     # child c's pairs are one contiguous run of p (its kept boxes' pair ranges), so neither
     # a per-pair child index nor a box lookup is needed: new box ids are the runs' ranks
     first_box = torch.zeros(9, dtype=torch.int64, device=keep.device)
     torch.cumsum(keep.sum(1), 0, out=first_box[1:])
-    run = start.index_select(0, first_box).tolist()  # child c: pairs run[c]:run[c + 1]
+    run = index_select(start, 0, first_box).tolist()  # child c: pairs run[c]:run[c + 1]
     steps = _child_steps(size, pairs.f)
     for c in range(1, 8):
         p[run[c] : run[c + 1]] -= c * n_pairs
-    f = pairs.f.index_select(1, p)
+    f = index_select(pairs.f, 1, p)
     for c in range(8):
         f[0:3, run[c] : run[c + 1]] += steps[:, c : c + 1]
-    return _Pairs(_group_ids(start), pairs.voter.index_select(0, p), f, start)
+    return _Pairs(_group_ids(start), index_select(pairs.voter, 0, p), f, start)
 
 
 def _group_ids(start: torch.Tensor) -> torch.Tensor:
@@ -202,7 +204,7 @@ def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best):
         box = pairs.box[s:e]
         u, lo, hi = pairs.f[0:3, s:e], pairs.f[3, s:e], pairs.f[4, s:e]
         dist = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt_()
-        eps = (u / dist.clamp(min=1e-6)).add_(m.index_select(1, box))  # n - m, n = -u / D
+        eps = (u / dist.clamp(min=1e-6)).add_(index_select(m, 1, box))  # n - m, n = -u / D
         eps = eps.abs_().sum(0).mul_(a)
         kappa = (reach * reach) / (2 * (dist - reach)).clamp(min=1e-6)
         far = dist > reach
@@ -220,20 +222,20 @@ def _slab_prune(boxes, size: int, pairs: _Pairs, centroid, best):
     hot = own & (bins >= best[:, None])  # bins that may hold a candidate voxel
     hot_before = torch.zeros(hot.numel() + 1, dtype=torch.int64, device=hot.device)
     torch.cumsum(hot.view(-1), 0, out=hot_before[1:])
-    useful = hot_before.index_select(0, ends[1]) > hot_before.index_select(0, ends[0])
+    useful = index_select(hot_before, 0, ends[1]) > index_select(hot_before, 0, ends[0])
     return torch.where(own, bins, 0).amax(1), useful
 
 
 def _select(pairs: _Pairs, alive: torch.Tensor, useful: torch.Tensor) -> _Pairs:
     """The useful (P,) pairs of the boxes with alive (B,) True, boxes renumbered in order."""
-    keep = useful & alive.index_select(0, pairs.box)
-    p = keep.nonzero().squeeze(1)
+    keep = useful & index_select(alive, 0, pairs.box)
+    p = flatnonzero(keep)
     before = torch.zeros(keep.shape[0] + 1, dtype=torch.int64, device=p.device)
     torch.cumsum(keep, 0, out=before[1:])
     last = torch.ones(1, dtype=torch.bool, device=p.device)
-    start = before.index_select(0, pairs.start)[torch.cat([alive, last])]
+    start = index_select(before, 0, pairs.start)[torch.cat([alive, last])]
     box = _group_ids(start)  # a dead box keeps no pair: the kept pairs stay grouped
-    return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
+    return _Pairs(box, index_select(pairs.voter, 0, p), index_select(pairs.f, 1, p), start)
 
 
 def _dive(grid: _Grid, boxes, kp: int, size: int, pairs: _Pairs) -> tuple[int, int]:
@@ -258,10 +260,10 @@ def _subset(pairs: _Pairs, which: torch.Tensor) -> _Pairs:
     """The pairs of the boxes ``which`` (sorted (W,) indices), renumbered 0..W-1; their
     ranges are contiguous, as pairs are grouped."""
     lengths = (pairs.start[1:] - pairs.start[:-1]).index_select(0, which)
-    box, p = _ragged_arange(pairs.start.index_select(0, which), lengths)
+    box, p = _ragged_arange(index_select(pairs.start, 0, which), lengths)
     start = torch.zeros(which.shape[0] + 1, dtype=torch.int64, device=p.device)
     torch.cumsum(lengths, 0, out=start[1:])
-    return _Pairs(box, pairs.voter.index_select(0, p), pairs.f.index_select(1, p), start)
+    return _Pairs(box, index_select(pairs.voter, 0, p), index_select(pairs.f, 1, p), start)
 
 
 def _dive_from(grid: _Grid, boxes, kp, size: int, pairs: _Pairs, bounds, best):
@@ -275,7 +277,7 @@ def _dive_from(grid: _Grid, boxes, kp, size: int, pairs: _Pairs, bounds, best):
             continue
         mine = (kp == k).nonzero().squeeze(1)
         top = mine[torch.topk(bounds[mine], min(_DIVES, n_boxes)).indices].sort().values
-        found, cost = _dive(grid, boxes.index_select(0, top), k, size, _subset(pairs, top))
+        found, cost = _dive(grid, index_select(boxes, 0, top), k, size, _subset(pairs, top))
         best[k] = max(int(best[k]), found)
         visits += cost
     return best, visits

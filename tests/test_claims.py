@@ -180,15 +180,22 @@ def test_pairs_are_matched_by_object_and_seed_not_by_row_order():
     assert v.comparisons[0].interval.mean == pytest.approx(5.0)
 
 
-def test_a_metric_icp_does_not_change_counts_each_network_once():
-    on = arch_rows(6, 6.0).assign(**{"eval.icp": True})
+def test_each_network_is_one_unit_whatever_evaluation_settings_its_cells_vary():
+    on = arch_rows(6, 8.0).assign(**{"eval.icp": True})
     off = arch_rows(6, 6.0).assign(**{"eval.icp": False})
     frame = pd.concat([off, on]).assign(score_acc_add_or_adds=lambda f: f["miou"])
     miou = verdict(paired_claim("miou"), frame)
     score = verdict(paired_claim("score_acc_add_or_adds"), frame)
     assert miou.comparisons[0].interval.n == 6  # mIoU: the ICP-off twins only
+    assert miou.comparisons[0].interval.mean == pytest.approx(6.0)
     assert any("ICP does not change miou" in n for n in miou.notes)
-    assert score.comparisons[0].interval.n == 12  # ADD(S) after the cell's ICP: both
+    # ADD(S) after each cell's ICP: both settings count, but an object's ICP-off and ICP-on
+    # pairs share their networks, so the interval has 6 units (each the mean of its two), not 12
+    assert score.comparisons[0].interval.n == 6
+    assert score.comparisons[0].interval.mean == pytest.approx(7.0)
+    trained = frame.assign(**{"train.lr": frame["eval.icp"].map({False: 1e-3, True: 1e-4})})
+    trained = trained.drop(columns="eval.icp")  # a training axis: separate networks, 12 units
+    assert verdict(paired_claim("score_acc_add_or_adds"), trained).comparisons[0].interval.n == 12
 
 
 def test_several_worse_cells_are_averaged_within_a_pair_and_minus_makes_a_gap():
@@ -444,3 +451,19 @@ def test_main_reports_a_claim_error_in_one_line_and_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no column" in err[0] and "backends" in err[0]
     assert not (tmp_path / "claims.md").exists()
+
+
+def test_a_matrix_report_has_a_section_judging_only_its_own_claims_linked_to_claims_md():
+    from rcvbench.claims.markdown import matrix_section
+
+    frame = arch_rows(6, 8.0).assign(**{"loss.name": "Lr+Lbce", "eval.icp": False})
+    frame = frame.assign(vcs=frame["miou"], score_acc_add_or_adds=frame["miou"], fps=1.0)
+    axes = {ARCH: ("parallel", "cascade"), "loss.name": ("Ls", "Lr+Lbce"), "eval.icp": (False,)}
+    md = matrix_section("cascade_vs_parallel", "ablations/cascade_vs_parallel.toml", frame, axes)
+    assert md.startswith("## The paper's claims on these results")
+    assert "[Cascade beats parallel in test mIoU](claims.md#cascade-miou)" in md
+    assert "| **supported** |" in md and "n = 6" in md
+    assert "radial_pair_loss" not in md  # another matrix's claims are not judged here
+    assert matrix_section("keypoints", "ablations/keypoints.toml", frame, axes) is None
+    # memory_mb is missing: that claim is named as not judged, the others still are
+    assert "- not judged: claim cascade-memory" in md and "no column 'memory_mb'" in md

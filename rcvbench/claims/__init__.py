@@ -23,9 +23,11 @@ The rules (module constants, so a report can print them):
   percentile interval of ``BOOTSTRAP_RESAMPLES`` bootstrap resamples of the pairs drawn
   with a generator seeded ``BOOTSTRAP_SEED`` (the same numbers on every run); with
   ``2 <= n < BOOTSTRAP_MIN_N``, the paired Student-t interval (a bootstrap of a handful
-  of pairs under-covers); one pair has no interval. Pairs are resampled as independent
-  units: objects and seeds are, but rows of one object under several settings are not
-  quite (a first version; a cluster bootstrap would be the refinement).
+  of pairs under-covers); one pair has no interval. The units are trainings: pairs that
+  differ only in ``eval``-scope axes (ICP, rho) share their networks and are averaged into
+  one; objects, seeds and training settings are resampled as independent units (rows of
+  one object under several training settings are not quite; a cluster bootstrap would be
+  the refinement).
 - Paired verdict: ``supported`` if the interval lies wholly on the claimed side of 0,
   ``contradicted`` if wholly on the other, else ``inconclusive`` (an interval of exactly
   [0, 0], every pair tied, is inconclusive).

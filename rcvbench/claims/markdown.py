@@ -1,10 +1,13 @@
 """The report: ``reports/claims.md`` (:func:`claims_markdown`, with the rules as
-:data:`RULES`) and the terminal's one line per verdict (:func:`verdict_line`)."""
+:data:`RULES`), a matrix report's section on its own claims (:func:`matrix_section`) and
+the terminal's one line per verdict (:func:`verdict_line`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
+from rcvbench.claims.catalogue import CLAIMS
 from rcvbench.claims.claim import (
     BOOTSTRAP_MIN_N,
     BOOTSTRAP_RESAMPLES,
@@ -14,10 +17,19 @@ from rcvbench.claims.claim import (
     NOT_RUN,
     SUPPORTED,
     Claim,
+    ClaimError,
     PairedClaim,
     RankingClaim,
 )
-from rcvbench.claims.verdicts import Verdict, _fmt, _interval_text, _label, _norm
+from rcvbench.claims.results import MatrixResults
+from rcvbench.claims.verdicts import (
+    Verdict,
+    _fmt,
+    _interval_text,
+    _label,
+    _norm,
+    evaluate_claims,
+)
 
 # --- the report ---------------------------------------------------------------------------------
 
@@ -26,7 +38,9 @@ RULES = f"""\
   when they agree on every other axis, on the object and on the seed; the effect is the
   mean over pairs of (claimed better − claimed worse), in the metric's units. Metrics ICP
   does not change (mIoU, VCS, training facts) are compared on the ICP-off cells only, so
-  a network and its frames count once.
+  a network and its frames count once. Pairs that differ only in an evaluation setting
+  (ICP on / off, voting's rho) share their networks: their differences are averaged into
+  one unit of the interval.
 - **Interval.** 95 %: a percentile bootstrap of the pairs ({BOOTSTRAP_RESAMPLES} resamples,
   generator seed {BOOTSTRAP_SEED}) from {BOOTSTRAP_MIN_N} pairs on, a paired Student-t
   interval for 2-{BOOTSTRAP_MIN_N - 1} pairs, none for one pair.
@@ -58,7 +72,7 @@ def _ours_text(v: Verdict) -> str:
     return f"{v.reason.split(' (')[0]}; share {share} ({v.units} units)"
 
 
-def _summary_rows(verdicts: Sequence[Verdict]) -> list[str]:
+def _summary_rows(verdicts: Sequence[Verdict], link: str = "") -> list[str]:
     lines = [
         "| # | claim | matrix | verdict | paper | ours (effect [95 % interval], n) | results |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -66,7 +80,7 @@ def _summary_rows(verdicts: Sequence[Verdict]) -> list[str]:
     for i, v in enumerate(verdicts, 1):
         c = v.claim
         lines.append(
-            f"| {i} | [{_md_cell(c.title)}](#{c.id}) | `{c.matrix}` | **{v.status}** | "
+            f"| {i} | [{_md_cell(c.title)}]({link}#{c.id}) | `{c.matrix}` | **{v.status}** | "
             f"{_md_cell(c.paper_effect or '-')} | {_md_cell(_ours_text(v))} | "
             f"{'`' + v.source + '`' if v.source else '-'} |"
         )
@@ -182,6 +196,35 @@ def claims_markdown(verdicts: Sequence[Verdict], command: str = "rcvbench claims
     for i, v in enumerate(verdicts, 1):
         lines += _claim_section(i, v)
     return "\n".join(lines).rstrip() + "\n"
+
+
+def matrix_section(
+    name: str, matrix_file: str, frame: Any, axes: Mapping[str, Sequence[Any]]
+) -> str | None:
+    """A matrix report's section: the claims tested on this matrix, judged on ``frame`` (its
+    results, one row per cell and object) by the rules of ``reports/claims.md``, where each
+    has its full entry (linked, as a report sits beside it); None when no claim names it."""
+    claims = [c for c in CLAIMS if c.matrix == name]
+    if not claims:
+        return None
+    r = MatrixResults(name, matrix_file, frame, "this report's results", dict(axes))
+    verdicts, errors = [], []
+    for claim in claims:  # a claim these results cannot judge must not cost the report
+        try:
+            verdicts += evaluate_claims({name: r}, [claim])
+        except ClaimError as e:
+            errors.append(f"- not judged: {e}")
+    lines = [
+        "## The paper's claims on these results",
+        "",
+        "Each claim paired over objects and seeds with a 95 % interval (the rules, the paper's "
+        "sentences and every matrix's claims: `rcvbench claims`, `reports/claims.md`).",
+        "",
+        *_summary_rows(verdicts, link="claims.md"),
+    ]
+    notes = [f"- {i}: {n}" for i, v in enumerate(verdicts, 1) for n in v.notes] + errors
+    lines += ["", *notes] if notes else []
+    return "\n".join(lines) + "\n"
 
 
 def verdict_line(v: Verdict) -> str:

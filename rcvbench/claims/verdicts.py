@@ -147,6 +147,20 @@ def _per_unit(frame: Any, cell: Mapping[str, Any], keys: list[str]) -> Any:
     return rows.groupby(keys, dropna=False, sort=True)["_q"].mean()
 
 
+def _per_training(diffs: Any, keys: list[str]) -> Any:
+    """Pair differences (a Series on ``keys``) averaged over the keys that only evaluate (an
+    ``eval``-scope axis such as ICP): those pairs share their networks, so they are one
+    unit of the interval, not several."""
+    from rcvbench.config import EVAL, scopes_of
+
+    trained = [k for k in keys if scopes_of(k) != (EVAL,)]
+    if len(trained) == len(keys) or not len(diffs):
+        return diffs
+    if not trained:
+        return diffs.groupby(lambda _: 0).mean()
+    return diffs.groupby(level=trained, dropna=False, sort=True).mean()
+
+
 def _compare(
     frame: Any,
     keys: list[str],
@@ -163,7 +177,7 @@ def _compare(
     table = pd.concat([a.rename("a"), *(b.rename(f"b{i}") for i, b in enumerate(bs))], axis=1)
     paired = table.dropna()
     b_mean = paired[[f"b{i}" for i in range(len(bs))]].mean(axis=1)
-    iv = mean_interval((paired["a"] - b_mean).to_numpy(), confidence)
+    iv = mean_interval(_per_training(paired["a"] - b_mean, keys).to_numpy(), confidence)
     better_label, worse_label = labels or (
         _label(better),
         " | ".join(_label(w) for w in worse),

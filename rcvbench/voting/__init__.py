@@ -45,17 +45,19 @@ Three implementations, one answer:
   over the boxes left (slab by slab along x, so memory stays bounded): a weak peak costs
   at most about twice the accumulator, a strong one far less.
 
-All three use torch ops only and run unchanged on CPU and CUDA tensors (outputs live on
-the voters' device; tests/test_voting.py checks CUDA against CPU where a GPU exists). On
-CPU :func:`vote` and :func:`accumulator_windows` run on one intra-op thread (the caller's
-setting is restored): they are thousands of small ops, each of which an OpenMP thread
-team would have to wake up for.
+All three use torch ops (the search's index gathers and ``nonzero`` go through numpy on
+CPU, where it is faster: :mod:`~rcvbench.voting.kernels`) and run unchanged on CPU and
+CUDA tensors (outputs live on the voters' device; tests/test_voting.py checks CUDA
+against CPU where a GPU exists). On CPU :func:`vote` and :func:`accumulator_windows` run
+on one intra-op thread (the caller's setting is restored): they are thousands of small
+ops, each of which an OpenMP thread team would have to wake up for.
 
 Modules: :mod:`~rcvbench.voting.grid` (:class:`VoteResult`, input checks, the grid, the
 shell test, exact counts at voxels, peak refinement), :mod:`~rcvbench.voting.accumulators`
 (the exact accumulators: the oracle's every-voxel test, the shell-column accumulator,
 windows of the grid and the search's fallback over a box), :mod:`~rcvbench.voting.search`
-(the branch-and-bound peak search, its tuning constants and budget) and
+(the branch-and-bound peak search, its tuning constants and budget),
+:mod:`~rcvbench.voting.kernels` (its index gathers and ``nonzero``) and
 :mod:`~rcvbench.voting.api` (the entry points :func:`vote`, :func:`vote_bruteforce` and
 :func:`accumulator_windows`, on one intra-op thread).
 """

@@ -34,7 +34,6 @@ import functools
 import hashlib
 import json
 import os
-import secrets
 import tomllib
 import types
 import typing
@@ -42,6 +41,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from rcvbench.atomic import atomic_write_text
 from rcvbench.errors import ConfigError
 
 PRESETS = ("ci", "easy", "medium", "lmo", "paper")
@@ -482,16 +482,23 @@ def nest(flat: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def scopes_of(key: str) -> tuple[str, ...]:
-    """The scopes of the setting at dotted ``key`` (``()`` for no such setting)."""
+def field_of(key: str) -> Any:
+    """The dataclass field of the setting at dotted ``key``; None for no such setting or
+    for a section (``"model"``)."""
     node: Any = Config()
     *parents, leaf = key.split(".")
     for name in parents:
         node = getattr(node, name, None)
         if not is_dataclass(node):
-            return ()
+            return None
     hit = next((f for f in fields(node) if f.name == leaf), None)
-    return tuple(hit.metadata.get("scope", ())) if hit else ()  # a section has none
+    return None if hit is None or is_dataclass(getattr(node, leaf)) else hit
+
+
+def scopes_of(key: str) -> tuple[str, ...]:
+    """The scopes of the setting at dotted ``key`` (``()`` for no such setting)."""
+    hit = field_of(key)
+    return tuple(hit.metadata.get("scope", ())) if hit else ()
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -635,45 +642,6 @@ def dumps(cfg: Config) -> str:
     return "\n".join(lines) + "\n"
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path`` and rename it into place.
-
-    The file gets the permissions a plain ``open(path, "wb")`` would (0666 minus the umask;
-    ``tempfile.mkstemp`` would make every output 0600). A ``path`` that is a directory is
-    refused with an InputError naming it.
-    """
-    from rcvbench.errors import InputError
-
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory (expected a file path to write)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    for _ in range(100):  # a random name beside the target, created exclusively
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)  # the umask applies, as for any new file
-            break
-        except FileExistsError:
-            continue
-    else:
-        raise FileExistsError(f"{path.parent}: no free temporary name for {path.name}")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save(cfg: Config, path: str | os.PathLike[str]) -> None:
     """Write the resolved config atomically."""
     atomic_write_text(path, dumps(cfg))
@@ -697,10 +665,9 @@ __all__ = [
     "validate",
     "flatten",
     "nest",
+    "field_of",
     "scopes_of",
     "to_dict",
-    "atomic_write_text",
-    "atomic_write_bytes",
     "PRESETS",
     "BACKENDS",
     "ARCHITECTURES",

@@ -38,7 +38,8 @@ import torch
 
 from rcvbench import columns as C
 from rcvbench import export, metrics, pose, runs, voting
-from rcvbench.config import SCOPES, Config, atomic_write_bytes, atomic_write_text, digest
+from rcvbench.atomic import atomic_write_bytes, atomic_write_text
+from rcvbench.config import SCOPES, Config, digest
 from rcvbench.data.open import sample_source
 from rcvbench.errors import InputError
 from rcvbench.progress import progress_bar

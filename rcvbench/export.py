@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from rcvbench.config import atomic_write_text
+from rcvbench.atomic import atomic_write_text
 from rcvbench.errors import InputError
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"

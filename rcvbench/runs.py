@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rcvbench.config import Config, atomic_write_bytes, atomic_write_text, digest, networks_of
+from rcvbench.atomic import atomic_write_bytes, atomic_write_text
+from rcvbench.config import Config, digest, networks_of
 from rcvbench.errors import CheckpointError, ConfigError
 from rcvbench.models import Cascade, Parallel, build_model
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rcvbench.config import atomic_write_text
+from rcvbench.atomic import atomic_write_text
 from rcvbench.errors import AblationError
 
 MATRIX_FILE = "matrix.toml"

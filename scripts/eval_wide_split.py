@@ -36,8 +36,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from rcvbench import atomic, config, evaluate
 from rcvbench import columns as C
-from rcvbench import config, evaluate
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 
@@ -163,7 +163,7 @@ def _paired_diff(fa: pd.DataFrame, fb: pd.DataFrame, column: str) -> tuple[float
 
 
 def write_csv(table: pd.DataFrame, path: Path) -> None:
-    config.atomic_write_text(path, table.to_csv(index=False, float_format="%.4g"))
+    atomic.atomic_write_text(path, table.to_csv(index=False, float_format="%.4g"))
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from probe_network import parse_set  # noqa: E402  (scripts/ is on sys.path when run)
 
-from rcvbench import config, evaluate
+from rcvbench import atomic, config, evaluate
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 
@@ -57,7 +57,7 @@ def main() -> None:
             f"{sigma:8g}  {m['acc_add_or_adds']:.3f}  {m['acc_add_or_adds_icp']:.3f}  "
             f"{m['kp_err_mm']:9.1f}  {m['vcs']:.3f}"
         )
-    config.atomic_write_text(out / "oracle_noise.json", json.dumps(table, indent=1))
+    atomic.atomic_write_text(out / "oracle_noise.json", json.dumps(table, indent=1))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from rcvbench import config, runs, train
+from rcvbench import atomic, config, runs, train
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 from rcvbench.data.open import sample_source
@@ -75,7 +75,7 @@ def main() -> None:
     wall = time.perf_counter() - t0
     out = {"config": config.to_dict(cfg), "network": args.network, "wall_s": wall, "rows": rows}
     clean = json.loads(json.dumps(out, default=float).replace("NaN", "null"))
-    config.atomic_write_text(args.out / "probe.json", json.dumps(clean, indent=1))
+    atomic.atomic_write_text(args.out / "probe.json", json.dumps(clean, indent=1))
     keys = [
         k
         for k in ("val_miou", "val_vcs", "val_radius_err_mm", "val_vcs_frame_mean")

@@ -105,14 +105,6 @@ def test_every_field_declares_a_known_scope():
         assert scope <= set(config.SCOPES), key
 
 
-def test_atomic_write_leaves_no_temporary_files(tmp_path):
-    target = tmp_path / "out.txt"
-    config.atomic_write_text(target, "hello")
-    config.atomic_write_text(target, "world")
-    assert target.read_text() == "world"
-    assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
-
-
 # --- run identity: which ids a change of each field moves -----------------------------------
 
 NETS = {"ed_s", "ed_m", "ed_sm", "training", "group", "cell"}

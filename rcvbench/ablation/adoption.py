@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rcvbench.ablation.spec import group_id
-from rcvbench.config import Config, atomic_write_text, from_dict
+from rcvbench.atomic import atomic_write_text
+from rcvbench.config import Config, from_dict
 from rcvbench.errors import CheckpointError, ConfigError
 from rcvbench.store import ADOPTED, TRAINED, Store
 

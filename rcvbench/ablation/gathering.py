@@ -11,7 +11,7 @@ from typing import Any
 
 from rcvbench import columns as C
 from rcvbench.ablation.spec import Cell
-from rcvbench.config import atomic_write_bytes
+from rcvbench.atomic import atomic_write_bytes
 from rcvbench.store import Store
 
 # Timing and machine-dependent columns: excluded when comparing runs for equality.

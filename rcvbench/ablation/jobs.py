@@ -12,7 +12,8 @@ from typing import Any
 from rcvbench.ablation import adoption
 from rcvbench.ablation.spec import Cell
 from rcvbench.ablation.training import ensure_trained
-from rcvbench.config import Config, atomic_write_text, from_dict, to_dict
+from rcvbench.atomic import atomic_write_text
+from rcvbench.config import Config, from_dict, to_dict
 from rcvbench.store import Store
 
 

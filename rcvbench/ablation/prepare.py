@@ -8,7 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from rcvbench.ablation.spec import Cell, Matrix, bop_root
-from rcvbench.config import atomic_write_text, to_dict
+from rcvbench.atomic import atomic_write_text
+from rcvbench.config import to_dict
 from rcvbench.errors import AblationError
 from rcvbench.store import Store
 

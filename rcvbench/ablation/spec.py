@@ -11,7 +11,7 @@ from __future__ import annotations
 import itertools
 import os
 import tomllib
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from rcvbench.config import (
     SCOPES,
     Config,
     digest,
+    field_of,
     flatten,
     from_dict,
     nest,
@@ -198,15 +199,6 @@ def parse_matrix(
     return matrix
 
 
-def _is_config_key(key: str) -> bool:
-    node: Any = Config()
-    for part in key.split("."):
-        if not is_dataclass(node) or part not in {f.name for f in fields(node)}:
-            return False
-        node = getattr(node, part)
-    return not is_dataclass(node)
-
-
 def _check_axes(m: Matrix) -> None:
     base = m.base_config()
     if not m.axes:
@@ -215,7 +207,7 @@ def _check_axes(m: Matrix) -> None:
             "with a list of values)"
         )
     for key, values in m.axes.items():
-        if not _is_config_key(key):
+        if field_of(key) is None:
             raise AblationError(f"{m.path}: axes: unknown config key {key!r}")
         if key.startswith(FIXED_PREFIXES):
             raise AblationError(

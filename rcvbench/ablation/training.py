@@ -13,7 +13,8 @@ from typing import Any
 
 from rcvbench import columns as C
 from rcvbench.ablation.adoption import adopted_notes, covers, donor_memory
-from rcvbench.config import Config, atomic_write_text
+from rcvbench.atomic import atomic_write_text
+from rcvbench.config import Config
 from rcvbench.store import TRAINED
 
 

@@ -51,7 +51,7 @@ def _overrides(items: Sequence[str]) -> dict[str, Path]:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate the claims on the named matrices' results; print and write ``args.out``."""
-    from rcvbench.config import atomic_write_text
+    from rcvbench.atomic import atomic_write_text
 
     overrides = _overrides(args.results)
     paths = list(args.matrix) or [Path(f) for f in dict.fromkeys(c.matrix_file for c in CLAIMS)]

@@ -37,7 +37,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from rcvbench.config import SAMPLES, DataConfig, atomic_write_bytes, digest
+from rcvbench.atomic import atomic_write_bytes
+from rcvbench.config import SAMPLES, DataConfig, digest
 from rcvbench.data.cloud import (
     Normalisation,
     backproject_pixels,

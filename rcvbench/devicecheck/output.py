@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from rcvbench.config import atomic_write_text
+from rcvbench.atomic import atomic_write_text
 from rcvbench.devicecheck.settings import EVAL_GRID_DIAMETERS, PAPER_HOURS, PAPER_MEMORY_GB
 
 SCHEMA = 1

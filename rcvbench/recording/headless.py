@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from rcvbench.config import atomic_write_bytes
+from rcvbench.atomic import atomic_write_bytes
 from rcvbench.errors import InputError, RecordingError
 from rcvbench.recording.reader import timeline_range
 from rcvbench.recording.viewer import _env, rerun_binary, resolve_recording

@@ -9,8 +9,9 @@ from typing import Any
 
 from rcvbench import columns as C
 from rcvbench import paper
+from rcvbench.atomic import atomic_write_text
 from rcvbench.claims.markdown import matrix_section
-from rcvbench.config import atomic_write_text, to_dict
+from rcvbench.config import to_dict
 from rcvbench.report import learning_curve
 from rcvbench.report.figures import make_figures
 from rcvbench.report.layouts import report_layouts

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from rcvbench import columns as C
-from rcvbench.config import atomic_write_bytes
+from rcvbench.atomic import atomic_write_bytes
 
 STAGES = C.STAGES
 # Readability limits, for every matrix however large: a legend lists at most MAX_LEGEND

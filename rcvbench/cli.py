@@ -353,6 +353,12 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seg-threshold", type=float, help="ED_S foreground probability (default: the run's)"
     )
+    p.add_argument(
+        "--fg-gate",
+        type=float,
+        help="voters and ICP only from the foreground within this many object diameters of "
+        "its densest part (0: no gate; default: the run's eval.fg_gate)",
+    )
     from rcvbench.config import CHECKPOINTS  # light: no torch
 
     p.add_argument(
@@ -396,6 +402,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     if args.seg_threshold is not None:
         cfg = replace(cfg, eval=replace(cfg.eval, seg_threshold=args.seg_threshold))
         cfg = config.validate(cfg, "--seg-threshold")
+    if args.fg_gate is not None:
+        cfg = replace(cfg, eval=replace(cfg.eval, fg_gate=args.fg_gate))
+        cfg = config.validate(cfg, "--fg-gate")
     if args.checkpoint is not None:
         cfg = replace(cfg, eval=replace(cfg.eval, checkpoint=args.checkpoint))
     dataset = None

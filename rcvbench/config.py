@@ -261,6 +261,10 @@ class EvalConfig:
     # at icp_max_corr_rel: a wider basin for a keypoint pose a few centimetres off, the fine
     # stage's accuracy (0: one stage, the paper's "a few ICP iterations")
     icp_coarse_rel: float = setting(0.0, EVAL, omit_default=True)
+    # > 0: keep only the thresholded foreground within this many object diameters of its
+    # densest part before voters are drawn and ICP runs (models.gate_foreground): patches of
+    # neighbouring objects that ED_S also marks leave. 0: every candidate (the paper).
+    fg_gate: float = setting(0.0, EVAL, omit_default=True)
     # Which epoch of each network is evaluated: "best" (its validation ranks it, train.py)
     # or "last" (the end of the schedule; a small validation subset can rank a lucky epoch
     # of a still-swinging network first).
@@ -436,6 +440,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
     ):
         if getattr(cfg.train, key) < 0:
             raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
+    if cfg.eval.fg_gate < 0:
+        raise ConfigError(
+            f"{source}: eval.fg_gate = {cfg.eval.fg_gate!r} must be >= 0 "
+            "(object diameters; 0: no gate)"
+        )
     if cfg.eval.icp_coarse_rel < 0:
         raise ConfigError(
             f"{source}: eval.icp_coarse_rel = {cfg.eval.icp_coarse_rel!r} must be >= 0 "

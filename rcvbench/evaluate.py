@@ -128,10 +128,12 @@ def refine_icp(
     return R, t, float(icp.fitness), float(icp.rmse)
 
 
-def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0):
-    """Voters (M, 3), radii (M, K), validity (M,) and probabilities (N,) of one sample:
-    the networks', or the GT ones in oracle mode (radii + N(0, oracle_noise^2) metres,
-    clamped at 0, drawn from a generator of the frame's ids)."""
+def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0, gate_radius=0.0):
+    """Voters (M, 3), radii (M, K), validity (M,), probabilities (N,) and the foreground
+    (N,) bool the voters came from, of one sample: the networks' (the foreground gated at
+    ``gate_radius`` metres, :func:`rcvbench.models.gate_foreground`), or the GT ones in
+    oracle mode (radii + N(0, oracle_noise^2) metres, clamped at 0, drawn from a generator
+    of the frame's ids)."""
     if oracle:
         probs = (_np(sample["labels"]) > 0.5).astype(np.float32)
         radii = torch.as_tensor(sample["radii"], dtype=torch.float32)
@@ -144,16 +146,18 @@ def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0):
             radii,
             torch.as_tensor(sample["fg_valid"], dtype=torch.bool),
             probs,
+            (probs > 0.5) & _np(sample["point_valid"]).astype(bool),
         )
     batch = {k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in sample.items()}
     with torch.no_grad():
-        pred = model.predict(batch, generator=generator)
+        pred = model.predict(batch, generator=generator, gate_radius=gate_radius)
     timings.update({stage: float(sec) for stage, sec in pred.timings.items()})
     return (
         pred.voters[0].cpu(),
         pred.radii[0].cpu(),
         pred.voter_valid[0].cpu(),
         _np(pred.probs[0]),
+        _np(pred.foreground[0]).astype(bool),
     )
 
 
@@ -194,10 +198,11 @@ def evaluate_sample(
         C.ICP_RAN: bool(cfg.eval.icp),
     }
 
-    voters, radii, voter_valid, probs = _predict(
-        sample, model, generator, oracle, timings, oracle_noise
+    gate = cfg.eval.fg_gate * float(obj.diameter)
+    voters, radii, voter_valid, probs, foreground = _predict(
+        sample, model, generator, oracle, timings, oracle_noise, gate
     )
-    pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid
+    pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid  # ED_S's own segmentation
     row[C.MIOU] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))
     row[C.N_VOTERS] = int(voter_valid.sum())
     exact = oracle and oracle_noise == 0
@@ -224,7 +229,7 @@ def evaluate_sample(
         row.update(_pose_errors(*pose_est, R_gt, t_gt, obj, ""))
         row[C.R_EST], row[C.T_EST] = pose_est[0].reshape(-1).tolist(), pose_est[1].tolist()
         if cfg.eval.icp:
-            scene = _np(sample["points_cam"])[pred_fg]
+            scene = _np(sample["points_cam"])[foreground]
             R_icp, t_icp, row[C.ICP_FITNESS], row[C.ICP_RMSE] = _timed(
                 timings, "icp", refine_icp, obj, scene, *pose_est, cfg
             )

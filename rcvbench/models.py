@@ -3,7 +3,8 @@
 Cascade (the paper's, Fig. framework2)::
 
     scene points (B, N, 3), normalised  --ED_S-->  foreground logit (B, N)
-      threshold sigmoid >= seg_threshold, sample <= M voters with p ~ score   (sample_voters)
+      threshold sigmoid >= seg_threshold (optionally gated to its densest part: gate_foreground),
+      sample <= M voters with p ~ score                                      (sample_voters)
       voters (B, M, 3) camera metres --normalise_voters--> (B, M, 3), centred, / object radius
       --ED_M--> radii (B, M, K) in object radii  --x object radius--> metres
 
@@ -58,6 +59,8 @@ class Prediction:
     radii: (B, M, K) metres (clamped at 0), each voter's predicted distance to each keypoint.
     voter_valid: (B, M) bool; False marks padding (fewer than M points passed the threshold).
     voter_index: (B, M) long index of each voter among the N scene points, -1 where padded.
+    foreground: (B, N) bool, the points the voters were drawn from (above the threshold, valid,
+    and inside the gate when there is one); ICP aligns the model to them.
     timings: seconds per stage, ``segment``, ``sample``, ``regress`` (whole batch).
     """
 
@@ -66,6 +69,7 @@ class Prediction:
     radii: torch.Tensor
     voter_valid: torch.Tensor
     voter_index: torch.Tensor
+    foreground: torch.Tensor
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -123,6 +127,43 @@ def _fill_padding(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         if len(idx) and len(pad):
             out[b, pad] = points[b, idx[torch.arange(len(pad), device=idx.device) % len(idx)]]
     return out
+
+
+# Candidates of one cloud whose pairwise distances are computed at once (rows x candidates).
+GATE_CHUNK = 1024
+
+
+def gate_foreground(
+    points: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor, radius: float
+) -> torch.Tensor:
+    """The candidates of each cloud that lie within ``radius`` of its densest part.
+
+    points: (B, N, 3) camera metres.  candidates: (B, N) bool.  weights: (B, N) >= 0, the
+    foreground probabilities.  radius: metres (<= 0: ``candidates`` unchanged).
+    Returns (B, N) bool, a subset of ``candidates``.
+    A thresholded ED_S also marks patches of the objects beside the target, and every such
+    voter enters ED_M's cloud and votes. Per cloud: the *anchor* is the candidate whose
+    ``radius``-ball holds the most candidate weight (the first on a tie); the *centre* is the
+    per-axis median of the candidates in that ball; the candidates within ``radius`` of the
+    centre are kept. With radius a multiple of the object's diameter the target's visible
+    surface fits, whichever part of it the anchor is on.
+    """
+    if radius <= 0:
+        return candidates
+    keep = torch.zeros_like(candidates)
+    for b in range(candidates.shape[0]):
+        idx = torch.nonzero(candidates[b]).squeeze(1)
+        if len(idx) == 0:
+            continue
+        c, w = points[b, idx].float(), weights[b, idx].float()
+        mass = torch.cat(
+            [((torch.cdist(rows, c) <= radius).float() * w).sum(1) for rows in c.split(GATE_CHUNK)]
+        )
+        anchor = c[int(mass.argmax())]
+        ball = (c - anchor).norm(dim=1) <= radius
+        centre = c[ball].median(dim=0).values
+        keep[b, idx[(c - centre).norm(dim=1) <= radius]] = True
+    return keep
 
 
 def sample_voters(
@@ -195,11 +236,16 @@ class _Clock:
         self._t = now
 
 
-def _candidates(probs: torch.Tensor, batch: dict[str, Any], threshold: float) -> torch.Tensor:
+def _foreground(
+    probs: torch.Tensor, batch: dict[str, Any], threshold: float, gate_radius: float
+) -> torch.Tensor:
+    """(B, N) bool: valid points with ``probs >= threshold``, gated (:func:`gate_foreground`)."""
     cand = probs >= threshold
     if "point_valid" in batch:
         cand = cand & batch["point_valid"].bool()
-    return cand
+    if gate_radius <= 0:
+        return cand
+    return gate_foreground(batch["points_cam"], cand, probs, gate_radius)
 
 
 # --- the architectures -------------------------------------------------------------------
@@ -281,9 +327,12 @@ class Cascade(nn.Module):
         batch: dict[str, Any],
         generator: torch.Generator | None = None,
         threshold: float | None = None,
+        gate_radius: float = 0.0,
     ) -> Prediction:
         """The cascade up to voting. ``batch`` (or one sample) needs ``points`` (B, N, 3)
-        normalised, ``points_cam`` (B, N, 3) metres and optionally ``point_valid`` (B, N)."""
+        normalised, ``points_cam`` (B, N, 3) metres and optionally ``point_valid`` (B, N).
+        gate_radius: metres, voters only from the foreground's densest part
+        (:func:`gate_foreground`; ``eval.fg_gate`` x the object's diameter); 0: no gate."""
         batch = _to_device(_as_batch(batch), _device_of(self))
         threshold = self.seg_threshold if threshold is None else threshold
         points = batch["points"].float()
@@ -292,9 +341,8 @@ class Cascade(nn.Module):
         probs = torch.sigmoid(self.segment(points))
         clock.lap("segment")
 
-        index, valid = sample_voters(
-            probs, _candidates(probs, batch, threshold), self.n_foreground, generator
-        )
+        fg = _foreground(probs, batch, threshold, gate_radius)
+        index, valid = sample_voters(probs, fg, self.n_foreground, generator)
         voters = gather_points(batch["points_cam"].float(), index)
         voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
         clock.lap("sample")
@@ -303,7 +351,7 @@ class Cascade(nn.Module):
         # A distance cannot be negative: an undertrained head's negative output means "here".
         radii = torch.where(valid.unsqueeze(-1), radii * scale[:, None, None], 0.0).clamp_min(0)
         clock.lap("regress")
-        return Prediction(probs, voters, radii, valid, index, clock.timings)
+        return Prediction(probs, voters, radii, valid, index, fg, clock.timings)
 
 
 class Parallel(nn.Module):
@@ -342,6 +390,7 @@ class Parallel(nn.Module):
         batch: dict[str, Any],
         generator: torch.Generator | None = None,
         threshold: float | None = None,
+        gate_radius: float = 0.0,
     ) -> Prediction:
         """As :meth:`Cascade.predict`; also needs ``norm_scale`` (B,) of the scene cloud."""
         batch = _to_device(_as_batch(batch), _device_of(self))
@@ -353,9 +402,8 @@ class Parallel(nn.Module):
         probs = torch.sigmoid(logits)
         clock.lap("segment")
 
-        index, valid = sample_voters(
-            probs, _candidates(probs, batch, threshold), self.n_foreground, generator
-        )
+        fg = _foreground(probs, batch, threshold, gate_radius)
+        index, valid = sample_voters(probs, fg, self.n_foreground, generator)
         voters = gather_points(batch["points_cam"].float(), index)
         voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
         clock.lap("sample")
@@ -364,7 +412,7 @@ class Parallel(nn.Module):
         radii = gather_points(radii_all, index) * scale[:, None, None]
         radii = torch.where(valid.unsqueeze(-1), radii, 0.0).clamp_min(0)  # as in Cascade
         clock.lap("regress")
-        return Prediction(probs, voters, radii, valid, index, clock.timings)
+        return Prediction(probs, voters, radii, valid, index, fg, clock.timings)
 
 
 def init_seg_prior(net: nn.Module, m: ModelConfig) -> nn.Module:
@@ -414,6 +462,7 @@ __all__ = [
     "build_model",
     "normalise_voters",
     "sample_voters",
+    "gate_foreground",
     "gather_points",
     "STAGES",
 ]

@@ -32,6 +32,7 @@ def _cpu(
     seg_steps: int,
     reg_steps: int,
     voter_centre: str = "bbox",
+    fg_gate: float = 0.0,
     **synth,
 ) -> Config:
     """A CPU preset: the paper's networks and losses at CPU sizes, budgets in steps.
@@ -60,7 +61,9 @@ def _cpu(
     20 frames one cell's ADD(S) had a standard error of ~10 points over scenes, ~5 on 40
     scenes of 4; reports/easy_steps_wide_split.csv), the level named like the preset,
     ``synth`` for the rest (clutter). ``voter_centre``: where ED_M's voter clouds are
-    centred (``model.voter_centre``; docs/decisions.md).
+    centred (``model.voter_centre``); ``fg_gate``: voters and ICP only from the foreground
+    within that many object diameters of its densest part (``eval.fg_gate``, 0: all of it;
+    docs/decisions.md has both measured).
     """
     return Config(
         preset=name,
@@ -90,7 +93,7 @@ def _cpu(
             bn_batches=8,
         ),
         voting=VotingConfig(rho=0.005),
-        eval=EvalConfig(seg_threshold=0.3, icp_coarse_rel=0.2),
+        eval=EvalConfig(seg_threshold=0.3, icp_coarse_rel=0.2, fg_gate=fg_gate),
     )
 
 
@@ -98,7 +101,9 @@ def _easy() -> Config:
     # Does the pipeline learn: ED_S 160 steps (~7 min on 2 quiet cores), ED_M 1,000 (~5
     # min); ablations/easy_budget.toml and easy_steps.toml measured the alternatives. 2,400
     # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
-    return _cpu("easy", 200, 160, 1000, objects_per_scene=3, distractors_per_scene=2)
+    # The foreground gated at 0.5 diameters: ED_S also marks patches of the neighbours, and
+    # on 40 other scenes the gate gave +10.0 +- 4.3 points of ADD(S) after ICP.
+    return _cpu("easy", 200, 160, 1000, fg_gate=0.5, objects_per_scene=3, distractors_per_scene=2)
 
 
 def _medium() -> Config:
@@ -106,7 +111,9 @@ def _medium() -> Config:
     # some occlusion; obj 1 is in all 80 test frames, the others in some. ED_M's voters
     # centred on their median: a neighbour's stray voters move the box's centre, and at
     # this level that cost 3.1-10.6 points of ADD(S) after ICP (reports/voter_centre.md).
-    return _cpu("medium", 200, 320, 2000, voter_centre="median")
+    # The foreground gated at 0.6 diameters: +6.0 points before ICP, +2.7 after, over the
+    # 3 seeds' networks on 40 other scenes (docs/decisions.md).
+    return _cpu("medium", 200, 320, 2000, voter_centre="median", fg_gate=0.6)
 
 
 def _lmo() -> Config:

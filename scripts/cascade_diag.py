@@ -33,14 +33,17 @@ THRESHOLDS = (0.2, 0.3, 0.5, 0.7, 0.9)
 MIOU_BINS = [0.0, 0.6, 0.7, 0.8, 0.9, 1.0]
 
 
-def foreground_by_threshold(model, samples, frames: np.ndarray) -> tuple[pd.DataFrame, np.ndarray]:
+def foreground_by_threshold(
+    model, samples, frames: np.ndarray, gate_radius: float = 0.0
+) -> tuple[pd.DataFrame, np.ndarray]:
     """Per threshold: mean precision / recall / IoU over ``frames`` (valid points only, as
-    evaluation counts them); and each frame's voter purity."""
+    evaluation counts them); and each frame's voter purity (voters drawn as evaluation
+    draws them: through the foreground gate of ``gate_radius`` metres when it is > 0)."""
     rows, purity = [], []
     for i in frames:
         x = samples[int(i)]
         with torch.no_grad():
-            pred = model.predict(x, torch.Generator().manual_seed(0))
+            pred = model.predict(x, torch.Generator().manual_seed(0), gate_radius=gate_radius)
         valid = x["point_valid"].numpy()
         p = pred.probs[0].numpy()[valid]
         y = x["labels"].numpy()[valid] > 0.5
@@ -96,7 +99,8 @@ def main() -> None:
     source = sample_source(cfg, args.run, BopDataset(Path(cfg.data.root)), progress=False)
     samples = source(args.split, args.obj)
     frames = np.linspace(0, len(samples) - 1, min(len(samples), args.frames)).astype(int)
-    table, purity = foreground_by_threshold(model, samples, frames)
+    gate = cfg.eval.fg_gate * float(samples.model.diameter)
+    table, purity = foreground_by_threshold(model, samples, frames, gate)
     print(f"ED_S on {len(frames)} {args.split} frames of obj {args.obj}:")
     print(table.round(3).to_string())
     print(

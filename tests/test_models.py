@@ -168,6 +168,78 @@ def test_sample_voters_is_reproducible_with_a_seeded_generator():
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
+def _gate_reference(points, cand, weights, radius):
+    """gate_foreground for one cloud, point by point in numpy."""
+    idx = [i for i in range(len(cand)) if cand[i]]
+    keep = np.zeros(len(cand), bool)
+    if not idx:
+        return keep
+    c, w = points[idx].astype(np.float64), weights[idx].astype(np.float64)
+    mass = [
+        sum(w[j] for j in range(len(c)) if np.linalg.norm(c[i] - c[j]) <= radius)
+        for i in range(len(c))
+    ]
+    anchor = c[int(np.argmax(mass))]
+    ball = np.linalg.norm(c - anchor, axis=1) <= radius
+    centre = np.array([np.sort(c[ball, a])[(ball.sum() - 1) // 2] for a in range(3)])
+    keep[np.asarray(idx)[np.linalg.norm(c - centre, axis=1) <= radius]] = True
+    return keep
+
+
+def _two_objects(n_target=60, n_other=30, gap=0.3, seed=0):
+    """(1, N, 3) a target patch (5 cm) at the origin and a neighbour's patch ``gap`` away."""
+    g = torch.Generator().manual_seed(seed)
+    target = torch.rand(n_target, 3, generator=g) * 0.05
+    other = torch.rand(n_other, 3, generator=g) * 0.05 + torch.tensor([gap, 0.0, 0.0])
+    return torch.cat([target, other])[None], n_target
+
+
+def test_the_foreground_gate_keeps_the_heavier_of_two_objects_whole():
+    points, n = _two_objects()
+    cand = torch.ones(1, len(points[0]), dtype=torch.bool)
+    keep = models.gate_foreground(points, cand, torch.ones(cand.shape), radius=0.1)
+    assert keep[0, :n].all() and not keep[0, n:].any()
+    # the weights decide: a confident neighbour outweighs a doubtful target
+    weights = torch.cat([torch.full((n,), 0.1), torch.full((len(points[0]) - n,), 0.9)])[None]
+    keep = models.gate_foreground(points, cand, weights, radius=0.1)
+    assert keep[0, n:].all() and not keep[0, :n].any()
+
+
+def test_the_foreground_gate_keeps_only_candidates_and_passes_through_when_off():
+    points, n = _two_objects()
+    cand = torch.rand(2, len(points[0]), generator=torch.Generator().manual_seed(1)) > 0.3
+    cand[1] = False  # a cloud without candidates stays empty
+    points = points.expand(2, -1, -1)
+    keep = models.gate_foreground(points, cand, torch.ones(cand.shape), radius=0.1)
+    assert not (keep & ~cand).any() and not keep[1].any()
+    assert torch.equal(models.gate_foreground(points, cand, torch.ones(cand.shape), 0.0), cand)
+
+
+def test_the_foreground_gate_matches_the_reference_in_and_across_chunks(monkeypatch):
+    g = torch.Generator().manual_seed(2)
+    points = torch.rand(3, 200, 3, generator=g) * 0.5
+    cand = torch.rand(3, 200, generator=g) > 0.4
+    weights = torch.rand(3, 200, generator=g)
+    for chunk in (1024, 7):  # one block of distances, and many
+        monkeypatch.setattr(models, "GATE_CHUNK", chunk)
+        keep = models.gate_foreground(points, cand, weights, radius=0.15)
+        for b in range(3):
+            ref = _gate_reference(points[b].numpy(), cand[b].numpy(), weights[b].numpy(), 0.15)
+            assert keep[b].tolist() == ref.tolist()
+
+
+def test_a_gated_prediction_draws_voters_only_from_the_target():
+    points_cam, n = _two_objects()
+    points_cam = points_cam + torch.tensor([0.0, 0.0, 1.0])
+    batch = {"points": points_cam - points_cam.mean(1, keepdim=True), "points_cam": points_cam}
+    model = models.Cascade(Constant(1, 5.0), Constant(3, 1.0), 64, 3, voter_scale=0.1).eval()
+    pred = model.predict(batch, torch.Generator().manual_seed(0), gate_radius=0.1)
+    assert pred.foreground[0, :n].all() and not pred.foreground[0, n:].any()
+    assert bool((pred.voter_index[0][pred.voter_valid[0]] < n).all())
+    ungated = model.predict(batch, torch.Generator().manual_seed(0))
+    assert ungated.foreground.all()
+
+
 def test_cascade_predict_shapes_and_radii_in_metres():
     m, k = 16, 3
     model = models.Cascade(PointMLP(0, 1), Constant(k, 1.0), m, k, voter_scale=0.12).eval()

@@ -118,8 +118,10 @@ def _medium() -> Config:
 
 def _lmo() -> Config:
     # The LM-O-like level on a CPU: a learning curve's worth (ED_M ~1 h), not the paper's
-    # budget (which is the paper preset, on a GPU). 4,800 training frames.
-    return _cpu("lmo", 400, 480, 12000)
+    # budget (which is the paper preset, on a GPU). 4,800 training frames. The foreground
+    # gated at 0.5 diameters: +5.6 +- 2.4 and +6.9 +- 2.8 points of ADD(S) after ICP for two
+    # lmo networks on 40 other scenes (docs/decisions.md).
+    return _cpu("lmo", 400, 480, 12000, fg_gate=0.5)
 
 
 def _ci() -> Config:

@@ -129,8 +129,9 @@ def _fill_padding(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return out
 
 
-# Candidates of one cloud whose pairwise distances are computed at once (rows x candidates).
-GATE_CHUNK = 1024
+# At most this many candidates (every k-th, in index order) are tried as the anchor: an
+# untrained ED_S can pass all N points, and N x N distances cost more than the network.
+GATE_ANCHORS = 1024
 
 
 def gate_foreground(
@@ -143,7 +144,8 @@ def gate_foreground(
     Returns (B, N) bool, a subset of ``candidates``.
     A thresholded ED_S also marks patches of the objects beside the target, and every such
     voter enters ED_M's cloud and votes. Per cloud: the *anchor* is the candidate whose
-    ``radius``-ball holds the most candidate weight (the first on a tie); the *centre* is the
+    ``radius``-ball holds the most candidate weight (the first on a tie; among every k-th
+    candidate, k = ceil(n / GATE_ANCHORS), when there are more); the *centre* is the
     per-axis median of the candidates in that ball; the candidates within ``radius`` of the
     centre are kept. With radius a multiple of the object's diameter the target's visible
     surface fits, whichever part of it the anchor is on.
@@ -156,10 +158,9 @@ def gate_foreground(
         if len(idx) == 0:
             continue
         c, w = points[b, idx].float(), weights[b, idx].float()
-        mass = torch.cat(
-            [((torch.cdist(rows, c) <= radius).float() * w).sum(1) for rows in c.split(GATE_CHUNK)]
-        )
-        anchor = c[int(mass.argmax())]
+        tries = c[:: -(-len(c) // GATE_ANCHORS)]
+        mass = ((torch.cdist(tries, c) <= radius).float() * w).sum(1)
+        anchor = tries[int(mass.argmax())]
         ball = (c - anchor).norm(dim=1) <= radius
         centre = c[ball].median(dim=0).values
         keep[b, idx[(c - centre).norm(dim=1) <= radius]] = True

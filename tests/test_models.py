@@ -168,18 +168,19 @@ def test_sample_voters_is_reproducible_with_a_seeded_generator():
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
-def _gate_reference(points, cand, weights, radius):
+def _gate_reference(points, cand, weights, radius, anchors):
     """gate_foreground for one cloud, point by point in numpy."""
     idx = [i for i in range(len(cand)) if cand[i]]
     keep = np.zeros(len(cand), bool)
     if not idx:
         return keep
     c, w = points[idx].astype(np.float64), weights[idx].astype(np.float64)
+    step = -(-len(c) // anchors)
+    tries = range(0, len(c), step)
     mass = [
-        sum(w[j] for j in range(len(c)) if np.linalg.norm(c[i] - c[j]) <= radius)
-        for i in range(len(c))
+        sum(w[j] for j in range(len(c)) if np.linalg.norm(c[i] - c[j]) <= radius) for i in tries
     ]
-    anchor = c[int(np.argmax(mass))]
+    anchor = c[list(tries)[int(np.argmax(mass))]]
     ball = np.linalg.norm(c - anchor, axis=1) <= radius
     centre = np.array([np.sort(c[ball, a])[(ball.sum() - 1) // 2] for a in range(3)])
     keep[np.asarray(idx)[np.linalg.norm(c - centre, axis=1) <= radius]] = True
@@ -215,17 +216,17 @@ def test_the_foreground_gate_keeps_only_candidates_and_passes_through_when_off()
     assert torch.equal(models.gate_foreground(points, cand, torch.ones(cand.shape), 0.0), cand)
 
 
-def test_the_foreground_gate_matches_the_reference_in_and_across_chunks(monkeypatch):
+def test_the_foreground_gate_matches_the_reference_with_every_or_every_kth_anchor(monkeypatch):
     g = torch.Generator().manual_seed(2)
     points = torch.rand(3, 200, 3, generator=g) * 0.5
     cand = torch.rand(3, 200, generator=g) > 0.4
     weights = torch.rand(3, 200, generator=g)
-    for chunk in (1024, 7):  # one block of distances, and many
-        monkeypatch.setattr(models, "GATE_CHUNK", chunk)
+    for anchors in (1024, 7):  # every candidate tried as the anchor, and every k-th
+        monkeypatch.setattr(models, "GATE_ANCHORS", anchors)
         keep = models.gate_foreground(points, cand, weights, radius=0.15)
         for b in range(3):
-            ref = _gate_reference(points[b].numpy(), cand[b].numpy(), weights[b].numpy(), 0.15)
-            assert keep[b].tolist() == ref.tolist()
+            p, c, w = points[b].numpy(), cand[b].numpy(), weights[b].numpy()
+            assert keep[b].tolist() == _gate_reference(p, c, w, 0.15, anchors).tolist()
 
 
 def test_a_gated_prediction_draws_voters_only_from_the_target():

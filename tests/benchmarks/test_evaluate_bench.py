@@ -79,3 +79,23 @@ def test_bench_geometric_stages(benchmark, dataset, size):
         n_voters=row["n_voters"],
         **{f"t_{s}_ms": 1000 * row[f"t_{s}"] for s in ("vote", "fit", "icp")},
     )
+
+
+@pytest.mark.parametrize("n_candidates", [500, 4096])
+def test_bench_foreground_gate(benchmark, n_candidates):
+    """models.gate_foreground on one cloud as ED_S's threshold leaves it: 60 % of the
+    candidates on the target (a 23 cm object), 30 % on a neighbour 15 cm away, 10 %
+    scattered over the scene; 4096 is every point of a medium-preset cloud."""
+    from rcvbench.models import gate_foreground
+
+    torch.set_num_threads(1)
+    g = torch.Generator().manual_seed(0)
+    n_t, n_o = int(0.6 * n_candidates), int(0.3 * n_candidates)
+    target = torch.rand(n_t, 3, generator=g) * 0.12
+    other = torch.rand(n_o, 3, generator=g) * 0.12 + torch.tensor([0.27, 0.0, 0.0])
+    scatter = torch.rand(n_candidates - n_t - n_o, 3, generator=g) * 1.0 - 0.5
+    points = (torch.cat([target, other, scatter]) + torch.tensor([0.0, 0.0, 0.8]))[None]
+    cand = torch.ones(1, n_candidates, dtype=torch.bool)
+    weights = torch.rand(1, n_candidates, generator=g) * 0.7 + 0.3
+    keep = benchmark(gate_foreground, points, cand, weights, 0.5 * 0.23)
+    assert keep[0, :n_t].float().mean() > 0.9 and not keep[0, n_t : n_t + n_o].any()

@@ -17,7 +17,9 @@ difference of every two cells that differ in one axis. Example::
 the wide split is generated at the first chosen cell's level). ``--vary KEY=V1,V2,...``
 evaluates each cell at every value of one evaluation setting (an ``eval``-scope key, e.g.
 ``eval.icp_max_corr_rel=0.1,0.2,0.3``: the networks are unchanged), as if it were an axis:
-the paired table then compares the values frame by frame.
+the paired table then compares the values frame by frame. Given again, ``--vary`` makes a
+grid of the settings; with one value it sets that setting for every evaluation (e.g.
+``--vary eval.fg_gate=0.5 --vary eval.seg_threshold=0.2,0.3``).
 
 The dataset goes to ``<out>/dataset`` (generated once), each evaluation to
 ``<out>/<cell id>/`` (``<cell id>_last/`` with ``--checkpoint last``: every network's last
@@ -151,6 +153,13 @@ def variants(cells: list[dict], vary: tuple[str, list] | None) -> list[dict]:
     return out
 
 
+def grid(cells: list[dict], varies: list[tuple[str, list]]) -> list[dict]:
+    """Each cell at every combination of the varied settings (one ``--vary`` each)."""
+    for vary in varies:
+        cells = variants(cells, vary)
+    return cells
+
+
 def _paired_diff(fa: pd.DataFrame, fb: pd.DataFrame, column: str) -> tuple[float, float]:
     """Mean of b - a of a per-frame 0/1 column over the frames both have (points), and its
     standard error over scenes."""
@@ -177,7 +186,12 @@ def main() -> None:
         "--checkpoint", choices=config.CHECKPOINTS, default="best", help="eval.checkpoint"
     )
     p.add_argument("--cells", nargs="+", help="only these cell ids (default: every cell)")
-    p.add_argument("--vary", help="KEY=V1,V2,...: evaluate each cell at every value")
+    p.add_argument(
+        "--vary",
+        action="append",
+        help="KEY=V1,V2,...: evaluate each cell at every value (repeat it for a grid; a single "
+        "value sets that setting for every evaluation)",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--csv", type=Path, required=True, help="the table to write")
     args = p.parse_args()
@@ -189,7 +203,7 @@ def main() -> None:
             raise SystemExit(f"--cells: not cells of {args.store}: {', '.join(sorted(unknown))}")
         cells = [c for c in cells if c["cell_id"] in args.cells]
     base = config.validate(config.from_dict(cells[0]["config"], "cells.json"))
-    cells = variants(cells, parse_vary(args.vary, base) if args.vary else None)
+    cells = grid(cells, [parse_vary(text, base) for text in args.vary or []])
     wide = replace(
         base.synth,
         train_scenes=0,

@@ -507,6 +507,13 @@ def _args_ablate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", help="BOP root instead of the matrix's dataset")
     p.add_argument("--benchmark", help="lmo | ycbv: the paper columns ours sit beside")
     p.add_argument("--list", action="store_true", help="list the cells and exit")
+    p.add_argument(
+        "--only",
+        action="append",
+        metavar="AXIS=VALUES",
+        help="run only the cells with one of these values of an axis (TOML: seed=0, "
+        "'data.objects=[[1], [2]]'); repeat it for several axes",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--no-share",
@@ -520,8 +527,9 @@ def _run_ablate(args: argparse.Namespace) -> int:
     from rcvbench import ablation
 
     m = ablation.load_matrix(args.matrix, dataset=args.dataset, benchmark=args.benchmark)
+    only = _parse_only(m, args.only or [])
     if args.list:
-        for cell in ablation.expand(m):
+        for cell in ablation.select_cells(m, ablation.expand(m), only):
             print(f"{cell.cell_id}  group {cell.group}  {cell.values}")
         return 0
     report = ablation.run_matrix(
@@ -533,9 +541,33 @@ def _run_ablate(args: argparse.Namespace) -> int:
         address=args.address,
         progress=not args.quiet,
         share=not args.no_share,
+        only=only,
     )
     print(ablation.format_run(report))
     return 0
+
+
+def _parse_only(m, texts: list[str]) -> dict[str, list]:
+    """``--only AXIS=VALUES`` -> {axis: [values]}: VALUES is TOML, one of the axis's values
+    or a list of them (``data.objects=[1]`` is the one value [1])."""
+    import tomllib
+
+    from rcvbench.errors import ConfigError
+
+    only: dict[str, list] = {}
+    for text in texts:
+        key, sep, raw = text.partition("=")
+        key = key.strip()
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"] if sep else None
+        except tomllib.TOMLDecodeError:
+            value = None
+        if value is None:
+            raise ConfigError(f"--only {text}: expected AXIS=VALUES with TOML values")
+        axis = m.axes.get(key, [])
+        values = [value] if value in axis or not isinstance(value, list) else value
+        only[key] = only.get(key, []) + values
+    return only
 
 
 def _args_claims(p: argparse.ArgumentParser) -> None:

@@ -86,6 +86,7 @@ from rcvbench.ablation.spec import (
     group_id,
     load_matrix,
     parse_matrix,
+    select_cells,
 )
 from rcvbench.store import Store, store_lock
 
@@ -98,6 +99,7 @@ __all__ = [
     "load_matrix",
     "parse_matrix",
     "expand",
+    "select_cells",
     "cell_id",
     "group_id",
     "store_lock",

@@ -15,7 +15,7 @@ from rcvbench.ablation.executors import EXECUTORS, Errors, raise_first, run_loca
 from rcvbench.ablation.gathering import gather
 from rcvbench.ablation.jobs import Job, make_jobs
 from rcvbench.ablation.prepare import check_objects_present, prepare_store
-from rcvbench.ablation.spec import Cell, Matrix, bop_root, expand
+from rcvbench.ablation.spec import Cell, Matrix, bop_root, expand, select_cells
 from rcvbench.errors import AblationError
 from rcvbench.store import Store, store_lock
 
@@ -41,6 +41,7 @@ def run_matrix(
     address: str | None = None,
     progress: bool = True,
     share: bool = True,
+    only: dict[str, list] | None = None,
 ) -> RunReport:
     """Run every unfinished cell of ``m`` and gather ``runs/<matrix>/results.parquet``.
 
@@ -49,30 +50,36 @@ def run_matrix(
     Finished cells are skipped; interrupted ones resume. Live progress (cells done, ETA) goes
     to stderr unless ``progress`` is False. ``share``: adopt finished networks from the other
     matrices' stores under ``runs`` instead of training them again (module docstring).
+    ``only``: {axis: values}, run only the cells holding one of those values of each axis
+    (:func:`select_cells`); the store still lists every cell, and results.parquet holds
+    every finished one.
     """
 
     if executor not in EXECUTORS:
         raise AblationError(f"--executor {executor!r} is not one of {', '.join(EXECUTORS)}")
     t0 = time.perf_counter()
     cells = expand(m)
+    todo = select_cells(m, cells, only)
     if m.dataset != "synthetic":
         bop_root(m)  # before the store exists: a wrong root leaves nothing behind
     with store_lock(Path(runs) / m.name):
-        return _run_locked(m, cells, runs, executor, workers, threads, address, progress, share, t0)
+        return _run_locked(
+            m, cells, todo, runs, executor, workers, threads, address, progress, share, t0
+        )
 
 
 def _run_locked(
-    m, cells, runs, executor, workers, threads, address, progress, share, t0
+    m, cells, todo, runs, executor, workers, threads, address, progress, share, t0
 ) -> RunReport:
     from tqdm import tqdm
 
-    store, roots = prepare_store(m, cells, runs, progress)
-    check_objects_present(m, cells, roots)
-    skipped = sum(store.is_done(c.cell_id) for c in cells)
+    store, roots = prepare_store(m, cells, runs, progress, todo)
+    check_objects_present(m, todo, roots)
+    skipped = sum(store.is_done(c.cell_id) for c in todo)
     jobs = make_jobs(
         store,
         roots,
-        cells,
+        todo,
         threads=threads,
         record=m.record,
         progress=progress and executor == "local" and workers == 0,
@@ -80,7 +87,7 @@ def _run_locked(
         dataset_label=m.dataset_label,
     )
     bar = tqdm(
-        total=len(cells),
+        total=len(todo),
         initial=skipped,
         unit="cell",
         desc=m.name,
@@ -126,7 +133,7 @@ def _run_locked(
         raise
     bar.close()
     results = gather(store, cells)
-    return RunReport(store, results, cells, skipped, finished, time.perf_counter() - t0)
+    return RunReport(store, results, todo, skipped, finished, time.perf_counter() - t0)
 
 
 def eta_text(elapsed_s: float, trained_jobs: int, jobs_left: int) -> str:

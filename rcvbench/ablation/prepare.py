@@ -15,10 +15,15 @@ from rcvbench.store import Store
 
 
 def prepare_store(
-    m: Matrix, cells: list[Cell], runs: str | os.PathLike[str] = "runs", progress: bool = True
+    m: Matrix,
+    cells: list[Cell],
+    runs: str | os.PathLike[str] = "runs",
+    progress: bool = True,
+    todo: list[Cell] | None = None,
 ) -> tuple[Store, dict[str, str]]:
-    """Create ``runs/<matrix>/`` (spec copy, cells.json) and the cells' datasets; returns the
-    store and {group: dataset root} (:func:`dataset_roots`)."""
+    """Create ``runs/<matrix>/`` (spec copy, cells.json of every cell) and the datasets of
+    the cells to run (``todo``, default all); returns the store and {group: dataset root}
+    of those (:func:`dataset_roots`)."""
     store = Store(Path(runs) / m.name)
     store.root.mkdir(parents=True, exist_ok=True)
     if Path(m.path).exists():
@@ -28,7 +33,7 @@ def prepare_store(
         for c in cells
     ]
     store.write_manifest(manifest)
-    return store, dataset_roots(m, cells, Path(runs), progress)
+    return store, dataset_roots(m, cells if todo is None else todo, Path(runs), progress)
 
 
 def dataset_roots(m: Matrix, cells: list[Cell], runs: Path, progress: bool) -> dict[str, str]:

@@ -254,6 +254,25 @@ def group_id(cfg: Config, dataset_label: str) -> str:
     return digest(_labelled(cfg, dataset_label), *networks_of(cfg), OBJECTS)
 
 
+def select_cells(m: Matrix, cells: list[Cell], only: dict[str, list] | None) -> list[Cell]:
+    """The cells whose value of each ``only`` axis is one of the given values (all of them
+    when ``only`` is empty): part of a matrix that a budget allows, the rest left for later.
+
+    Raises AblationError for a key that is not an axis of ``m`` or a value it does not hold.
+    """
+    for key, values in (only or {}).items():
+        if key not in m.axes:
+            raise AblationError(
+                f"--only {key}: not an axis of {m.path} (axes: {', '.join(m.axes)})"
+            )
+        unknown = [v for v in values if v not in m.axes[key]]
+        if unknown:
+            raise AblationError(
+                f"--only {key}: {unknown} not among the axis's values {m.axes[key]} ({m.path})"
+            )
+    return [c for c in cells if all(c.values[k] in v for k, v in (only or {}).items())]
+
+
 def expand(m: Matrix) -> list[Cell]:
     """The cells of ``m``: the axes' product in file order, minus the excludes.
 

@@ -706,6 +706,46 @@ def test_cli_lists_cells_and_reports_a_bad_matrix_in_one_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1
 
 
+def test_only_runs_the_chosen_cells_and_a_later_run_finishes_the_rest(dataset_root, tmp_path):
+    path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS, dataset=str(dataset_root))
+    m = ablation.load_matrix(path)
+    cells = ablation.expand(m)
+    part = ablation.run_matrix(
+        m,
+        runs=tmp_path / "runs",
+        workers=0,
+        progress=False,
+        only={"model.architecture": ["cascade"]},
+    )
+    store = part.store
+    assert [c.values["model.architecture"] for c in part.cells] == ["cascade"]
+    assert [store.is_done(c.cell_id) for c in cells] == [False, True]
+    assert len(store.manifest()) == 2  # the store lists every cell
+    assert set(pd.read_parquet(store.results)["cell_id"]) == {cells[1].cell_id}
+    rest = ablation.run_matrix(m, runs=tmp_path / "runs", workers=0, progress=False)
+    assert rest.skipped == 1 and rest.finished == 1
+    assert set(rest.results["cell_id"]) == {c.cell_id for c in cells}
+
+
+def test_only_names_an_axis_or_value_the_matrix_lacks(tmp_path, capsys):
+    from rcvbench import cli
+
+    path = write_matrix(
+        tmp_path / "m.toml", TINY_BASE + '[axes]\n"data.objects" = [[1], [2]]\n"seed" = [0, 1]\n'
+    )
+    assert cli.main(["ablate", str(path), "--list", "--only", "data.objects=[2]"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and all("'data.objects': [2]" in line for line in out)
+    assert cli.main(["ablate", str(path), "--list", "--only", "data.objects=[[1], [2]]"]) == 0
+    assert cli.main(["ablate", str(path), "--list", "--only", "seed=1"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 4 + 2
+    for bad, message in [("seeds=1", "not an axis"), ("seed=5", "[5] not among"), ("seed", "AXIS")]:
+        assert cli.main(["ablate", str(path), "--only", bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_live_lock_refuses_a_second_driver_and_a_stale_one_is_taken_over(tmp_path):
     path = write_matrix(tmp_path / "m.toml", TWO_TRAININGS)
     m = ablation.load_matrix(path)

@@ -147,8 +147,8 @@ def gate_foreground(
     ``radius``-ball holds the most candidate weight (the first on a tie; among every k-th
     candidate, k = ceil(n / GATE_ANCHORS), when there are more); the *centre* is the
     per-axis median of the candidates in that ball; the candidates within ``radius`` of the
-    centre are kept. With radius a multiple of the object's diameter the target's visible
-    surface fits, whichever part of it the anchor is on.
+    centre are kept. Below ~0.45 object diameters the gate cuts the target's own visible
+    surface; the presets use 0.5-0.6 (docs/decisions.md, "The foreground gate").
     """
     if radius <= 0:
         return candidates
@@ -158,7 +158,7 @@ def gate_foreground(
         if len(idx) == 0:
             continue
         c, w = points[b, idx].float(), weights[b, idx].float()
-        tries = c[:: -(-len(c) // GATE_ANCHORS)]
+        tries = c[:: math.ceil(len(c) / GATE_ANCHORS)]
         mass = ((torch.cdist(tries, c) <= radius).float() * w).sum(1)
         anchor = tries[int(mass.argmax())]
         ball = (c - anchor).norm(dim=1) <= radius

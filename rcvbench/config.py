@@ -390,6 +390,16 @@ _POSITIVE = {
     "model.seg_radius_scale",
     "model.reg_radius_scale",
 }
+# key -> what 0 means, said in its error
+_NON_NEGATIVE = {
+    **dict.fromkeys(
+        f"train.{k}"
+        for k in ("seg_steps", "reg_steps", "seg_frames", "reg_frames")
+        + ("seg_val_samples", "reg_val_samples", "bn_batches", "threads")
+    ),
+    "eval.fg_gate": "object diameters; 0: no gate",
+    "eval.icp_coarse_rel": "0: one ICP stage",
+}
 _UNIT_INTERVAL = {
     "eval.seg_threshold",
     "data.min_visib_fract",
@@ -428,28 +438,10 @@ def validate(cfg: Config, source: str = "config") -> Config:
                 f"{source}: train.{key} = {steps} is below train.epochs = {cfg.train.epochs} "
                 "(an epoch is a 1/epochs share of the steps; 0 means epochs passes)"
             )
-    for key in (
-        "seg_steps",
-        "reg_steps",
-        "seg_frames",
-        "reg_frames",
-        "seg_val_samples",
-        "reg_val_samples",
-        "bn_batches",
-        "threads",
-    ):
-        if getattr(cfg.train, key) < 0:
-            raise ConfigError(f"{source}: train.{key} = {getattr(cfg.train, key)} must be >= 0")
-    if cfg.eval.fg_gate < 0:
-        raise ConfigError(
-            f"{source}: eval.fg_gate = {cfg.eval.fg_gate!r} must be >= 0 "
-            "(object diameters; 0: no gate)"
-        )
-    if cfg.eval.icp_coarse_rel < 0:
-        raise ConfigError(
-            f"{source}: eval.icp_coarse_rel = {cfg.eval.icp_coarse_rel!r} must be >= 0 "
-            "(0: one ICP stage)"
-        )
+    for key, zero in _NON_NEGATIVE.items():
+        if flat[key] < 0:
+            why = f" ({zero})" if zero else ""
+            raise ConfigError(f"{source}: {key} = {flat[key]!r} must be >= 0{why}")
     if not 0.0 <= cfg.model.seg_prior < 1.0:
         raise ConfigError(
             f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "

@@ -244,8 +244,6 @@ def _foreground(
     cand = probs >= threshold
     if "point_valid" in batch:
         cand = cand & batch["point_valid"].bool()
-    if gate_radius <= 0:
-        return cand
     return gate_foreground(batch["points_cam"], cand, probs, gate_radius)
 
 

@@ -16,7 +16,7 @@ import pytest
 from conftest import wait_for_exit, wait_until
 
 from rcvbench import ablation, columns
-from rcvbench.ablation import jobs
+from rcvbench.ablation import executors, jobs
 from rcvbench.ablation.adoption import all_adopted
 from rcvbench.config import preset, to_dict
 from rcvbench.errors import AblationError
@@ -639,32 +639,98 @@ def test_groups_split_by_objects(tmp_path):
 
 def test_trainings_of_other_objects_run_side_by_side_and_adopt_nothing(tmp_path):
     # backends.toml runs object by object: ED_S of obj 2 is not obj 1's, so obj 2's job must
-    # not wait for obj 1's (a second phase) nor name it as a donor
+    # not wait for obj 1's nor name it as a donor
     path = write_matrix(
         tmp_path / "m.toml",
         '[axes]\n"data.objects" = [[1], [2], [1, 2]]\n"data.keypoint_scale" = [2.0, 0.5]\n',
     )
     cells = ablation.expand(ablation.load_matrix(path))
     store = ablation.Store(tmp_path / "runs" / "m")
-    first, second = ablation.make_jobs(store, {}, cells)
+    jobs = ablation.make_jobs(store, {}, cells)
     labels = {
-        j.group: (j.cells[0][1]["data.objects"], j.cells[0][1]["data.keypoint_scale"])
-        for j in first + second
+        j.group: (j.cells[0][1]["data.objects"], j.cells[0][1]["data.keypoint_scale"]) for j in jobs
     }
-    assert [labels[j.group] for j in first] == [([1], 2.0), ([2], 2.0)]
-    # the others share an object's ED_S with a phase-0 job and adopt it
-    assert [labels[j.group] for j in second] == [
-        ([1], 0.5),
-        ([2], 0.5),
-        ([1, 2], 2.0),
-        ([1, 2], 0.5),
+    waits = [(labels[j.group], sorted(labels[g] for g in j.after)) for j in jobs]
+    # the two trainings first; each adopter waits for the job training its objects' ED_S
+    assert waits == [
+        (([1], 2.0), []),
+        (([2], 2.0), []),
+        (([1], 0.5), [([1], 2.0)]),
+        (([2], 0.5), [([2], 2.0)]),
+        (([1, 2], 2.0), [([1], 2.0), ([2], 2.0)]),
+        (([1, 2], 0.5), [([1], 2.0), ([2], 2.0)]),
     ]
-    for job in first + second:  # a donor shares an object (and the ED_S) with its adopter
+    for job in jobs:  # a donor shares an object (and the ED_S) with its adopter
         mine = set(labels[job.group][0])
         assert job.donors and all(mine & set(labels[g][0]) for g, _ in job.donors)
 
 
-def test_a_failed_job_does_not_stop_the_next_phase(dataset_root, tmp_path, monkeypatch):
+def test_a_group_of_several_objects_trains_the_ed_s_nobody_else_does(tmp_path):
+    # obj 2's ED_S is trained only by the [1, 2] group: the obj-2 group waits for it
+    path = write_matrix(
+        tmp_path / "m.toml",
+        '[axes]\n"data.objects" = [[1], [1, 2], [2]]\n"data.keypoint_scale" = [2.0, 0.5]\n',
+    )
+    m = ablation.load_matrix(path)
+    cells = [c for c in ablation.expand(m) if c.values["data.keypoint_scale"] == 2.0]
+    jobs = ablation.make_jobs(ablation.Store(tmp_path / "runs" / "m"), {}, cells)
+    objects = {j.group: j.cells[0][1]["data.objects"] for j in jobs}
+    assert [(objects[j.group], [objects[g] for g in j.after]) for j in jobs] == [
+        ([1], []),
+        ([1, 2], [[1]]),
+        ([2], [[1, 2]]),
+    ]
+
+
+def _job(group: str, after: tuple[str, ...] = ()) -> jobs.Job:
+    return jobs.Job(store="", dataset_root="", group=group, cells=(), after=after)
+
+
+def test_an_adopter_starts_when_its_own_trainer_ends_not_when_all_have():
+    # 3 trainings on 2 workers: t2 runs alone unless a1 (waiting for t1 only) starts beside it
+    t0, t1, t2 = _job("t0"), _job("t1"), _job("t2")
+    a0, a1 = _job("a0", ("t0",)), _job("a1", ("t1",))
+    order = [t0, t1, t2, a0, a1]
+    capacity, started, queued, log = 2, [], [], []
+
+    def submit(job):
+        queued.append(job.group)
+        log.append(("submit", job.group))
+        return job.group
+
+    def first_ended(handles):
+        while len(started) < capacity and queued:  # a pool of 2 takes jobs in FIFO order
+            started.append(queued.pop(0))
+        group = started.pop(0)  # the oldest running job ends first
+        log.append(("end", group))
+        return group, lambda: [group]
+
+    done = []
+    errors = executors.run_when_ready(order, submit, first_ended, lambda j, d: done.extend(d))
+    assert errors == [] and sorted(done) == ["a0", "a1", "t0", "t1", "t2"]
+    assert log.index(("submit", "a1")) < log.index(("end", "t2"))
+    assert log.index(("submit", "a0")) > log.index(("end", "t0"))
+    assert log.index(("submit", "a1")) > log.index(("end", "t1"))
+
+
+def test_a_failed_trainer_releases_the_jobs_waiting_for_it():
+    t, a = _job("t"), _job("a", ("t",))
+
+    def boom():
+        raise RuntimeError("boom")
+
+    def first_ended(handles):
+        group = handles[0]
+        return group, boom if group == "t" else (lambda: [group])
+
+    done = []
+    errors = executors.run_when_ready(
+        [t, a], lambda j: j.group, first_ended, lambda j, d: done.extend(d)
+    )
+    assert done == ["a"] and [(j.group, str(e)) for j, e in errors] == [("t", "boom")]
+
+
+def test_a_failed_job_does_not_stop_the_job_waiting_for_it(dataset_root, tmp_path, monkeypatch):
     body = TINY_BASE + '[axes]\n"data.keypoint_scale" = [2.0, 0.5]\n'
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
     m = ablation.load_matrix(path)
@@ -672,7 +738,7 @@ def test_a_failed_job_does_not_stop_the_next_phase(dataset_root, tmp_path, monke
     real = jobs.run_job
 
     def run_job(job):
-        if job.group == first.group:  # the phase-0 job, whose ED_S phase 1 would adopt
+        if job.group == first.group:  # the job whose ED_S the second would adopt
             raise RuntimeError("boom")
         return real(job)
 

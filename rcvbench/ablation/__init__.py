@@ -40,7 +40,9 @@ and the objects); the network is trained once into ``train/<group>/`` and each c
 evaluated from it. Across groups, a cascade whose ED_S is the same network
 (:func:`rcvbench.runs.network_id`: e.g. L_eps vs L_r, another M or other keypoints)
 adopts the finished ED_S of another group instead of training it again
-(:func:`rcvbench.runs.adopt_network`); such jobs run in a second phase.
+(:func:`rcvbench.runs.adopt_network`); such a job starts when the job training that
+ED_S ends, whatever else is still running (a failed trainer releases it too: it then
+trains its own).
 Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
 a group trains, every network of every object is adopted from a finished, equal network
 (same :func:`rcvbench.runs.network_id`, same dataset) of another store under the same runs
@@ -63,7 +65,7 @@ a shared filesystem.
 
 Modules, in the order a run goes through them: :mod:`~rcvbench.ablation.spec` (the matrix
 file, its cells and their ids), :mod:`~rcvbench.ablation.prepare` (the store's manifest and
-the cells' datasets), :mod:`~rcvbench.ablation.jobs` (training jobs, their phases, what a
+the cells' datasets), :mod:`~rcvbench.ablation.jobs` (training jobs, what each waits for, what a
 worker does), :mod:`~rcvbench.ablation.training` (a group's training and ``trained.json``),
 :mod:`~rcvbench.ablation.adoption` (networks copied from other groups and stores),
 :mod:`~rcvbench.ablation.executors` (local pool, Ray), :mod:`~rcvbench.ablation.gathering`

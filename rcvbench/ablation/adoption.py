@@ -2,7 +2,7 @@
 
 Within a matrix, a cascade whose ED_S is the same network as another group's (same
 :func:`rcvbench.runs.network_id`) copies that group's finished ED_S (:func:`adopt_segmentation`;
-such jobs run in a second phase, :func:`rcvbench.ablation.jobs.make_jobs`). Across matrices
+such a job waits for the job training it, :func:`rcvbench.ablation.jobs.make_jobs`). Across matrices
 (``share``), every network of every object is copied from a finished, equal network of
 another store under the same runs root (:func:`adopt_from_other_matrices`), skipping stores
 whose driver is running. ``adopted.json`` in the group's folder says what was copied and

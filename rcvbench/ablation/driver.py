@@ -1,5 +1,6 @@
-"""The driver: :func:`run_matrix` runs every unfinished cell of a matrix, phase by phase,
-under the store's lock, with live progress, and gathers the results after every job."""
+"""The driver: :func:`run_matrix` runs every unfinished cell of a matrix (each training
+job once the jobs it waits for have ended) under the store's lock, with live progress,
+and gathers the results after every job."""
 
 from __future__ import annotations
 
@@ -98,7 +99,7 @@ def _run_locked(
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} cells "
         "[{elapsed}{postfix}]",
     )
-    jobs_left = sum(len(p) for p in jobs)
+    jobs_left = len(jobs)
     trained_jobs, t_jobs = 0, time.perf_counter()
     bar.set_postfix_str(eta_text(0.0, 0, jobs_left))
     finished = 0
@@ -117,15 +118,13 @@ def _run_locked(
             bar.write(adoption, file=sys.stderr)
         gather(store, cells)  # results.parquet is current after every job
 
-    errors: Errors = []
     try:
-        # phase 1 adopts the ED_S that phase 0 trains; a failed job does not stop the rest
-        # (an adopting job whose donor failed trains its own ED_S)
-        for phase in jobs:
-            if executor == "local":
-                errors += run_local(phase, workers, on_done)
-            else:
-                errors += run_ray(phase, address, m.num_cpus, m.num_gpus, on_done)
+        # a job that adopts an ED_S starts when the job training it ends; a failed job does
+        # not stop the rest (an adopting job whose donor failed trains its own ED_S)
+        if executor == "local":
+            errors: Errors = run_local(jobs, workers, on_done)
+        else:
+            errors = run_ray(jobs, address, m.num_cpus, m.num_gpus, on_done)
         raise_first(errors)
     except Exception:
         gather(store, cells)

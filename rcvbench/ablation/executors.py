@@ -1,8 +1,10 @@
-"""Executors: where the jobs of a phase run. ``local``, a process pool of ``workers``
-processes (one job each; ``workers = 0`` runs them in this process), and ``ray``, one Ray
-task per job with the matrix's ``num_cpus``/``num_gpus``. Each runs
-:func:`rcvbench.ablation.jobs.run_job` (looked up there at call time) and reports every
-job's outcome to ``on_done``; a failed job does not stop the others."""
+"""Executors: where the jobs run. ``local``, a process pool of ``workers`` processes (one
+job each; ``workers = 0`` runs them in this process, in order), and ``ray``, one Ray task
+per job with the matrix's ``num_cpus``/``num_gpus``. Each runs
+:func:`rcvbench.ablation.jobs.run_job` (looked up there at call time), starts a job once
+the jobs it waits for (``Job.after``) have ended, and reports every job's outcome to
+``on_done``. A failed job does not stop the others: a job whose trainer failed still runs
+(and trains its own ED_S)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 
 from rcvbench.ablation import jobs as jobs_mod
 from rcvbench.ablation.jobs import Job
@@ -25,14 +27,18 @@ def run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]],
     """Run the jobs; returns the (job, error) of each that failed (the others go on)."""
     if workers <= 0:
         errors = []
-        for job in jobs:
+        for job in jobs:  # make_jobs' order: every job after those it waits for
             try:
                 on_done(job, jobs_mod.run_job(job))
             except Exception as e:
                 errors.append((job, e))
         return errors
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    def first_ended(futures):
+        fut = next(iter(wait(futures, return_when=FIRST_COMPLETED)[0]))
+        return fut, fut.result
 
     # spawn + one job per process: a fresh torch per job, and peak RSS is that job's own.
     ctx = multiprocessing.get_context("spawn")
@@ -43,13 +49,44 @@ def run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]],
         initializer=_exit_with_driver,
         initargs=(os.getpid(),),
     ) as pool:
-        futures = {pool.submit(jobs_mod.run_job, job): job for job in jobs}
-        errors = []
-        for fut in as_completed(futures):
-            try:
-                on_done(futures[fut], fut.result())
-            except Exception as e:  # keep the other jobs going; report them all at the end
-                errors.append((futures[fut], e))
+        return run_when_ready(
+            jobs, lambda job: pool.submit(jobs_mod.run_job, job), first_ended, on_done
+        )
+
+
+def run_when_ready(
+    jobs: list[Job],
+    submit: Callable[[Job], Hashable],
+    first_ended: Callable[[list[Hashable]], tuple[Hashable, Callable[[], list[str]]]],
+    on_done: Callable[[Job, list[str]], None],
+) -> Errors:
+    """Submit each job as soon as the jobs it waits for have ended (done or failed), in the
+    order given; ``submit`` returns a handle, ``first_ended(handles)`` the first handle to
+    end and how to get its result (which raises the job's error). Returns the failures.
+
+    A job waits only for its own trainers, so with 2 workers and 3 trainings the third
+    runs beside the first trainings' adopters instead of alone.
+    """
+    groups = {j.group for j in jobs}
+    ended: set[str] = set()
+    waiting, running, errors = list(jobs), {}, []
+
+    def launch() -> None:
+        ready = [j for j in waiting if ended.issuperset(set(j.after) & groups)]
+        for job in ready:
+            waiting.remove(job)
+            running[submit(job)] = job
+
+    launch()
+    while running:
+        handle, result = first_ended(list(running))
+        job = running.pop(handle)
+        try:
+            on_done(job, result())
+        except Exception as e:  # keep the other jobs going; report them all at the end
+            errors.append((job, e))
+        ended.add(job.group)
+        launch()
     return errors
 
 
@@ -85,16 +122,12 @@ def run_ray(
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=num_cpus, num_gpus=num_gpus, max_retries=1)(jobs_mod.run_job)
-    pending = {remote.remote(job): job for job in jobs}
-    errors = []
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1)
-        job = pending.pop(ready[0])
-        try:
-            on_done(job, ray.get(ready[0]))
-        except Exception as e:
-            errors.append((job, e))
-    return errors
+
+    def first_ended(refs):
+        ref = ray.wait(refs, num_returns=1)[0][0]
+        return ref, lambda: ray.get(ref)
+
+    return run_when_ready(jobs, remote.remote, first_ended, on_done)
 
 
 def raise_first(errors: Errors) -> None:

@@ -1,5 +1,6 @@
-"""Training jobs: one per training group that still has an unfinished cell, scheduled in
-phases (:func:`make_jobs`), and what a worker does with one (:func:`run_job`)."""
+"""Training jobs: one per training group that still has an unfinished cell, each waiting
+for the jobs that train the ED_S it adopts (:func:`make_jobs`), and what a worker does with
+one (:func:`run_job`)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ class Job:
     donors: tuple[tuple[str, dict[str, Any]], ...] = ()  # (group, config): ED_S to adopt
     share: bool = False  # adopt finished networks from the other stores beside this one
     dataset_label: str = "synthetic"  # Matrix.dataset_label: donors must have trained on it
+    after: tuple[str, ...] = ()  # groups of the jobs that train the ED_S this one adopts
 
 
 def make_jobs(
@@ -42,12 +44,16 @@ def make_jobs(
     progress: bool = False,
     share: bool = False,
     dataset_label: str = "synthetic",
-) -> list[list[Job]]:
-    """Jobs in phases: one job per training group that still has an unfinished cell.
+) -> list[Job]:
+    """One job per training group that still has an unfinished cell, in the order to start
+    them: every job after the jobs it waits for (``Job.after``), those that wait for none
+    first.
 
     Groups whose ED_S is the same network (runs.network_id) share it: the first such
-    pending group runs in phase 0 and trains it, the others run in phase 1 and adopt it
-    (every other group with that ED_S is a donor, so a store trained earlier also gives).
+    pending group trains it, and the others wait for that job alone (not for every other
+    training) and adopt it (every other group with that ED_S is a donor, so a store trained
+    earlier also gives). ED_S is per object: a group of several objects waits for each
+    object's trainer and trains the objects nobody else does.
     share: each job first adopts what the other matrices' stores (same runs root, trained
     on ``dataset_label``) have finished.
     """
@@ -65,8 +71,8 @@ def make_jobs(
         if not store.is_done(c.cell_id):
             pending.setdefault(c.group, []).append(c)
     objects = {g: set(c.config.data.objects) for g, c in first.items()}
-    phases: list[list[Job]] = [[], []]
-    claimed: set[tuple[str, int]] = set()  # (ED_S network id, object) a phase-0 job trains
+    trainer: dict[tuple[str, int], str] = {}  # (ED_S network id, object) -> the group training it
+    jobs: list[Job] = []
     for g, cs in pending.items():
         key = seg_key[g]
         # ED_S is adopted object by object: only a group with one of our objects can give
@@ -76,8 +82,8 @@ def make_jobs(
             if d != g and key and seg_key[d] == key and objects[d] & objects[g]
         )
         mine = {(key, o) for o in objects[g]} if key else set()
-        phase = 1 if mine & claimed else 0
-        claimed |= mine
+        after = tuple(sorted({trainer[k] for k in mine if k in trainer}))
+        trainer.update({k: g for k in mine if k not in trainer})
         cell_specs = tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs)
         job = Job(
             str(store.root),
@@ -90,9 +96,11 @@ def make_jobs(
             donors=donors,
             share=share,
             dataset_label=dataset_label,
+            after=after,
         )
-        phases[phase].append(job)
-    return [p for p in phases if p]
+        jobs.append(job)
+    # the trainings others wait for go first; each job still comes after its own trainers
+    return [j for j in jobs if not j.after] + [j for j in jobs if j.after]
 
 
 def run_job(job: Job) -> list[str]:

@@ -320,6 +320,41 @@ def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
             os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
 
 
+@pytest.mark.skipif(
+    not Path("/proc/self/task").exists() or not hasattr(os, "pidfd_open"),
+    reason="reads /proc and waits on pidfds (Linux)",
+)
+def test_a_terminated_driver_stops_its_pool_workers_and_exits_at_once(dataset_root, tmp_path):
+    # SIGTERM (a `timeout`, a scheduler's stop) must not wait for the trainings to finish
+    body = tiny_base(epochs=500)  # trains for minutes
+    body += '[axes]\n"model.architecture" = ["cascade"]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
+    driver = subprocess.Popen(
+        [*cmd, "--workers", "1", "--quiet"], start_new_session=True, stderr=subprocess.PIPE
+    )
+    children = Path(f"/proc/{driver.pid}/task/{driver.pid}/children")
+    try:
+        wait_until(
+            lambda: bool(list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt"))),
+            watch=tmp_path,
+            timeout=120,
+            proc=driver,
+            what="a pool worker writing its first checkpoint",
+        )
+        workers = [int(p) for p in children.read_text().split()]
+        assert workers
+        driver.terminate()
+        _, err = driver.communicate(timeout=30)  # not the minutes the training has left
+        assert driver.returncode == 143, err
+        assert b"terminated" in err
+        assert wait_for_exit(workers, timeout=10) == [], "a pool worker outlived its driver"
+        assert not (tmp_path / "m" / ".lock").exists()
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)
+
+
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):
     ray = pytest.importorskip(
         "ray", reason="the Ray executor needs ray (pip install ray; CI has it)"
@@ -682,14 +717,14 @@ def test_a_group_of_several_objects_trains_the_ed_s_nobody_else_does(tmp_path):
     ]
 
 
-def _job(group: str, after: tuple[str, ...] = ()) -> jobs.Job:
+def _waiting_job(group: str, after: tuple[str, ...] = ()) -> jobs.Job:
     return jobs.Job(store="", dataset_root="", group=group, cells=(), after=after)
 
 
 def test_an_adopter_starts_when_its_own_trainer_ends_not_when_all_have():
     # 3 trainings on 2 workers: t2 runs alone unless a1 (waiting for t1 only) starts beside it
-    t0, t1, t2 = _job("t0"), _job("t1"), _job("t2")
-    a0, a1 = _job("a0", ("t0",)), _job("a1", ("t1",))
+    t0, t1, t2 = _waiting_job("t0"), _waiting_job("t1"), _waiting_job("t2")
+    a0, a1 = _waiting_job("a0", ("t0",)), _waiting_job("a1", ("t1",))
     order = [t0, t1, t2, a0, a1]
     capacity, started, queued, log = 2, [], [], []
 
@@ -714,7 +749,7 @@ def test_an_adopter_starts_when_its_own_trainer_ends_not_when_all_have():
 
 
 def test_a_failed_trainer_releases_the_jobs_waiting_for_it():
-    t, a = _job("t"), _job("a", ("t",))
+    t, a = _waiting_job("t"), _waiting_job("a", ("t",))
 
     def boom():
         raise RuntimeError("boom")

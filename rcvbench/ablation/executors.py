@@ -42,16 +42,27 @@ def run_local(jobs: list[Job], workers: int, on_done: Callable[[Job, list[str]],
 
     # spawn + one job per process: a fresh torch per job, and peak RSS is that job's own.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=ctx,
         max_tasks_per_child=1,
         initializer=_exit_with_driver,
         initargs=(os.getpid(),),
-    ) as pool:
+    )
+    try:
         return run_when_ready(
             jobs, lambda job: pool.submit(jobs_mod.run_job, job), first_ended, on_done
         )
+    except BaseException:
+        # SIGTERM (cli.Terminated) or Ctrl-C: stop now. The pool's own shutdown waits for
+        # the running jobs, i.e. for whole trainings; their checkpoints are atomic, and the
+        # next run resumes them.
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in multiprocessing.active_children():
+            worker.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True)
 
 
 def run_when_ready(

@@ -294,38 +294,10 @@ def test_kill_and_resume_gives_exactly_one_row_per_cell(killed_then_resumed):
     not Path("/proc/self/task").exists() or not hasattr(os, "pidfd_open"),
     reason="reads /proc and waits on pidfds (Linux)",
 )
-def test_a_killed_driver_takes_its_pool_worker_with_it(dataset_root, tmp_path):
-    body = tiny_base(epochs=500)  # trains for minutes
-    body += '[axes]\n"model.architecture" = ["cascade"]\n'
-    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
-    cmd = [sys.executable, "-m", "rcvbench.cli", "ablate", str(path), "--runs", str(tmp_path)]
-    driver = subprocess.Popen([*cmd, "--workers", "1", "--quiet"], start_new_session=True)
-    children = Path(f"/proc/{driver.pid}/task/{driver.pid}/children")
-    try:
-        wait_until(
-            lambda: bool(list((tmp_path / "m" / "train").glob("*/checkpoints/*/*_last.pt"))),
-            watch=tmp_path,
-            timeout=120,
-            proc=driver,
-            what="a pool worker writing its first checkpoint",
-        )
-        workers = [int(p) for p in children.read_text().split()]
-        assert workers
-        driver.kill()  # the driver alone, not its process group
-        driver.wait()
-        # the worker notices within its poll_s (0.5 s); 10 s is the bound, not the wait
-        assert wait_for_exit(workers, timeout=10) == [], "a pool worker outlived its driver"
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
-
-
-@pytest.mark.skipif(
-    not Path("/proc/self/task").exists() or not hasattr(os, "pidfd_open"),
-    reason="reads /proc and waits on pidfds (Linux)",
-)
-def test_a_terminated_driver_stops_its_pool_workers_and_exits_at_once(dataset_root, tmp_path):
-    # SIGTERM (a `timeout`, a scheduler's stop) must not wait for the trainings to finish
+@pytest.mark.parametrize("stop", ["kill", "terminate"])
+def test_a_stopped_driver_takes_its_pool_worker_with_it(stop, dataset_root, tmp_path):
+    # SIGKILL: the worker sees its driver gone. SIGTERM (a `timeout`, a scheduler's stop):
+    # the driver ends its workers and exits at once, not when the training would have ended.
     body = tiny_base(epochs=500)  # trains for minutes
     body += '[axes]\n"model.architecture" = ["cascade"]\n'
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
@@ -344,15 +316,16 @@ def test_a_terminated_driver_stops_its_pool_workers_and_exits_at_once(dataset_ro
         )
         workers = [int(p) for p in children.read_text().split()]
         assert workers
-        driver.terminate()
+        getattr(driver, stop)()  # the driver alone, not its process group
         _, err = driver.communicate(timeout=30)  # not the minutes the training has left
-        assert driver.returncode == 143, err
-        assert b"terminated" in err
+        if stop == "terminate":
+            assert driver.returncode == 143 and b"terminated" in err, err
+            assert not (tmp_path / "m" / ".lock").exists()
+        # the worker notices within its poll_s (0.5 s); 10 s is the bound, not the wait
         assert wait_for_exit(workers, timeout=10) == [], "a pool worker outlived its driver"
-        assert not (tmp_path / "m" / ".lock").exists()
     finally:
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(driver.pid, signal.SIGKILL)
+            os.killpg(driver.pid, signal.SIGKILL)  # whatever is left of its group
 
 
 def test_ray_executor_matches_local(killed_then_resumed, dataset_root, tmp_path):

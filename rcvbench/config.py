@@ -261,6 +261,12 @@ class EvalConfig:
     # at icp_max_corr_rel: a wider basin for a keypoint pose a few centimetres off, the fine
     # stage's accuracy (0: one stage, the paper's "a few ICP iterations")
     icp_coarse_rel: float = setting(0.0, EVAL, omit_default=True)
+    # > 0: the fine ICP stage (point-to-plane) weighs residuals with Tukey's biweight at this
+    # scale (fraction of the diameter), so scene points off the model (ED_S's false
+    # positives on the table or a neighbour) stop pulling the pose; the coarse stage stays
+    # least squares (weighing both cost 5.6-15.6 points: docs/decisions.md). 0: least
+    # squares (the paper's ICP).
+    icp_robust_rel: float = setting(0.0, EVAL, omit_default=True)
     # > 0: keep only the thresholded foreground within this many object diameters of its
     # densest part before voters are drawn and ICP runs (models.gate_foreground): patches of
     # neighbouring objects that ED_S also marks leave. 0: every candidate (the paper).
@@ -399,6 +405,7 @@ _NON_NEGATIVE = {
     ),
     "eval.fg_gate": "object diameters; 0: no gate",
     "eval.icp_coarse_rel": "0: one ICP stage",
+    "eval.icp_robust_rel": "0: least squares",
 }
 _UNIT_INTERVAL = {
     "eval.seg_threshold",
@@ -453,6 +460,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
         raise ConfigError(
             f"{source}: synth.objects_per_scene = {cfg.synth.objects_per_scene} "
             f"exceeds synth.n_objects = {cfg.synth.n_objects}"
+        )
+    if cfg.eval.icp_robust_rel > 0 and cfg.eval.icp_mode != "point_to_plane":
+        raise ConfigError(
+            f"{source}: eval.icp_robust_rel = {cfg.eval.icp_robust_rel!r} needs "
+            f"eval.icp_mode = 'point_to_plane' (is {cfg.eval.icp_mode!r})"
         )
     if cfg.model.size == "standard" and cfg.model.backend != "dgcnn":
         raise ConfigError(f"{source}: model.size = 'standard' exists only for backend 'dgcnn'")

@@ -108,11 +108,13 @@ def refine_icp(
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """ICP of the model onto the predicted foreground (cfg.eval); (R, t, fitness, rmse) of
     the last stage: one at icp_max_corr_rel, or first one at icp_coarse_rel when that is
-    set. Fewer than 3 scene points leave the pose as it is."""
+    set. icp_robust_rel weighs the last stage's residuals only: the coarse stage keeps least
+    squares and its wide basin. Fewer than 3 scene points leave the pose as it is."""
     if len(scene) < 3:
         return R, t, 0.0, 0.0
-    stages = [cfg.eval.icp_coarse_rel] if cfg.eval.icp_coarse_rel > 0 else []
-    for max_corr_rel in [*stages, cfg.eval.icp_max_corr_rel]:
+    coarse = [(cfg.eval.icp_coarse_rel, 0.0)] if cfg.eval.icp_coarse_rel > 0 else []
+    fine = (cfg.eval.icp_max_corr_rel, cfg.eval.icp_robust_rel)
+    for max_corr_rel, robust_rel in [*coarse, fine]:
         icp = pose.icp(
             obj.points,
             scene,
@@ -123,6 +125,7 @@ def refine_icp(
             max_corr_rel=max_corr_rel,
             iterations=cfg.eval.icp_iterations,
             src_normals=obj.normals,
+            robust_rel=robust_rel,
         )
         R, t = _np(icp.R), _np(icp.t)
     return R, t, float(icp.fitness), float(icp.rmse)

@@ -120,6 +120,7 @@ def icp(
     max_corr_rel: float = 0.1,
     iterations: int = 30,
     src_normals=None,
+    robust_rel: float = 0.0,
 ) -> IcpResult:
     """Refine a model-to-camera pose with ICP (open3d ``registration_icp``).
 
@@ -131,6 +132,8 @@ def icp(
     iterations: maximum ICP iterations.
     src_normals: (P, 3) model normals for point-to-plane; estimated from the model points
         (12 nearest neighbours) when None.
+    robust_rel: > 0, point-to-plane only: each residual weighted by Tukey's biweight with
+        scale robust_rel * diameter (residuals beyond it weigh 0); 0: least squares.
 
     The scene is registered onto the model, not the other way round: every scene point
     has a true counterpart on the model, while most model points (the far side, the
@@ -151,6 +154,11 @@ def icp(
         raise InputError(f"R0/t0: expected (3, 3) and (3,), got {rot0.shape} and {trans0.shape}")
     if mode not in ICP_MODES:
         raise InputError(f"mode: {mode!r} is not one of {', '.join(ICP_MODES)}")
+    if robust_rel < 0 or (robust_rel > 0 and mode != "point_to_plane"):
+        raise InputError(
+            f"robust_rel: {robust_rel!r} must be >= 0, and > 0 only with point_to_plane "
+            f"(mode is {mode!r})"
+        )
     if not (np.isfinite(diameter) and diameter > 0):
         raise InputError(f"diameter: {diameter!r} must be a finite number > 0 (metres)")
     if not (max_corr_rel > 0 and isinstance(iterations, int) and iterations >= 1):
@@ -165,7 +173,9 @@ def icp(
             model.normals = o3d.utility.Vector3dVector(as_float64(src_normals, "src_normals"))
         else:
             model.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(12, len(src))))
-        method = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+        reg = o3d.pipelines.registration
+        kernel = reg.TukeyLoss(k=robust_rel * diameter) if robust_rel > 0 else reg.L2Loss()
+        method = reg.TransformationEstimationPointToPlane(kernel)
     else:
         method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     T0 = np.eye(4)

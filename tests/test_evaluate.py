@@ -401,3 +401,23 @@ def test_a_coarse_icp_stage_recovers_a_pose_the_fine_one_cannot():
     assert metrics.add(R0, t0, R_gt, t_gt, model) / obj.diameter > 0.2
     assert errors[0.0] > 0.1  # one stage: not correct by ADD's 0.1 d
     assert errors[0.3] < 1e-6
+
+
+def test_the_robust_kernel_weighs_the_fine_icp_stage_only(monkeypatch):
+    # Tukey's biweight in the coarse stage would give a pose 0.2 d off no basin
+    from types import SimpleNamespace
+
+    calls = []
+
+    def fake_icp(src, dst, R, t, diameter, *, max_corr_rel, robust_rel, **kw):
+        calls.append((max_corr_rel, robust_rel))
+        return SimpleNamespace(R=R, t=t, fitness=1.0, rmse=0.0)
+
+    monkeypatch.setattr(evaluate.pose, "icp", fake_icp)
+    obj = SimpleNamespace(points=np.zeros((4, 3)), diameter=0.1, normals=None)
+    cfg = config.preset("easy")
+    for coarse, expected in ((0.2, [(0.2, 0.0), (0.1, 0.05)]), (0.0, [(0.1, 0.05)])):
+        calls.clear()
+        c = replace(cfg, eval=replace(cfg.eval, icp_coarse_rel=coarse, icp_robust_rel=0.05))
+        evaluate.refine_icp(obj, np.ones((5, 3)), np.eye(3), np.zeros(3), c)
+        assert calls == expected

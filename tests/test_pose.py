@@ -137,6 +137,30 @@ def test_icp_improves_a_perturbed_pose(mode):
     assert np.linalg.det(res.R) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_a_robust_icp_is_not_pulled_by_points_off_the_model():
+    # a flat patch of false-positive foreground beside the object's near side (a third as
+    # many points as the object): least squares pulls the pose towards it, Tukey's biweight
+    # at 0.03 diameters gives those residuals no weight; without the patch both agree
+    rng = np.random.default_rng(5)
+    model = _l_shape_points(2000, rng)
+    R_gt = Rotation.from_euler("xyz", [20, -30, 45], degrees=True).as_matrix()
+    t_gt = np.array([0.05, -0.02, 0.6])
+    scene = model @ R_gt.T + t_gt
+    scene = scene[scene[:, 2] < np.median(scene[:, 2]) + 0.01]
+    scene = scene + rng.normal(0, 0.0005, scene.shape)
+    n = len(scene) // 3
+    patch = scene.mean(0) + np.c_[rng.uniform(-0.05, 0.05, (n, 2)), np.zeros(n)] + [0, 0.06, 0.008]
+    diameter = 0.13
+
+    def error(points, robust_rel):
+        res = pose.icp(model, points, R_gt, t_gt, diameter, robust_rel=robust_rel)
+        return metrics.add(res.R, res.t, R_gt, t_gt, model) / diameter
+
+    with_patch = np.vstack([scene, patch])
+    assert error(with_patch, 0.0) > 5 * error(with_patch, 0.03)
+    assert error(scene, 0.03) < 2e-3 and error(scene, 0.0) < 2e-3
+
+
 def test_icp_repeats_its_pose_bit_for_bit():
     # point-to-plane (evaluate's default) on open3d's threads gave poses ~1e-16 apart
     # within 100 calls in each of 3 tries; point-to-point's never differed here
@@ -159,3 +183,5 @@ def test_icp_bad_input_raises():
         pose.icp(pts, pts, np.eye(3), np.zeros(3), 0.0)
     with pytest.raises(InputError, match="R0"):
         pose.icp(pts, pts, np.eye(4), np.zeros(3), 0.1)
+    with pytest.raises(InputError, match="robust_rel"):
+        pose.icp(pts, pts, np.eye(3), np.zeros(3), 0.1, mode="point_to_point", robust_rel=0.05)

@@ -467,6 +467,20 @@ CLAIMS: tuple[Claim, ...] = (
         paper_effect="best at M = 2^10 (a figure: no numbers)",
     ),
     PairedClaim(
+        id="votes-fewer-worse-test-vcs",
+        title="Fewer votes than 2^10 give a worse test VCS",
+        matrix="num_votes",
+        quote="However, the testing VCS is significantly worse when there are fewer points.",
+        where_in_paper=_SEC63,
+        metric="vcs",
+        better={_NFG: 2**10},
+        worse=tuple({_NFG: m} for m in _M if m < 2**10),
+        paper=_VOTES_PAPER,
+        paper_effect="test VCS much worse below 2^10 (a figure: no numbers)",
+        note="Per object and seed: test VCS at 2^10 minus its mean at 2^7, 2^8 and 2^9. The "
+        "next claim asks whether that drop exceeds the train VCS's.",
+    ),
+    PairedClaim(
         id="votes-fewer-hurt-test",
         title="Fewer votes than 2^10 hurt test VCS more than train VCS",
         matrix="num_votes",

@@ -132,6 +132,7 @@ _VOTES_PAPER = (
 )
 _M = paper.NUM_VOTES.m_values
 _NFG = "data.n_foreground"
+_FEWER_VOTES = tuple({_NFG: m} for m in _M if m < 2**10)  # the paper's "fewer points"
 _DESC_QUOTE = (
     "The result in Tab. descriptors_combined show that PointNet++ is the most accurate "
     "feature extractor, with Point Transformer as a close second."
@@ -474,7 +475,7 @@ CLAIMS: tuple[Claim, ...] = (
         where_in_paper=_SEC63,
         metric="vcs",
         better={_NFG: 2**10},
-        worse=tuple({_NFG: m} for m in _M if m < 2**10),
+        worse=_FEWER_VOTES,
         paper=_VOTES_PAPER,
         paper_effect="test VCS much worse below 2^10 (a figure: no numbers)",
         note="Per object and seed: test VCS at 2^10 minus its mean at 2^7, 2^8 and 2^9. The "
@@ -490,7 +491,7 @@ CLAIMS: tuple[Claim, ...] = (
         metric="vcs",
         minus="train_vcs",
         better={_NFG: 2**10},
-        worse=tuple({_NFG: m} for m in _M if m < 2**10),
+        worse=_FEWER_VOTES,
         paper=_VOTES_PAPER,
         paper_effect="test VCS much worse below 2^10, train VCS flat (a figure: no numbers)",
         note="Per object and seed: (test VCS - train VCS) at 2^10 minus its mean at 2^7, 2^8 "

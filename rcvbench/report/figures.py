@@ -180,16 +180,15 @@ def fig_votes(results: Any, out: Path) -> list[Path]:
     over seeds and objects, bars one standard error where there are several."""
     import matplotlib.pyplot as plt
 
-    by_m = results.groupby("data.n_foreground")
-    mean, sem = by_m.mean(numeric_only=True).sort_index(), by_m.sem(numeric_only=True)
+    by_m = results.groupby("data.n_foreground")  # sorted by M
+    mean, sem = by_m.mean(numeric_only=True), by_m.sem(numeric_only=True).fillna(0.0)
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for col, label in (
         (C.TRAIN_VCS, "VCS train"),
         (C.VCS, "VCS test"),
         (C.SCORE_ACC_ADD_OR_ADDS, "ADD(S)"),
     ):
-        bars = sem[col].reindex(mean.index).fillna(0.0)
-        ax.errorbar(mean.index, mean[col], yerr=bars, fmt="o-", capsize=3, label=label)
+        ax.errorbar(mean.index, mean[col], yerr=sem[col], fmt="o-", capsize=3, label=label)
     ax.axvline(paper.NUM_VOTES.best_m, color="k", ls=":", label="paper's best M")
     ax.set_xscale("log", base=2)
     ax.set_xlabel("number of votes M")

@@ -116,15 +116,21 @@ def _l_shape_points(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate(pts) - np.array([0.04, 0.04, 0.02])
 
 
-@pytest.mark.parametrize("mode", pose.ICP_MODES)
-def test_icp_improves_a_perturbed_pose(mode):
-    rng = np.random.default_rng(5)
+def _l_shape_view(rng: np.random.Generator):
+    """The L model (2000 points), its GT pose 0.6 m away, and the near side of it as seen
+    by a depth camera with 0.5 mm noise: (model, scene, R_gt, t_gt)."""
     model = _l_shape_points(2000, rng)
     R_gt = Rotation.from_euler("xyz", [20, -30, 45], degrees=True).as_matrix()
     t_gt = np.array([0.05, -0.02, 0.6])
     scene = model @ R_gt.T + t_gt
     scene = scene[scene[:, 2] < np.median(scene[:, 2]) + 0.01]  # partial view: the near side
-    scene = scene + rng.normal(0, 0.0005, scene.shape)
+    return model, scene + rng.normal(0, 0.0005, scene.shape), R_gt, t_gt
+
+
+@pytest.mark.parametrize("mode", pose.ICP_MODES)
+def test_icp_improves_a_perturbed_pose(mode):
+    rng = np.random.default_rng(5)
+    model, scene, R_gt, t_gt = _l_shape_view(rng)
     R0 = Rotation.from_euler("xyz", [4, -3, 5], degrees=True).as_matrix() @ R_gt
     t0 = t_gt + np.array([0.006, -0.004, 0.005])
     diameter = 0.13
@@ -142,12 +148,7 @@ def test_a_robust_icp_is_not_pulled_by_points_off_the_model():
     # many points as the object): least squares pulls the pose towards it, Tukey's biweight
     # at 0.03 diameters gives those residuals no weight; without the patch both agree
     rng = np.random.default_rng(5)
-    model = _l_shape_points(2000, rng)
-    R_gt = Rotation.from_euler("xyz", [20, -30, 45], degrees=True).as_matrix()
-    t_gt = np.array([0.05, -0.02, 0.6])
-    scene = model @ R_gt.T + t_gt
-    scene = scene[scene[:, 2] < np.median(scene[:, 2]) + 0.01]
-    scene = scene + rng.normal(0, 0.0005, scene.shape)
+    model, scene, R_gt, t_gt = _l_shape_view(rng)
     n = len(scene) // 3
     patch = scene.mean(0) + np.c_[rng.uniform(-0.05, 0.05, (n, 2)), np.zeros(n)] + [0, 0.06, 0.008]
     diameter = 0.13

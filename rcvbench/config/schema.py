@@ -1,48 +1,12 @@
-"""Typed configuration, run identity, and TOML loading with validation (the presets'
-values are in :mod:`rcvbench.presets`).
-
-A run is described by one :class:`Config`: nested frozen dataclasses, one per pipeline
-stage. Presets differ in sizes and budgets (points, steps, widths, dataset size and level),
-never in semantics: ``paper`` holds the paper's defaults (Sec. 5.2) on the LM-O-like level;
-``easy``, ``medium`` and ``lmo`` are the CPU presets of the built-in dataset's levels; ``ci``
-exercises every stage in seconds. A departure from the paper a CPU preset needs is an
-option (e.g. ``model.reg_radius_scale``), at the paper's value in ``paper``.
-
-A TOML file names a preset and overrides any field::
-
-    preset = "medium"
-    seed = 1
-    [model]
-    backend = "dgcnn"
-    [train]
-    epochs = 20
-
-Unknown sections or keys, and values of the wrong type or outside their domain, raise
-:class:`~rcvbench.errors.ConfigError` naming the file and the dotted key.
-
-Run identity: every field declares its *scope* (:func:`setting`), the artefacts whose
-identity it enters: the synthetic dataset, the samples cache, each network's weights, the
-objects of a run, the evaluation, the recording; runtime fields (name, device, threads)
-enter none. Every id (dataset, sample cache, network, training job, ablation cell) is
-:func:`digest` of some scopes, so "may this trained network be reused?" is answered by the
-declarations here and nowhere else.
-"""
+"""The config's schema: one frozen dataclass per pipeline stage, each field with its scope
+(:func:`setting`), and the ids built from the scopes (:func:`scoped`, :func:`digest`)."""
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
-import os
-import tomllib
-import types
-import typing
-from dataclasses import dataclass, field, fields, is_dataclass, replace
-from pathlib import Path
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
-
-from rcvbench.atomic import atomic_write_text
-from rcvbench.errors import ConfigError
 
 PRESETS = ("ci", "easy", "medium", "lmo", "paper")
 ARCHITECTURES = ("cascade", "parallel")
@@ -357,121 +321,7 @@ def preset(name: str) -> Config:
     return presets.preset(name)
 
 
-# --- validation ------------------------------------------------------------------------
-
-_CHOICES = {
-    "preset": PRESETS,
-    "model.architecture": ARCHITECTURES,
-    "model.backend": BACKENDS,
-    "model.size": ("ci", "smoke", "paper", "standard"),
-    "loss.name": LOSSES,
-    "data.keypoint_strategy": KEYPOINT_STRATEGIES,
-    "voting.shell": SHELLS,
-    "model.voter_centre": VOTER_CENTRES,
-    "eval.icp_mode": ICP_MODES,
-    "eval.checkpoint": CHECKPOINTS,
-    "train.device": DEVICES,
-    "synth.level": LEVELS,
-}
-_POSITIVE = {
-    "data.n_points",
-    "data.n_foreground",
-    "train.epochs",
-    "train.lr",
-    "train.batch_seg",
-    "train.batch_reg",
-    "train.lr_step_epochs",
-    "voting.rho",
-    "train.val_rho",
-    "voting.voxel_budget",
-    "synth.n_objects",
-    "synth.train_scenes",
-    "synth.test_scenes",
-    "synth.train_frames_per_scene",
-    "synth.test_frames_per_scene",
-    "synth.objects_per_scene",
-    "eval.icp_max_corr_rel",
-    "eval.icp_iterations",
-    "data.keypoint_scale",
-    "model.seg_radius_scale",
-    "model.reg_radius_scale",
-}
-# key -> what 0 means, said in its error
-_NON_NEGATIVE = {
-    **dict.fromkeys(
-        f"train.{k}"
-        for k in ("seg_steps", "reg_steps", "seg_frames", "reg_frames")
-        + ("seg_val_samples", "reg_val_samples", "bn_batches", "threads")
-    ),
-    "eval.fg_gate": "object diameters; 0: no gate",
-    "eval.icp_coarse_rel": "0: one ICP stage",
-    "eval.icp_robust_rel": "0: least squares",
-}
-_UNIT_INTERVAL = {
-    "eval.seg_threshold",
-    "data.min_visib_fract",
-    "record.accumulator_fraction",
-    "train.val_fraction",
-    "train.val_threshold",
-}
-
-
-def validate(cfg: Config, source: str = "config") -> Config:
-    """Check domains and cross-field rules; raise ConfigError naming ``source`` and the key."""
-    flat = flatten(to_dict(cfg))
-    for key, choices in _CHOICES.items():
-        if flat[key] not in choices:
-            raise ConfigError(f"{source}: {key} = {flat[key]!r} is not one of {', '.join(choices)}")
-    for key in _POSITIVE:
-        if not flat[key] > 0:
-            raise ConfigError(f"{source}: {key} = {flat[key]!r} must be > 0")
-    for key in _UNIT_INTERVAL:
-        if not 0.0 <= flat[key] <= 1.0:
-            raise ConfigError(f"{source}: {key} = {flat[key]!r} must lie in [0, 1]")
-    if cfg.data.n_keypoints < 3:
-        raise ConfigError(
-            f"{source}: data.n_keypoints = {cfg.data.n_keypoints} must be >= 3 "
-            "(a rigid fit needs three keypoints)"
-        )
-    if cfg.data.n_foreground > cfg.data.n_points:
-        raise ConfigError(
-            f"{source}: data.n_foreground = {cfg.data.n_foreground} exceeds "
-            f"data.n_points = {cfg.data.n_points}"
-        )
-    for key in ("seg_steps", "reg_steps"):
-        steps = getattr(cfg.train, key)
-        if steps and steps < cfg.train.epochs:
-            raise ConfigError(
-                f"{source}: train.{key} = {steps} is below train.epochs = {cfg.train.epochs} "
-                "(an epoch is a 1/epochs share of the steps; 0 means epochs passes)"
-            )
-    for key, zero in _NON_NEGATIVE.items():
-        if flat[key] < 0:
-            why = f" ({zero})" if zero else ""
-            raise ConfigError(f"{source}: {key} = {flat[key]!r} must be >= 0{why}")
-    if not 0.0 <= cfg.model.seg_prior < 1.0:
-        raise ConfigError(
-            f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "
-            "(a foreground share; 0 keeps the backend's init)"
-        )
-    if not cfg.data.objects:
-        raise ConfigError(f"{source}: data.objects is empty (expected at least one obj_id)")
-    if cfg.synth.objects_per_scene > cfg.synth.n_objects:
-        raise ConfigError(
-            f"{source}: synth.objects_per_scene = {cfg.synth.objects_per_scene} "
-            f"exceeds synth.n_objects = {cfg.synth.n_objects}"
-        )
-    if cfg.eval.icp_robust_rel > 0 and cfg.eval.icp_mode != "point_to_plane":
-        raise ConfigError(
-            f"{source}: eval.icp_robust_rel = {cfg.eval.icp_robust_rel!r} needs "
-            f"eval.icp_mode = 'point_to_plane' (is {cfg.eval.icp_mode!r})"
-        )
-    if cfg.model.size == "standard" and cfg.model.backend != "dgcnn":
-        raise ConfigError(f"{source}: model.size = 'standard' exists only for backend 'dgcnn'")
-    return cfg
-
-
-# --- dict / TOML round trip --------------------------------------------------------------
+# --- dotted keys ----------------------------------------------------------------------
 
 
 def to_dict(obj: Any) -> Any:
@@ -495,6 +345,17 @@ def nest(flat: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested and dotted keys alike -> ``{"model.backend": x}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def field_of(key: str) -> Any:
     """The dataclass field of the setting at dotted ``key``; None for no such setting or
     for a section (``"model"``)."""
@@ -512,194 +373,3 @@ def scopes_of(key: str) -> tuple[str, ...]:
     """The scopes of the setting at dotted ``key`` (``()`` for no such setting)."""
     hit = field_of(key)
     return tuple(hit.metadata.get("scope", ())) if hit else ()
-
-
-def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested and dotted keys alike -> ``{"model.backend": x}``."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
-    """Convert a TOML value to the dataclass field's type, or raise naming the key."""
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        if isinstance(value, bool):
-            return value
-    elif hint is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-    elif hint is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-    elif hint is str:
-        if isinstance(value, str):
-            return value
-    elif origin is tuple and isinstance(value, list):
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], key, source) for v in value)
-        if len(args) == len(value):
-            return tuple(_coerce(v, a, key, source) for v, a in zip(value, args))
-    elif origin in (typing.Union, types.UnionType):
-        for arg in typing.get_args(hint):
-            try:
-                return _coerce(value, arg, key, source)
-            except ConfigError:
-                pass
-    name = getattr(hint, "__name__", str(hint))
-    raise ConfigError(f"{source}: {key} = {value!r} has the wrong type (expected {name})")
-
-
-def _merge(obj: Any, overrides: dict[str, Any], source: str, prefix: str = "") -> Any:
-    hints = typing.get_type_hints(type(obj))
-    known = {f.name for f in fields(obj)}
-    changes: dict[str, Any] = {}
-    for k, v in overrides.items():
-        key = f"{prefix}{k}"
-        if k not in known:
-            raise ConfigError(
-                f"{source}: unknown key {key!r} (expected one of {', '.join(sorted(known))})"
-            )
-        current = getattr(obj, k)
-        if is_dataclass(current):
-            if not isinstance(v, dict):
-                raise ConfigError(f"{source}: {key} must be a table ([{key}])")
-            changes[k] = _merge(current, v, source, f"{key}.")
-        else:
-            changes[k] = _coerce(v, hints[k], key, source)
-    return replace(obj, **changes)
-
-
-def from_dict(d: dict[str, Any], source: str = "config", base: Config | None = None) -> Config:
-    """A validated Config: ``base`` (else the preset named in ``d``, else paper) + ``d``.
-
-    A whole config as :func:`dumps` writes it (every field but ``omit_default`` ones, e.g. a
-    run's config.toml) goes onto the fields' defaults instead of its preset: an option it
-    lacks was added after it was written, so it had the option's default (the old
-    behaviour), whatever the preset says now."""
-    d = dict(d)
-    name = d.get("preset", base.preset if base else "paper")
-    if not isinstance(name, str):
-        raise ConfigError(f"{source}: preset = {name!r} must be a string")
-    if base is None:
-        if name not in PRESETS:
-            raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
-        base = Config(preset=name) if _is_whole(d) else preset(name)
-    return validate(_merge(base, d, source), source)
-
-
-@functools.cache
-def _whole_keys() -> frozenset[str]:
-    return frozenset(_required_keys(Config()))
-
-
-def _required_keys(obj: Any, prefix: str = "") -> set[str]:
-    """Dotted keys of every field a whole config holds (``omit_default`` ones excepted)."""
-    keys: set[str] = set()
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        if is_dataclass(value):
-            keys |= _required_keys(value, f"{prefix}{f.name}.")
-        elif not f.metadata["omit_default"]:
-            keys.add(f"{prefix}{f.name}")
-    return keys
-
-
-def _is_whole(d: dict[str, Any]) -> bool:
-    return _whole_keys() <= set(flatten(d))
-
-
-def load(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> Config:
-    """Read a TOML config file; ``overrides`` (nested dict) are applied on top."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
-    cfg = from_dict(d, str(path))
-    if overrides:
-        cfg = from_dict(overrides, str(path), base=cfg)
-    return cfg
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def dumps(cfg: Config) -> str:
-    """The resolved config as TOML text that :func:`load` reads back to an equal Config."""
-    d = to_dict(cfg)
-    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    for section, table in d.items():
-        if isinstance(table, dict):
-            lines.append(f"\n[{section}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
-
-
-def save(cfg: Config, path: str | os.PathLike[str]) -> None:
-    """Write the resolved config atomically."""
-    atomic_write_text(path, dumps(cfg))
-
-
-__all__ = [
-    "Config",
-    "SynthConfig",
-    "DataConfig",
-    "ModelConfig",
-    "LossConfig",
-    "TrainConfig",
-    "VotingConfig",
-    "EvalConfig",
-    "RecordConfig",
-    "preset",
-    "load",
-    "from_dict",
-    "dumps",
-    "save",
-    "validate",
-    "flatten",
-    "nest",
-    "field_of",
-    "scopes_of",
-    "to_dict",
-    "PRESETS",
-    "BACKENDS",
-    "ARCHITECTURES",
-    "LOSSES",
-    "LOSS_VARIANTS",
-    "setting",
-    "scoped",
-    "digest",
-    "networks_of",
-    "SCOPES",
-    "SCOPE_VERSIONS",
-    "NETWORKS",
-    "NETWORKS_OF",
-    "DATASET",
-    "SAMPLES",
-    "ED_S",
-    "ED_M",
-    "ED_SM",
-    "OBJECTS",
-    "EVAL",
-    "RECORD",
-]

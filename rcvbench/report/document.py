@@ -11,7 +11,7 @@ from rcvbench import columns as C
 from rcvbench import paper
 from rcvbench.atomic import atomic_write_text
 from rcvbench.claims.markdown import matrix_section
-from rcvbench.config import to_dict
+from rcvbench.config import flatten, to_dict
 from rcvbench.report import learning_curve
 from rcvbench.report.figures import make_figures
 from rcvbench.report.layouts import report_layouts
@@ -99,7 +99,7 @@ def _pairing_lines(m: Any, objects: list[int], bench: str, names: tuple[str, ...
 def render(m: Any, results: Any, cells_total: int | None = None) -> tuple[str, str]:
     """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files);
     cells_total: see :func:`header_lines`."""
-    base = _flat(to_dict(m.base_config()))
+    base = flatten(to_dict(m.base_config()))
     objects = column_objects(m, results)
     synthetic = m.dataset == "synthetic"
     tables = [
@@ -123,16 +123,6 @@ def render(m: Any, results: Any, cells_total: int | None = None) -> tuple[str, s
     ]
     tex += [table_latex(t, m.name) for t in tables]
     return "\n".join(md), "\n".join(tex)
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 @dataclass

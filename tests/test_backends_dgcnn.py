@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from conftest import one_thread, random_cloud
 
@@ -35,12 +36,22 @@ def test_blockwise_feature_knn_matches_the_full_distance_matrix():
 
 
 @one_thread
-def test_edge_conv_split_weights_match_explicit_edge_features():
+@pytest.mark.parametrize("widths", [(8, 6), (8,)])
+def test_edge_conv_split_weights_match_explicit_edge_features(widths):
+    # projecting before the gather is the same maths: in float64 (train mode) outputs and
+    # input gradients agree to round-off
     torch.manual_seed(0)
-    conv = EdgeConv(5, (8, 6)).train()
-    x = torch.randn(2, 30, 5)
+    conv = EdgeConv(5, widths).double().train()
+    x = torch.randn(2, 30, 5, dtype=torch.float64)
     idx = knn_features(x, 4)
-    assert torch.allclose(conv(x, idx), conv.forward_reference(x, idx), atol=1e-5)
+    grads = []
+    for forward in (conv, conv.forward_reference):
+        xi = x.clone().requires_grad_()
+        out = forward(xi, idx)
+        out.pow(2).sum().backward()
+        grads.append((out.detach(), xi.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(grads[0][1], grads[1][1], rtol=1e-8, atol=1e-10)
 
 
 def test_paper_size_is_widened_and_standard_is_the_published_width():

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+
+import pytest
 import torch
 from conftest import one_thread, random_cloud
 
@@ -43,6 +46,33 @@ def test_vector_attention_matches_the_per_point_formula():
         with torch.no_grad():
             expected = _attention_loop(layer, xyz, x, idx)
             assert torch.allclose(layer(xyz, x, idx), expected, atol=1e-5), share
+
+
+@one_thread
+@pytest.mark.parametrize("in_channels", [0, 2])
+def test_attention_with_its_maps_before_the_gathers_equals_the_layer_as_written(in_channels):
+    # Moving gamma's first layer and theta's last before the gathers is the same maths: in
+    # float64, in train mode (batch statistics), outputs, gradients and BatchNorm statistics
+    # of the whole network agree to round-off with every layer run as written.
+    torch.manual_seed(0)
+    fast = build_backend(NAME, in_channels, 3, "ci").double().train()
+    written = copy.deepcopy(fast)
+    for module in written.modules():
+        if isinstance(module, PointTransformerLayer):
+            module.forward = module.forward_reference
+    xyz, features = random_cloud(2, 150, in_channels, seed=1)
+    xyz, features = xyz.double(), None if features is None else features.double()
+    target = torch.randn(2, 150, 3, generator=torch.Generator().manual_seed(2), dtype=xyz.dtype)
+    outs = []
+    for model in (fast, written):
+        out = model(xyz, features)
+        ((out - target) ** 2).mean().backward()
+        outs.append(out)
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-10)
+    for (name, p), q in zip(fast.named_parameters(), written.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-8, atol=1e-10, msg=name)
+    for a, b in zip(fast.buffers(), written.buffers()):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
 @one_thread

@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
@@ -123,6 +124,40 @@ class PointTransformerLayer(nn.Module):
         )
 
     def forward(self, xyz: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """Eq. 3 with its linear maps moved before the (B, N, k, .) gathers, same maths as
+        :meth:`forward_reference` (the layer as written):
+
+        - gamma's first layer W is linear, so W(phi(x_i) - psi(x_j) + delta_ij) =
+          (W phi)(x_i) - (W psi)(x_j) + (W theta_2)(h_ij) with h_ij theta's hidden 3-vector:
+          per point, C / share wide, gathered; never C wide per neighbour;
+        - delta_ij = theta_2(h_ij) enters the output as sum_j w_ij theta_2(h_ij) =
+          theta_2's weight applied to sum_j w_ij h_ij, plus its bias (the weights sum to 1).
+
+        Only alpha(x_j) is gathered C wide: the (B, N, k, C) tensors of the written layer
+        (delta, the gathered keys, their sum, delta added to the values) were most of its
+        memory traffic."""
+        b, n, c = x.shape
+        k, groups = idx.shape[-1], c // self.share
+        theta_1, theta_bn, theta_relu, theta_2 = self.delta
+        w_in, gamma_bn, gamma_relu, w_out = self.gamma
+        hidden = theta_relu(theta_bn(theta_1(xyz[:, :, None] - gather(xyz, idx))))  # (B,N,k,3)
+        w = w_in.weight  # (C / share, C), no bias
+        query = F.linear(x, w @ self.phi.weight, w @ self.phi.bias)  # (B, N, C / share)
+        key = F.linear(x, w @ self.psi.weight, w @ self.psi.bias)
+        position = F.linear(hidden, w @ theta_2.weight, w @ theta_2.bias)  # (B, N, k, C / s)
+        logits = w_out(gamma_relu(gamma_bn(query[:, :, None] - gather(key, idx) + position)))
+        weights = torch.softmax(logits, dim=2)  # over the k neighbours, per channel group
+        value = gather(self.alpha(x), idx).reshape(b, n, k, groups, self.share)
+        out = (weights[..., None] * value).sum(dim=2)  # (B, N, C / share, share)
+        pooled = torch.einsum("bnkg,bnkt->bngt", weights, hidden)  # sum_j w_ij h_ij
+        theta = theta_2.weight.reshape(groups, self.share, 3)
+        out = out + torch.einsum("bngt,gst->bngs", pooled, theta)
+        return out.reshape(b, n, c) + theta_2.bias
+
+    def forward_reference(
+        self, xyz: torch.Tensor, x: torch.Tensor, idx: torch.Tensor
+    ) -> torch.Tensor:
+        """Eq. 3 as written, vectorised over (B, N, k): the layer :meth:`forward` equals."""
         b, n, c = x.shape
         k = idx.shape[-1]
         delta = self.delta(xyz[:, :, None] - gather(xyz, idx))  # theta(p_i - p_j): (B, N, k, C)

@@ -11,6 +11,9 @@ unless CUDA.
   ``written-nocache`` to the others are in ``extra_info`` (``--benchmark-json``); that of
   ``fast-cache`` is the speed-up of issue 19 over the code before it, whose ``ops.gather``
   was slower still (see docs/profile.md).
+- ``test_bench_point_transformer_attention``: the same for Point Transformer's ED_S at the
+  medium preset's N = 4096, its attention layers as written or with their linear maps moved
+  before the gathers (``PointTransformerLayer.forward``), cache on for both.
 
 Every round steps a different batch of the sample pool (re-collated, as every epoch is).
 """
@@ -25,6 +28,7 @@ import pytest
 import torch
 
 from rcvbench import losses, models, runs, train
+from rcvbench.backends.point_transformer import PointTransformerLayer
 from rcvbench.backends.pointnet2 import FeaturePropagation, SetAbstractionMSG, SharedMLP
 from rcvbench.config import preset as named_preset
 from rcvbench.data.samples import ObjectSamples, collate
@@ -50,9 +54,11 @@ def synth_dataset(tmp_path_factory):
     return BopDataset(root)
 
 
-def _samples(dataset, size: str) -> list[dict[str, torch.Tensor]]:
-    """Every (frame, object) sample of the training split at preset ``size``'s N and M."""
+def _samples(dataset, size: str, n_points: int = 0) -> list[dict[str, torch.Tensor]]:
+    """Every (frame, object) sample of the training split at preset ``size``'s N (or
+    ``n_points``) and M."""
     cfg = preset(size).data
+    cfg = replace(cfg, n_points=n_points or cfg.n_points)
     out = []
     for obj_id in dataset.object_ids():
         if dataset.frame_keys("train", [obj_id]):
@@ -86,9 +92,9 @@ def _stepper(cfg, network: str, device: torch.device, as_written: bool = False):
     model = models.build_model(cfg).to(device)
     module = model.networks()[network]
     module.train()
-    if as_written:  # PointNet++'s layers exactly as the paper writes them
+    if as_written:  # the backend's layers exactly as their papers write them
         for layer in module.modules():
-            if isinstance(layer, (SetAbstractionMSG, FeaturePropagation)):
+            if isinstance(layer, (SetAbstractionMSG, FeaturePropagation, PointTransformerLayer)):
                 layer.forward = layer.forward_reference
             elif isinstance(layer, SharedMLP):
                 layer.forward = layer.reference
@@ -146,47 +152,66 @@ def test_bench_ed_s_throughput(benchmark, synth_dataset, threads):
     process CPU time (steadier on a loaded machine; at 2 threads it sums both threads)."""
     benchmark.group = f"ED_S smoke step, pointnet2, batch 8, N=2048, {threads} thread(s)"
     cfg = replace(preset("smoke"), model=replace(preset("smoke").model, backend="pointnet2"))
+    pool = _samples(synth_dataset, "smoke")
+    _interleaved(benchmark, cfg, pool, VARIANTS, "written-nocache", "fast-cache", threads)
+
+
+def test_bench_point_transformer_attention(benchmark, synth_dataset):
+    """Times ``fast``; ``written`` steps the same batch first, its ratio in ``extra_info``."""
+    benchmark.group = "ED_S step, point_transformer, batch 8, N=4096, 1 thread"
+    cfg = named_preset("medium")
+    cfg = replace(cfg, model=replace(cfg.model, backend="point_transformer"))
+    pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
+    variants = {"written": (True, True), "fast": (False, True)}
+    _interleaved(benchmark, cfg, pool, variants, "written", "fast", threads=1)
+
+
+def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, threads: int):
+    """Benchmark ``timed_variant``'s ED_S step; every round first steps the other variants
+    ({name: (layers as written, cache on)}) on the same batch, and their median wall and
+    process CPU times and speed-ups over ``base`` go to ``extra_info``."""
     device = torch.device("cpu")
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     cache.clear()
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in VARIANTS}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in variants}
     try:
-        batches = Batches(_samples(synth_dataset, "smoke"), cfg.train.batch_seg, device)
-        steps = {name: _stepper(cfg, "ed_s", device, w) for name, (w, _) in VARIANTS.items()}
+        batches = Batches(pool, cfg.train.batch_seg, device)
+        steps = {name: _stepper(cfg, "ed_s", device, w) for name, (w, _) in variants.items()}
 
         def timed(name: str, batch) -> float:
-            with cache.switch(VARIANTS[name][1]):
+            with cache.switch(variants[name][1]):
                 wall, cpu = time.perf_counter(), time.process_time()
                 loss = steps[name](batch)
                 times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
             return loss
 
         for batch in batches.warm():  # the first epoch: fills the cache
-            for name in VARIANTS:
+            for name in variants:
                 timed(name, batch)
-        for name in VARIANTS:
+        for name in variants:
             times[name].clear()
 
         def setup():
             args, kwargs = batches()
-            for name in VARIANTS:
-                if name != "fast-cache":
+            for name in variants:
+                if name != timed_variant:
                     timed(name, args[0])
             return args, kwargs
 
         loss = benchmark.pedantic(
-            lambda batch: timed("fast-cache", batch), setup=setup, rounds=6, warmup_rounds=1
+            lambda batch: timed(timed_variant, batch), setup=setup, rounds=6, warmup_rounds=1
         )
         stats = cache.stats()
     finally:
         torch.set_num_threads(previous)
     assert torch.isfinite(torch.tensor(loss)) and stats["hits"] > 0
-    base = times["written-nocache"]
     info = {"threads": threads, "cache_mib": round(stats["bytes"] / 2**20, 2)}
     for name, rows in times.items():
         for j, clock in enumerate(("wall", "cpu")):
             med = statistics.median(r[j] for r in rows)
             info[f"{name}_{clock}_s"] = round(med, 3)
-            info[f"{name}_{clock}_speedup"] = round(statistics.median(r[j] for r in base) / med, 2)
+            info[f"{name}_{clock}_speedup"] = round(
+                statistics.median(r[j] for r in times[base]) / med, 2
+            )
     benchmark.extra_info.update(info)

@@ -100,6 +100,30 @@ def one_thread(check):
     return wrapper
 
 
+def assert_same_training_step(
+    fast: nn.Module, written: nn.Module, n_points: int, in_channels: int, scale: float = 1.0
+):
+    """One float64 forward and backward of two copies of a backend (3 outputs), on the same
+    cloud of ``scale`` x [-1, 1]^3: their outputs, parameter gradients and buffers
+    (BatchNorm statistics) agree to round-off. Both in train mode, so BatchNorm uses batch
+    statistics; ``written`` runs the layers as their paper writes them, ``fast`` as
+    restructured."""
+    xyz, features = random_cloud(2, n_points, in_channels, seed=1)
+    xyz, features = xyz.double() * scale, None if features is None else features.double()
+    gen = torch.Generator().manual_seed(2)
+    target = torch.randn(2, n_points, 3, generator=gen, dtype=xyz.dtype)
+    outs = []
+    for model in (fast, written):
+        out = model(xyz, features)
+        ((out - target) ** 2).mean().backward()
+        outs.append(out)
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-10)
+    for (name, p), q in zip(fast.named_parameters(), written.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-8, atol=1e-10, msg=name)
+    for a, b in zip(fast.buffers(), written.buffers()):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
 # --- waiting on another process ----------------------------------------------------------------
 
 

@@ -6,7 +6,7 @@ import copy
 
 import pytest
 import torch
-from conftest import one_thread, random_cloud
+from conftest import assert_same_training_step, one_thread, random_cloud
 
 from rcvbench.backends import build_backend, count_parameters
 from rcvbench.backends.point_transformer import PointTransformerLayer, TransitionDown
@@ -60,19 +60,7 @@ def test_attention_with_its_maps_before_the_gathers_equals_the_layer_as_written(
     for module in written.modules():
         if isinstance(module, PointTransformerLayer):
             module.forward = module.forward_reference
-    xyz, features = random_cloud(2, 150, in_channels, seed=1)
-    xyz, features = xyz.double(), None if features is None else features.double()
-    target = torch.randn(2, 150, 3, generator=torch.Generator().manual_seed(2), dtype=xyz.dtype)
-    outs = []
-    for model in (fast, written):
-        out = model(xyz, features)
-        ((out - target) ** 2).mean().backward()
-        outs.append(out)
-    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-10)
-    for (name, p), q in zip(fast.named_parameters(), written.parameters()):
-        torch.testing.assert_close(p.grad, q.grad, rtol=1e-8, atol=1e-10, msg=name)
-    for a, b in zip(fast.buffers(), written.buffers()):
-        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert_same_training_step(fast, written, 150, in_channels)
 
 
 @one_thread

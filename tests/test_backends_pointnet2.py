@@ -6,7 +6,7 @@ import copy
 
 import pytest
 import torch
-from conftest import one_thread, random_cloud
+from conftest import assert_same_training_step, one_thread, random_cloud
 
 from rcvbench.backends import build_backend, count_parameters
 from rcvbench.backends.pointnet2 import PAPER, SetAbstractionMSG, canonical_order
@@ -62,16 +62,4 @@ def test_projected_and_pooled_layers_equal_the_layers_as_written(in_channels):
     fast = build_backend(NAME, in_channels, 3, "ci").double().train()
     fast.head[1].p = 0.0
     written = _as_written(fast)
-    xyz, features = random_cloud(2, 200, in_channels, seed=1)
-    xyz, features = xyz.double() * 0.5, None if features is None else features.double()
-    target = torch.randn(2, 200, 3, generator=torch.Generator().manual_seed(2), dtype=xyz.dtype)
-    outs = []
-    for model in (fast, written):
-        out = model(xyz, features)
-        ((out - target) ** 2).mean().backward()
-        outs.append(out)
-    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-10)
-    for (name, p), q in zip(fast.named_parameters(), written.parameters()):
-        torch.testing.assert_close(p.grad, q.grad, rtol=1e-8, atol=1e-10, msg=name)
-    for a, b in zip(fast.buffers(), written.buffers()):
-        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert_same_training_step(fast, written, 200, in_channels, scale=0.5)

@@ -42,6 +42,7 @@ from rcvbench import atomic, config, evaluate
 from rcvbench import columns as C
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
+from rcvbench.errors import ConfigError
 
 
 def scene_stats(frames: pd.DataFrame, column: str) -> tuple[float, float, int]:
@@ -68,6 +69,7 @@ def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:
         "add_s_icp_se": se_icp,
         "miou": float(frames[C.MIOU].mean() * 100),
         "vcs": float(frames[C.VCS].mean() * 100),
+        "checkpoint": cell["config"]["eval"].get("checkpoint", "best"),
     }
 
 
@@ -123,14 +125,31 @@ def parse_vary(text: str, cfg: config.Config) -> tuple[str, list]:
     key = key.strip()
     if config.EVAL not in config.scopes_of(key) or not values:
         raise SystemExit(f"--vary: expected KEY=V1,V2,... with an evaluation setting, got {text!r}")
-    out = [tomllib.loads(f"v = {v.strip()}")["v"] for v in values.split(",")]
+    out = [_value(v.strip()) for v in values.split(",")]
     for v in out:
-        config.validate(_with(cfg, key, v), f"--vary {key}={v}")
+        try:
+            config.validate(_with(cfg, key, v), f"--vary {key}={v}")
+        except ConfigError as e:
+            raise SystemExit(str(e)) from None
     return key, out
+
+
+def _value(text: str):
+    """A TOML value (``0.1``, ``true``, ``"best"``), or a bare word as a string (``best``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
 
 
 def _with(cfg: config.Config, key: str, value) -> config.Config:
     return config.from_dict(config.nest({key: value}), "--vary", base=cfg)
+
+
+def _with_checkpoint(cell: dict, checkpoint: str) -> dict:
+    """The cell's config (a dict) evaluating ``checkpoint`` (``--checkpoint``)."""
+    cfg = config.from_dict(cell["config"], "cells.json")
+    return config.to_dict(_with(cfg, "eval.checkpoint", checkpoint))
 
 
 def variants(cells: list[dict], vary: tuple[str, list] | None) -> list[dict]:
@@ -202,6 +221,8 @@ def main() -> None:
         if unknown:
             raise SystemExit(f"--cells: not cells of {args.store}: {', '.join(sorted(unknown))}")
         cells = [c for c in cells if c["cell_id"] in args.cells]
+    if args.checkpoint != "best":  # before the --vary grid, which may vary it again
+        cells = [{**c, "config": _with_checkpoint(c, args.checkpoint)} for c in cells]
     base = config.validate(config.from_dict(cells[0]["config"], "cells.json"))
     cells = grid(cells, [parse_vary(text, base) for text in args.vary or []])
     wide = replace(
@@ -223,7 +244,6 @@ def main() -> None:
         if not (out / "results.parquet").is_file():
             cfg = config.validate(config.from_dict(cell["config"], "cells.json"))
             cfg = replace(cfg, train=replace(cfg.train, threads=args.threads))
-            cfg = replace(cfg, eval=replace(cfg.eval, checkpoint=args.checkpoint))
             start = time.perf_counter()
             evaluate.evaluate(
                 args.store / "train" / cell["group"],
@@ -238,7 +258,7 @@ def main() -> None:
         rows.append(row_of(frames, "wide", cell))
         bins.append(by_miou(frames, cell))
         wide_frames[cell["cell_id"]] = frames
-    table = pd.DataFrame(rows).assign(checkpoint=args.checkpoint)
+    table = pd.DataFrame(rows)
     write_csv(table, args.csv)
     write_csv(pd.concat(bins), args.csv.with_name(args.csv.stem + "_by_miou.csv"))
     write_csv(paired(wide_frames, cells), args.csv.with_name(args.csv.stem + "_paired.csv"))

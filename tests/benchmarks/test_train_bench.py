@@ -207,11 +207,10 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
         torch.set_num_threads(previous)
     assert torch.isfinite(torch.tensor(loss)) and stats["hits"] > 0
     info = {"threads": threads, "cache_mib": round(stats["bytes"] / 2**20, 2)}
+    base_medians = [statistics.median(r[j] for r in times[base]) for j in (0, 1)]
     for name, rows in times.items():
         for j, clock in enumerate(("wall", "cpu")):
             med = statistics.median(r[j] for r in rows)
             info[f"{name}_{clock}_s"] = round(med, 3)
-            info[f"{name}_{clock}_speedup"] = round(
-                statistics.median(r[j] for r in times[base]) / med, 2
-            )
+            info[f"{name}_{clock}_speedup"] = round(base_medians[j] / med, 2)
     benchmark.extra_info.update(info)

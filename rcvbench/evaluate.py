@@ -109,14 +109,16 @@ def refine_icp(
     """ICP of the model onto the predicted foreground (cfg.eval); (R, t, fitness, rmse) of
     the last stage: one at icp_max_corr_rel, or first one at icp_coarse_rel when that is
     set. icp_robust_rel weighs the last stage's residuals only: the coarse stage keeps least
-    squares and its wide basin. Fewer than 3 scene points leave the pose as it is."""
+    squares and its wide basin. The model cloud is obj.surface(icp_model_points). Fewer
+    than 3 scene points leave the pose as it is."""
     if len(scene) < 3:
         return R, t, 0.0, 0.0
     coarse = [(cfg.eval.icp_coarse_rel, 0.0)] if cfg.eval.icp_coarse_rel > 0 else []
     fine = (cfg.eval.icp_max_corr_rel, cfg.eval.icp_robust_rel)
+    points, normals = obj.surface(cfg.eval.icp_model_points)
     for max_corr_rel, robust_rel in [*coarse, fine]:
         icp = pose.icp(
-            obj.points,
+            points,
             scene,
             R,
             t,
@@ -124,7 +126,7 @@ def refine_icp(
             mode=cfg.eval.icp_mode,
             max_corr_rel=max_corr_rel,
             iterations=cfg.eval.icp_iterations,
-            src_normals=obj.normals,
+            src_normals=normals,
             robust_rel=robust_rel,
         )
         R, t = _np(icp.R), _np(icp.t)

@@ -21,9 +21,18 @@ from rcvbench.config import (
 )
 from rcvbench.errors import ConfigError
 
+# ICP registers onto this many area-uniform samples of the model's mesh
+# (eval.icp_model_points) in every preset but ci (whose pinned demo cells keep their ids):
+# the same surface the paper refines onto, sampled densely enough that the nearest model
+# point is a close one. Onto obj_1's 1,990 vertices ICP started at the GT
+# pose walked up to 0.05 diameters away; on 160 frames of 40 scenes the samples gave +1.9
+# +- 1.9 (easy) and +6.3 +- 3.1 (medium) points of ADD(S) after ICP, frames within 0.02 d
+# 40 -> 73 % and 7 -> 24 % (docs/decisions.md, "ICP's model cloud").
+ICP_MODEL_POINTS = 20_000
+
 
 def _paper() -> Config:
-    return Config(preset="paper")
+    return Config(preset="paper", eval=EvalConfig(icp_model_points=ICP_MODEL_POINTS))
 
 
 def _cpu(
@@ -93,7 +102,12 @@ def _cpu(
             bn_batches=8,
         ),
         voting=VotingConfig(rho=0.005),
-        eval=EvalConfig(seg_threshold=0.3, icp_coarse_rel=0.2, fg_gate=fg_gate),
+        eval=EvalConfig(
+            seg_threshold=0.3,
+            icp_coarse_rel=0.2,
+            fg_gate=fg_gate,
+            icp_model_points=ICP_MODEL_POINTS,
+        ),
     )
 
 

@@ -388,7 +388,7 @@ def test_a_coarse_icp_stage_recovers_a_pose_the_fine_one_cannot():
     t_gt = np.array([0.05, -0.02, 0.6])
     scene = model @ R_gt.T + t_gt
     scene = scene[scene[:, 2] < np.median(scene[:, 2]) + 0.01]  # the near side
-    obj = SimpleNamespace(points=model, diameter=0.13, normals=None)
+    obj = SimpleNamespace(points=model, diameter=0.13, surface=lambda n: (model, None))
     R0 = Rotation.from_euler("xyz", [8, -6, 10], degrees=True).as_matrix() @ R_gt
     t0 = t_gt + np.array([0.02, -0.02, 0.01])
     cfg = config.preset("easy")
@@ -414,10 +414,41 @@ def test_the_robust_kernel_weighs_the_fine_icp_stage_only(monkeypatch):
         return SimpleNamespace(R=R, t=t, fitness=1.0, rmse=0.0)
 
     monkeypatch.setattr(evaluate.pose, "icp", fake_icp)
-    obj = SimpleNamespace(points=np.zeros((4, 3)), diameter=0.1, normals=None)
+    obj = SimpleNamespace(diameter=0.1, surface=lambda n: (np.zeros((4, 3)), None))
     cfg = config.preset("easy")
     for coarse, expected in ((0.2, [(0.2, 0.0), (0.1, 0.05)]), (0.0, [(0.1, 0.05)])):
         calls.clear()
         c = replace(cfg, eval=replace(cfg.eval, icp_coarse_rel=coarse, icp_robust_rel=0.05))
         evaluate.refine_icp(obj, np.ones((5, 3)), np.eye(3), np.zeros(3), c)
         assert calls == expected
+
+
+def test_icp_onto_surface_samples_stays_at_the_pose_the_sparse_vertices_pull_it_from():
+    """obj_1's mesh (1,990 vertices, unevenly spread over its parts): ICP started at the
+    true pose of a noisy near-side view walks ~0.01 diameters away when it registers onto
+    the vertices (each scene point's nearest vertex is millimetres off), and stays within
+    0.005 d onto 20,000 area-uniform surface samples (eval.icp_model_points)."""
+    from scipy.spatial.transform import Rotation
+
+    from rcvbench.data.surface import sample_surface
+    from rcvbench.data.synth.objects import make_object
+    from rcvbench.data.types import ObjectModel, Symmetry
+
+    o = make_object(1)
+    v = o.vertices.astype(np.float64) / 1000
+    obj = ObjectModel(1, v, o.faces, o.normals, o.diameter / 1000, np.ones(3), v.min(0), Symmetry())
+    cfg = config.preset("easy")
+    rng = np.random.default_rng(3)
+    drift = {0: [], 20000: []}
+    for view in range(4):
+        R, t = Rotation.random(random_state=view).as_matrix(), np.array([0.03, -0.02, 0.8])
+        truth, normals = sample_surface(v, o.faces, o.normals, 4000, seed=100 + view)
+        cam = truth @ R.T + t
+        near = cam[((normals @ R.T) * cam).sum(1) < 0][:300]  # faces the camera at 0
+        scene = near + rng.normal(0, 0.0015, near.shape)  # the sensor's ~1.5 mm at 0.8 m
+        for n in drift:
+            c = replace(cfg, eval=replace(cfg.eval, icp_coarse_rel=0.0, icp_model_points=n))
+            R1, t1, _, _ = evaluate.refine_icp(obj, scene, R, t, c)
+            drift[n].append(metrics.add(R1, t1, R, t, v) / obj.diameter)
+    assert np.mean(drift[0]) > 0.005
+    assert max(drift[20000]) < 0.005 and np.mean(drift[20000]) < np.mean(drift[0]) / 2

@@ -67,6 +67,7 @@ _NON_NEGATIVE = {
     "eval.fg_gate": "object diameters; 0: no gate",
     "eval.icp_coarse_rel": "0: one ICP stage",
     "eval.icp_robust_rel": "0: least squares",
+    "eval.icp_model_points": "0: the model's vertices",
 }
 _UNIT_INTERVAL = {
     "eval.seg_threshold",

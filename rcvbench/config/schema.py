@@ -231,6 +231,11 @@ class EvalConfig:
     # least squares (weighing both cost 5.6-15.6 points: docs/decisions.md). 0: least
     # squares (the paper's ICP).
     icp_robust_rel: float = setting(0.0, EVAL, omit_default=True)
+    # > 0: ICP registers onto this many points spread uniformly by area over the model's
+    # mesh (normals interpolated), not onto its vertices: sparse or uneven vertices leave
+    # every scene point millimetres from its counterpart, and ICP started at the GT pose
+    # walked up to 0.05 diameters away (docs/decisions.md). 0: the vertices.
+    icp_model_points: int = setting(0, EVAL, omit_default=True)
     # > 0: keep only the thresholded foreground within this many object diameters of its
     # densest part before voters are drawn and ICP runs (models.gate_foreground): patches of
     # neighbouring objects that ED_S also marks leave. 0: every candidate (the paper).

@@ -55,6 +55,20 @@ class ObjectModel:
     def is_symmetric(self) -> bool:
         return self.symmetry.is_symmetric
 
+    def surface(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) points spread uniformly by area over the mesh, model frame, and their
+        (n, 3) unit normals, float64 (:func:`rcvbench.data.surface.sample_surface`, seeded
+        with obj_id, computed once per n). A model without faces, or n = 0, gives its
+        vertices and normals (None when it has none) as they are."""
+        if n == 0 or self.faces is None:
+            return self.points, self.normals
+        cache = self.__dict__.setdefault("_surface", {})  # frozen: no attribute assignment
+        if n not in cache:
+            from rcvbench.data.surface import sample_surface
+
+            cache[n] = sample_surface(self.points, self.faces, self.normals, n, self.obj_id)
+        return cache[n]
+
 
 @dataclass(frozen=True)
 class Instance:

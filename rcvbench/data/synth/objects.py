@@ -181,8 +181,10 @@ def _densify(
     mesh: o3d.geometry.TriangleMesh, max_edge_mm: float = 12.0, max_vertices: int = 6000
 ) -> o3d.geometry.TriangleMesh:
     """Midpoint-subdivide until the mean edge is below ``max_edge_mm`` (or the mesh would
-    pass ``max_vertices``). The surface is unchanged; its vertices become a dense sample,
-    which ADD/ADD-S and ICP use as the model points, as BOP's scanned models are dense."""
+    pass ``max_vertices``). The surface is unchanged; its vertices become the model points
+    ADD/ADD-S use, as BOP's scanned models' do. They stay sparser than a scan's (570-2,826
+    for these objects), so ICP registers onto area-uniform samples of the mesh instead
+    (``eval.icp_model_points``)."""
     while True:
         v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
         edges = np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1)

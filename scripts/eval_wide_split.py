@@ -6,7 +6,8 @@ trainings whose floats differ (reports/easy_steps.md). This script generates a t
 dataset of the matrix's level with more scenes and fewer frames each (seeded apart from the
 training scenes), evaluates every cell's networks on it at the cell's own evaluation
 settings, and writes one row per (cell, split) with the ADD(S) and its standard error over
-scenes (frames of a scene are not independent), and beside it (``*_by_miou.csv``) each
+scenes (frames of a scene are not independent), the share of frames within 0.02 diameters
+after ICP and the ADD(S) AUC after ICP, and beside it (``*_by_miou.csv``) each
 cell's ADD(S) on the wide split by the frames' test mIoU, and (``*_paired.csv``) the paired
 difference of every two cells that differ in one axis. Example::
 
@@ -38,11 +39,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from rcvbench import atomic, config, evaluate
+from rcvbench import atomic, config, evaluate, metrics
 from rcvbench import columns as C
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 from rcvbench.errors import ConfigError
+
+TIGHT = 0.02  # object diameters: the bar of add_s_icp_tight, the precision ICP reaches
 
 
 def scene_stats(frames: pd.DataFrame, column: str) -> tuple[float, float, int]:
@@ -57,6 +60,7 @@ def scene_stats(frames: pd.DataFrame, column: str) -> tuple[float, float, int]:
 def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:
     acc, se, n_scenes = scene_stats(frames, C.CORRECT)
     acc_icp, se_icp, _ = scene_stats(frames, C.CORRECT + C.ICP)
+    error_icp = frames[C.ERR_ADD_OR_ADDS + C.ICP]
     return {
         "cell_id": cell["cell_id"],
         **cell["values"],
@@ -67,6 +71,8 @@ def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:
         "add_s_se": se,
         "add_s_icp": acc_icp,
         "add_s_icp_se": se_icp,
+        "add_s_icp_tight": float((error_icp <= TIGHT * frames[C.DIAMETER]).mean() * 100),
+        "auc_add_s_icp": metrics.auc(error_icp.fillna(math.inf).to_numpy()) * 100,
         "miou": float(frames[C.MIOU].mean() * 100),
         "vcs": float(frames[C.VCS].mean() * 100),
         "checkpoint": cell["config"]["eval"].get("checkpoint", "best"),

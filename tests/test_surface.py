@@ -6,29 +6,21 @@ import numpy as np
 import pytest
 
 from rcvbench.data.surface import sample_surface
+from rcvbench.data.synth.objects import _box_mesh
 from rcvbench.data.types import ObjectModel, Symmetry
 from rcvbench.errors import InputError
 
 
-def _box(h=(0.05, 0.02, 0.03)):
-    """A centred box with 4 vertices per face (vertex normals = face normals), outward
-    winding: (vertices (24, 3), faces (12, 3), normals (24, 3))."""
-    h = np.asarray(h)
-    verts, normals, faces = [], [], []
-    for axis in range(3):
-        u, v = [a for a in range(3) if a != axis]
-        for sign in (-1.0, 1.0):
-            n = len(verts)
-            for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                p = np.zeros(3)
-                p[axis], p[u], p[v] = sign * h[axis], du * h[u], dv * h[v]
-                verts.append(p)
-                normals.append(np.eye(3)[axis] * sign)
-            for tri in ((n, n + 1, n + 2), (n, n + 2, n + 3)):
-                a, b, c = (verts[i] for i in tri)
-                outward = np.dot(np.cross(b - a, c - a), a + b + c) > 0
-                faces.append(tri if outward else (tri[0], tri[2], tri[1]))
-    return np.array(verts), np.array(faces), np.array(normals)
+def _box():
+    """The synthetic objects' box part, 0.1 x 0.04 x 0.06 m (4 vertices per face, so its
+    vertex normals are its face normals): (vertices (24, 3), faces (12, 3), normals)."""
+    mesh = _box_mesh(0.1, 0.04, 0.06)
+    mesh.compute_vertex_normals()
+    return (
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.triangles),
+        np.asarray(mesh.vertex_normals),
+    )
 
 
 def _model(points, faces, normals) -> ObjectModel:

@@ -68,6 +68,9 @@ def test_a_mesh_it_cannot_sample_is_a_clear_error():
         sample_surface(np.zeros((3, 3)), np.array([[0, 1, 2]]), None, 10)
     with pytest.raises(InputError, match="n = 0"):
         sample_surface(v, f, n, 0)
+    flat = _model(np.zeros((3, 3)), np.array([[0, 1, 2]]), None)
+    with pytest.raises(InputError, match="object 1's model: .*zero area"):
+        flat.surface(10)
 
 
 def test_a_models_surface_is_sampled_once_and_its_vertices_stand_in_without_faces():

@@ -10,6 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rcvbench.data.surface import sample_surface
+from rcvbench.errors import InputError
+
 
 @dataclass(frozen=True)
 class Symmetry:
@@ -64,9 +67,10 @@ class ObjectModel:
             return self.points, self.normals
         cache = self.__dict__.setdefault("_surface", {})  # frozen: no attribute assignment
         if n not in cache:
-            from rcvbench.data.surface import sample_surface
-
-            cache[n] = sample_surface(self.points, self.faces, self.normals, n, self.obj_id)
+            try:
+                cache[n] = sample_surface(self.points, self.faces, self.normals, n, self.obj_id)
+            except InputError as e:
+                raise InputError(f"object {self.obj_id}'s model: {e}") from e
         return cache[n]
 
 

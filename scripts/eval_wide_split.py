@@ -1,8 +1,9 @@
 """Evaluate an ablation store's trained networks on a wider test split (an experiment).
 
-A CPU preset's test split is 80 frames of 4 scenes: frames of one scene share its layout,
-so the split measures 4 layouts, and one cell's ADD(S) moves by ~7 points between two
-trainings whose floats differ (reports/easy_steps.md). This script generates a test-only
+A CPU preset's test split is 80 frames of 20 scenes (the older matrices pin 4 scenes of 20
+frames): frames of one scene share its layout, so such a split measures few layouts, and on
+4 scenes one cell's ADD(S) moved by ~7 points between two trainings whose floats differ
+(reports/easy_steps.md). This script generates a test-only
 dataset of the matrix's level with more scenes and fewer frames each (seeded apart from the
 training scenes), evaluates every cell's networks on it at the cell's own evaluation
 settings, and writes one row per (cell, split) with the ADD(S) and its standard error over

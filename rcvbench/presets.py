@@ -21,13 +21,9 @@ from rcvbench.config import (
 )
 from rcvbench.errors import ConfigError
 
-# ICP registers onto this many area-uniform samples of the model's mesh
-# (eval.icp_model_points) in every preset but ci (whose pinned demo cells keep their ids):
-# the same surface the paper refines onto, sampled densely enough that the nearest model
-# point is a close one. Onto obj_1's 1,990 vertices ICP started at the GT
-# pose walked up to 0.05 diameters away; on 160 frames of 40 scenes the samples gave +1.9
-# +- 1.9 (easy) and +6.3 +- 3.1 (medium) points of ADD(S) after ICP, frames within 0.02 d
-# 40 -> 73 % and 7 -> 24 % (docs/decisions.md, "ICP's model cloud").
+# ICP's model cloud in every preset but ci (whose pinned demo cells keep their ids): this
+# many area-uniform samples of the model's mesh (eval.icp_model_points says why; the
+# measurements are in docs/decisions.md, "ICP's model cloud").
 ICP_MODEL_POINTS = 20_000
 
 

@@ -47,6 +47,7 @@ import math
 import os
 import shutil
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -242,8 +243,11 @@ def fit(
         # one epoch of steps
         module.train()
         total, count = 0.0, 0
+        keep = cfg.train.bn_batches if cfg.train.bn_source == "epoch" else 0
+        recent: deque[Batch] = deque(maxlen=keep)  # the epoch's last batches
         for batch in _loader(train_set, batch_size, plan[epoch], cfg, obj_id, network, epoch):
             batch = runs.to_device(batch, device)
+            recent.append(batch)
             loss, parts = step_loss(model, batch, variant, alpha, beta)
             optimizer.zero_grad(set_to_none=True)
             if loss.requires_grad:  # False only for a batch without a single GT voter
@@ -261,16 +265,9 @@ def fit(
         # validation (BatchNorm statistics first, when asked), checkpoints, history
         t_val = time.perf_counter()
         if cfg.train.bn_batches:
+            batches = list(recent) or _bn_draws(train_set, cfg, obj_id, network, epoch)
             _batch_norm_at_weights(
-                model,
-                network,
-                train_set,
-                cfg,
-                obj_id,
-                epoch,
-                device,
-                step_loss,
-                (variant, alpha, beta),
+                model, network, batches, device, step_loss, (variant, alpha, beta)
             )
         val = validate(model, network, val_set, cfg, device, variant, alpha, beta, batch_size)
         t_val = time.perf_counter() - t_val
@@ -391,22 +388,24 @@ class Budget:
         return Subset(val_set, sorted(pick.tolist()))
 
 
+def _bn_draws(train_set: Dataset, cfg: Config, obj_id: int, network: str, epoch: int) -> DataLoader:
+    """``train.bn_batches`` training batches drawn with this epoch's own seed, for
+    ``train.bn_source = "seeded"`` (``"epoch"`` reuses the epoch's last batches instead)."""
+    batch = Budget.of(cfg, network).batch
+    n = cfg.train.bn_batches * batch
+    return _loader(train_set, batch, n, cfg, obj_id, network, f"bn/{epoch}")
+
+
 def _batch_norm_at_weights(
     model: Cascade | Parallel,
     network: str,
-    train_set: Dataset,
-    cfg: Config,
-    obj_id: int,
-    epoch: int,
+    batches: Any,
     device: torch.device,
     step_loss: Callable[..., Any],
     loss: tuple[losses.LossVariant, float, float],
 ) -> None:
-    """``train.bn_batches`` seeded training batches of this epoch through
-    :func:`recompute_batch_norm` (``loss``: the step's (variant, alpha, beta))."""
-    batch = Budget.of(cfg, network).batch
-    n = cfg.train.bn_batches * batch
-    batches = _loader(train_set, batch, n, cfg, obj_id, network, f"bn/{epoch}")
+    """:func:`recompute_batch_norm` of ``network`` over ``batches`` through the step's own
+    forward (``loss``: the step's (variant, alpha, beta))."""
     forward = lambda b: step_loss(model, runs.to_device(b, device), *loss)  # noqa: E731
     recompute_batch_norm(model.networks()[network], forward, batches)
 

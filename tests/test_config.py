@@ -154,6 +154,7 @@ MOVES = {
     "loss.alpha_beta_after": ((0.5, 0.5), REG),
     "train.epochs": (3, TRAINING),
     "train.bn_batches": (4, TRAINING),
+    "train.bn_source": ("epoch", TRAINING),
     "train.lr": (1e-2, TRAINING),
     "train.lr_decay": (0.5, TRAINING),
     "train.lr_step_epochs": (2, TRAINING),
@@ -255,26 +256,31 @@ def test_an_option_added_later_keeps_every_id_while_at_its_default(tmp_path):
 
 
 def test_a_config_written_before_an_option_existed_keeps_the_options_default(tmp_path):
-    # A run's config.toml from before train.bn_batches, model.seg_prior and eval.checkpoint
-    # (a whole config without them) is read with their defaults, not with what the preset
-    # now asks for: otherwise its checkpoints' ids no longer match its own config.
+    # A run's config.toml from before train.bn_batches, bn_source, model.seg_prior and
+    # eval.checkpoint (a whole config without them) is read with their defaults, not with
+    # what the preset now asks for: otherwise its checkpoints' ids no longer match its own
+    # config.
     easy = config.preset("easy")
-    assert easy.train.bn_batches and easy.model.seg_prior  # the preset sets both
+    t = easy.train
+    assert t.bn_batches and t.bn_source != "seeded" and easy.model.seg_prior  # the preset's
     old = config.to_dict(easy)
-    del old["train"]["bn_batches"], old["model"]["seg_prior"], old["eval"]["checkpoint"]
+    del old["train"]["bn_batches"], old["train"]["bn_source"]
+    del old["model"]["seg_prior"], old["eval"]["checkpoint"]
     path = tmp_path / "config.toml"
     path.write_text(
         config.dumps(easy)
-        .replace("bn_batches = 8\n", "")
-        .replace("seg_prior = 0.03\n", "")
+        .replace(f"bn_batches = {t.bn_batches}\n", "")
+        .replace(f'bn_source = "{t.bn_source}"\n', "")
+        .replace(f"seg_prior = {easy.model.seg_prior}\n", "")
         .replace('checkpoint = "best"\n', "")
     )
     for cfg in (config.from_dict(old), config.load(path)):
-        assert cfg.train.bn_batches == 0 and cfg.model.seg_prior == 0.0
+        assert cfg.train.bn_batches == 0 and cfg.train.bn_source == "seeded"
+        assert cfg.model.seg_prior == 0.0
         assert cfg.eval.checkpoint == "best" and cfg.train.lr == easy.train.lr
     # a config naming a preset and a few fields still takes the rest from the preset
     partial = config.from_dict({"preset": "easy", "train": {"lr": 1e-3}})
-    assert partial.train.bn_batches == 8 and partial.model.seg_prior == 0.03
+    assert partial.train == dataclasses.replace(t, lr=1e-3) and partial.model.seg_prior == 0.03
 
 
 def test_a_segmentation_loss_change_moves_ed_s_too(tmp_path):

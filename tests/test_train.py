@@ -244,9 +244,11 @@ def test_batch_norm_statistics_at_each_validation_resume_exactly(monkeypatch, tm
     )
     source = fake_source()
     runs_of = {}
-    for name, bn_batches in (("plain", 0), ("straight", 2), ("resumed", 2)):
-        cfg = small_cfg(bn_batches=bn_batches)
-        if name == "resumed":  # interrupted in ED_S's second epoch, then resumed
+    cases = {"plain": 0, "straight": 2, "resumed": 2, "epoch_straight": 2, "epoch_resumed": 2}
+    for name, bn_batches in cases.items():
+        source_of = "epoch" if name.startswith("epoch") else "seeded"
+        cfg = small_cfg(bn_batches=bn_batches, bn_source=source_of)
+        if name.endswith("resumed"):  # interrupted in ED_S's second epoch, then resumed
             with pytest.raises(Interrupt):
                 train.train(
                     cfg,
@@ -257,11 +259,51 @@ def test_batch_norm_statistics_at_each_validation_resume_exactly(monkeypatch, tm
                 )
         train.train(cfg, tmp_path / name, dataset=source, progress=False)
         runs_of[name] = _last_weights(tmp_path / name, ("ed_s", "ed_m"))
+    mean = "norm.running_mean"
     for network in ("ed_s", "ed_m"):
-        straight, resumed = runs_of["straight"][network], runs_of["resumed"][network]
-        assert all(torch.equal(straight[k], resumed[k]) for k in straight), network
-        mean = "norm.running_mean"
-        assert not torch.equal(straight[mean], runs_of["plain"][network][mean]), network
+        for prefix in ("", "epoch_"):
+            straight = runs_of[f"{prefix}straight"][network]
+            resumed = runs_of[f"{prefix}resumed"][network]
+            assert all(torch.equal(straight[k], resumed[k]) for k in straight), network
+            assert not torch.equal(straight[mean], runs_of["plain"][network][mean]), network
+
+
+def test_batch_norm_from_the_epoch_reuses_its_last_training_batches(monkeypatch, tmp_path):
+    # train.bn_source = "epoch": the statistics come from the very batches the epoch ended
+    # on (their neighbour structure is in the ops cache), not from new draws
+    monkeypatch.setattr(
+        models, "build_backend", lambda n, cin, cout, *a, **k: PointMLPWithNorm(cin, cout)
+    )
+    seen, reestimates, inside = [], [], []
+    real = train.recompute_batch_norm
+
+    def spy(module, forward, batches):
+        batches = list(batches)
+        reestimates.append((list(seen), batches))
+        inside.append(True)
+        try:
+            real(module, forward, batches)
+        finally:
+            inside.pop()
+
+    def recording(step_loss):
+        def step(model, batch, *args):
+            if not inside:  # a training (or validation) step, not the re-estimate's
+                seen.append(batch)
+            return step_loss(model, batch, *args)
+
+        return step
+
+    monkeypatch.setattr(train, "recompute_batch_norm", spy)
+    for network, step_loss in list(train.STEP_LOSSES.items()):
+        monkeypatch.setitem(train.STEP_LOSSES, network, recording(step_loss))
+    monkeypatch.setattr(train, "_bn_draws", lambda *a: pytest.fail("drew new batches"))
+    cfg = small_cfg(bn_batches=2, bn_source="epoch")
+    train.train(cfg, tmp_path / "run", dataset=fake_source(), progress=False)
+    assert len(reestimates) == 2 * cfg.train.epochs  # ED_S's and ED_M's validations
+    for before, batches in reestimates:
+        assert len(batches) == 2
+        assert all(b is s for b, s in zip(batches, before[-2:]))
 
 
 def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_path):

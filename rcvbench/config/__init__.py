@@ -38,6 +38,7 @@ from rcvbench.config.roundtrip import dumps, from_dict, load, save
 from rcvbench.config.schema import (
     ARCHITECTURES,
     BACKENDS,
+    BN_SOURCES,
     CHECKPOINTS,
     DATASET,
     DEVICES,
@@ -113,6 +114,7 @@ __all__ = [
     "DEVICES",
     "CHECKPOINTS",
     "VOTER_CENTRES",
+    "BN_SOURCES",
     "LEVELS",
     "setting",
     "scoped",

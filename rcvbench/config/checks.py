@@ -5,6 +5,7 @@ from __future__ import annotations
 from rcvbench.config.schema import (
     ARCHITECTURES,
     BACKENDS,
+    BN_SOURCES,
     CHECKPOINTS,
     DEVICES,
     ICP_MODES,
@@ -29,6 +30,7 @@ _CHOICES = {
     "data.keypoint_strategy": KEYPOINT_STRATEGIES,
     "voting.shell": SHELLS,
     "model.voter_centre": VOTER_CENTRES,
+    "train.bn_source": BN_SOURCES,
     "eval.icp_mode": ICP_MODES,
     "eval.checkpoint": CHECKPOINTS,
     "train.device": DEVICES,

@@ -18,6 +18,7 @@ DEVICES = ("auto", "cpu", "cuda")
 CHECKPOINTS = ("best", "last")  # which epoch eval.checkpoint loads (runs.load_trained)
 VOTER_CENTRES = ("bbox", "median")  # where ED_M's voter cloud is centred (models)
 LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
+BN_SOURCES = ("seeded", "epoch")  # which training batches re-estimate BatchNorm (train)
 
 
 # --- scopes: what a setting can change -----------------------------------------------------
@@ -192,6 +193,10 @@ class TrainConfig:
     # running averages trail the weights, and validation (and the test) then run a network
     # normalised for an older one (docs/decisions.md has the measured effect).
     bn_batches: int = setting(0, *_ALL_NETS, omit_default=True)
+    # Which batches: fresh seeded draws of the training set ("seeded"), or the epoch's own
+    # last ones run again at its final weights ("epoch"): the ops cache already holds their
+    # neighbour structure, which is about half of a forward pass without gradient.
+    bn_source: str = setting("seeded", *_ALL_NETS, omit_default=True)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation

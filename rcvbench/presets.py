@@ -38,7 +38,7 @@ def _cpu(
     reg_steps: int,
     voter_centre: str = "bbox",
     fg_gate: float = 0.0,
-    bn_batches: int = 8,
+    seg_bn_batches: int = 0,
     bn_source: str = "seeded",
     **synth,
 ) -> Config:
@@ -54,10 +54,10 @@ def _cpu(
     left ED_S 64 steps at full rate, and it had only just left "all background"); ED_S's
     output starts at a 3 % foreground prior (``model.seg_prior``, the easy level's share);
     alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. BatchNorm's
-    statistics re-estimated from ``bn_batches`` training batches before each validation
-    (``train.bn_batches``, ``train.bn_source``): with the running averages an ED_S
-    validated as "all background" for its first 64 of 160 steps and swung by up to 0.3
-    mIoU between epochs. ED_S's
+    statistics re-estimated from 8 training batches before each validation
+    (``train.bn_batches``; ``seg_bn_batches`` and ``bn_source`` say how many and which for
+    ED_S): with the running averages an ED_S validated as "all background" for its first
+    64 of 160 steps and swung by up to 0.3 mIoU between epochs. ED_S's
     foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
     ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
     its 4 budgets). ICP in two stages, first at 0.2 diameters of max correspondence, then at
@@ -98,7 +98,8 @@ def _cpu(
             reg_steps=reg_steps,
             seg_val_samples=16,
             reg_val_samples=48,
-            bn_batches=bn_batches,
+            bn_batches=8,
+            seg_bn_batches=seg_bn_batches,
             bn_source=bn_source,
         ),
         voting=VotingConfig(rho=0.005),
@@ -117,8 +118,9 @@ def _easy() -> Config:
     # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
     # The foreground gated at 0.5 diameters: ED_S also marks patches of the neighbours, and
     # on 40 other scenes the gate gave +10.0 +- 4.3 points of ADD(S) after ICP. BatchNorm
-    # from the epoch's last 2 batches: from 8 fresh ones it was 27 % of ED_S's training for
-    # the same validation mIoU (docs/decisions.md); medium and lmo keep 8 fresh ones until
+    # from the epoch's own last batches, 2 for ED_S: from 8 fresh ones it was 27 % of ED_S's
+    # training for the same validation mIoU; ED_M keeps 8, which cost it 3 % and which its
+    # validation VCS needed (docs/decisions.md). medium and lmo keep 8 fresh ones until
     # their matrices are trained again.
     return _cpu(
         "easy",
@@ -126,7 +128,7 @@ def _easy() -> Config:
         160,
         1000,
         fg_gate=0.5,
-        bn_batches=2,
+        seg_bn_batches=2,
         bn_source="epoch",
         objects_per_scene=3,
         distractors_per_scene=2,

@@ -243,7 +243,7 @@ def fit(
         # one epoch of steps
         module.train()
         total, count = 0.0, 0
-        keep = cfg.train.bn_batches if cfg.train.bn_source == "epoch" else 0
+        keep = budget.bn_batches if cfg.train.bn_source == "epoch" else 0
         recent: deque[Batch] = deque(maxlen=keep)  # the epoch's last batches
         for batch in _loader(train_set, batch_size, plan[epoch], cfg, obj_id, network, epoch):
             batch = runs.to_device(batch, device)
@@ -264,7 +264,7 @@ def fit(
 
         # validation (BatchNorm statistics first, when asked), checkpoints, history
         t_val = time.perf_counter()
-        if cfg.train.bn_batches:
+        if budget.bn_batches:
             batches = list(recent) or _bn_draws(train_set, cfg, obj_id, network, epoch)
             _batch_norm_at_weights(
                 model, network, batches, device, step_loss, (variant, alpha, beta)
@@ -349,6 +349,8 @@ class Budget:
     batch: samples per step.  frames: training frames drawn from (0: all of them).
     val_samples: the fixed validation subset (0: the whole held-out share).
     (``train.seg_val_samples`` / ``reg_val_samples``).
+    bn_batches: training batches re-estimating BatchNorm before each validation (0: none;
+    ``train.seg_bn_batches`` or ``bn_batches`` / ``bn_batches``).
     """
 
     steps: int
@@ -356,13 +358,17 @@ class Budget:
     frames: int
     val_samples: int
     epochs: int
+    bn_batches: int
 
     @classmethod
     def of(cls, cfg: Config, network: str) -> Budget:
         t = cfg.train
         if network == "ed_m":
-            return cls(t.reg_steps, t.batch_reg, t.reg_frames, t.reg_val_samples, t.epochs)
-        return cls(t.seg_steps, t.batch_seg, t.seg_frames, t.seg_val_samples, t.epochs)
+            return cls(
+                t.reg_steps, t.batch_reg, t.reg_frames, t.reg_val_samples, t.epochs, t.bn_batches
+            )
+        bn = t.seg_bn_batches or t.bn_batches
+        return cls(t.seg_steps, t.batch_seg, t.seg_frames, t.seg_val_samples, t.epochs, bn)
 
     def epoch_samples(self, n_frames: int) -> list[int]:
         """Samples drawn in each epoch (each epoch's steps x batch, or one pass)."""
@@ -389,11 +395,11 @@ class Budget:
 
 
 def _bn_draws(train_set: Dataset, cfg: Config, obj_id: int, network: str, epoch: int) -> DataLoader:
-    """``train.bn_batches`` training batches drawn with this epoch's own seed, for
-    ``train.bn_source = "seeded"`` (``"epoch"`` reuses the epoch's last batches instead)."""
-    batch = Budget.of(cfg, network).batch
-    n = cfg.train.bn_batches * batch
-    return _loader(train_set, batch, n, cfg, obj_id, network, f"bn/{epoch}")
+    """The network's BatchNorm batches (:class:`Budget`) drawn with this epoch's own seed,
+    for ``train.bn_source = "seeded"`` (``"epoch"`` reuses the epoch's last batches)."""
+    budget = Budget.of(cfg, network)
+    n = budget.bn_batches * budget.batch
+    return _loader(train_set, budget.batch, n, cfg, obj_id, network, f"bn/{epoch}")
 
 
 def _batch_norm_at_weights(

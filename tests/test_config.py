@@ -155,6 +155,7 @@ MOVES = {
     "train.epochs": (3, TRAINING),
     "train.bn_batches": (4, TRAINING),
     "train.bn_source": ("epoch", TRAINING),
+    "train.seg_bn_batches": (2, SEG),
     "train.lr": (1e-2, TRAINING),
     "train.lr_decay": (0.5, TRAINING),
     "train.lr_step_epochs": (2, TRAINING),
@@ -256,26 +257,29 @@ def test_an_option_added_later_keeps_every_id_while_at_its_default(tmp_path):
 
 
 def test_a_config_written_before_an_option_existed_keeps_the_options_default(tmp_path):
-    # A run's config.toml from before train.bn_batches, bn_source, model.seg_prior and
-    # eval.checkpoint (a whole config without them) is read with their defaults, not with
-    # what the preset now asks for: otherwise its checkpoints' ids no longer match its own
-    # config.
+    # A run's config.toml from before train.bn_batches, bn_source, seg_bn_batches,
+    # model.seg_prior and eval.checkpoint (a whole config without them) is read with their
+    # defaults, not with what the preset now asks for: otherwise its checkpoints' ids no
+    # longer match its own config.
     easy = config.preset("easy")
     t = easy.train
-    assert t.bn_batches and t.bn_source != "seeded" and easy.model.seg_prior  # the preset's
+    assert t.bn_batches and t.seg_bn_batches and t.bn_source != "seeded"  # the preset's
+    assert easy.model.seg_prior
     old = config.to_dict(easy)
-    del old["train"]["bn_batches"], old["train"]["bn_source"]
+    del old["train"]["bn_batches"], old["train"]["bn_source"], old["train"]["seg_bn_batches"]
     del old["model"]["seg_prior"], old["eval"]["checkpoint"]
     path = tmp_path / "config.toml"
     path.write_text(
         config.dumps(easy)
-        .replace(f"bn_batches = {t.bn_batches}\n", "")
+        .replace(f"\nbn_batches = {t.bn_batches}\n", "\n")
+        .replace(f"seg_bn_batches = {t.seg_bn_batches}\n", "")
         .replace(f'bn_source = "{t.bn_source}"\n', "")
         .replace(f"seg_prior = {easy.model.seg_prior}\n", "")
         .replace('checkpoint = "best"\n', "")
     )
     for cfg in (config.from_dict(old), config.load(path)):
-        assert cfg.train.bn_batches == 0 and cfg.train.bn_source == "seeded"
+        assert cfg.train.bn_batches == 0 and cfg.train.seg_bn_batches == 0
+        assert cfg.train.bn_source == "seeded"
         assert cfg.model.seg_prior == 0.0
         assert cfg.eval.checkpoint == "best" and cfg.train.lr == easy.train.lr
     # a config naming a preset and a few fields still takes the rest from the preset

@@ -298,12 +298,13 @@ def test_batch_norm_from_the_epoch_reuses_its_last_training_batches(monkeypatch,
     for network, step_loss in list(train.STEP_LOSSES.items()):
         monkeypatch.setitem(train.STEP_LOSSES, network, recording(step_loss))
     monkeypatch.setattr(train, "_bn_draws", lambda *a: pytest.fail("drew new batches"))
-    cfg = small_cfg(bn_batches=2, bn_source="epoch")
+    # ED_S from its own count (train.seg_bn_batches), ED_M from train.bn_batches
+    cfg = small_cfg(bn_batches=2, seg_bn_batches=1, bn_source="epoch")
     train.train(cfg, tmp_path / "run", dataset=fake_source(), progress=False)
-    assert len(reestimates) == 2 * cfg.train.epochs  # ED_S's and ED_M's validations
+    epochs = cfg.train.epochs
+    assert [len(b) for _, b in reestimates] == [1] * epochs + [2] * epochs  # ED_S, then ED_M
     for before, batches in reestimates:
-        assert len(batches) == 2
-        assert all(b is s for b, s in zip(batches, before[-2:]))
+        assert all(b is s for b, s in zip(batches, before[-len(batches) :]))
 
 
 def test_step_budgets_are_honoured_per_network_and_resumable(mlp_backend, tmp_path):

@@ -64,7 +64,7 @@ _NON_NEGATIVE = {
     **dict.fromkeys(
         f"train.{k}"
         for k in ("seg_steps", "reg_steps", "seg_frames", "reg_frames")
-        + ("seg_val_samples", "reg_val_samples", "bn_batches", "threads")
+        + ("seg_val_samples", "reg_val_samples", "bn_batches", "seg_bn_batches", "threads")
     ),
     "eval.fg_gate": "object diameters; 0: no gate",
     "eval.icp_coarse_rel": "0: one ICP stage",

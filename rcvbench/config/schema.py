@@ -197,6 +197,9 @@ class TrainConfig:
     # last ones run again at its final weights ("epoch"): the ops cache already holds their
     # neighbour structure, which is about half of a forward pass without gradient.
     bn_source: str = setting("seeded", *_ALL_NETS, omit_default=True)
+    # ED_S's (ED_SM's) own count (0: bn_batches): an ED_S batch holds N points a cloud, an
+    # ED_M one M voters, so ED_S's statistics need fewer batches and each costs far more.
+    seg_bn_batches: int = setting(0, *_SEG_NETS, omit_default=True)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation

@@ -21,7 +21,9 @@ evaluates each cell at every value of one evaluation setting (an ``eval``-scope 
 ``eval.icp_max_corr_rel=0.1,0.2,0.3``: the networks are unchanged), as if it were an axis:
 the paired table then compares the values frame by frame. Given again, ``--vary`` makes a
 grid of the settings; with one value it sets that setting for every evaluation (e.g.
-``--vary eval.fg_gate=0.5 --vary eval.seg_threshold=0.2,0.3``).
+``--vary eval.fg_gate=0.5 --vary eval.seg_threshold=0.2,0.3``). ``--pair-within seed
+eval.icp`` pairs cells that differ in several axes at once (configurations a matrix spells
+as a grid with excludes), within each seed and ICP setting.
 
 The dataset goes to ``<out>/dataset`` (generated once), each evaluation to
 ``<out>/<cell id>/`` (``<cell id>_last/`` with ``--checkpoint last``: every network's last
@@ -100,23 +102,28 @@ def by_miou(frames: pd.DataFrame, cell: dict) -> pd.DataFrame:
     return out.assign(cell_id=cell["cell_id"], **cell["values"])
 
 
-def paired(frames: dict[str, pd.DataFrame], cells: list[dict]) -> pd.DataFrame:
-    """ADD(S) after and before ICP of every two cells that differ in one axis, paired frame by
-    frame on the wide split: the mean difference (b - a, points) and its standard error over
-    scenes."""
+def paired(
+    frames: dict[str, pd.DataFrame], cells: list[dict], same: list[str] | None = None
+) -> pd.DataFrame:
+    """ADD(S) after and before ICP of every two cells that differ in one axis (with ``same``:
+    every two that agree on those axes, however many others differ; ``axis`` then names the
+    differing ones, joined by ``+``), paired frame by frame on the wide split: the mean
+    difference (b - a, points) and its standard error over scenes."""
     rows = []
     for i, a in enumerate(cells):
         for b in cells[i + 1 :]:
             changed = [k for k in a["values"] if a["values"][k] != b["values"][k]]
-            if len(changed) != 1:
+            if same is None and len(changed) != 1:
+                continue
+            if same is not None and (not changed or set(changed) & set(same)):
                 continue
             row = {
                 "a": a["cell_id"],
                 "b": b["cell_id"],
                 **{k: "" if k in changed else v for k, v in a["values"].items()},
-                "axis": changed[0],
-                "from": a["values"][changed[0]],
-                "to": b["values"][changed[0]],
+                "axis": "+".join(changed),
+                "from": "/".join(str(a["values"][k]) for k in changed),
+                "to": "/".join(str(b["values"][k]) for k in changed),
             }
             for name, column in (("diff_add_s_icp", C.CORRECT + C.ICP), ("diff_add_s", C.CORRECT)):
                 mean, se = _paired_diff(frames[a["cell_id"]], frames[b["cell_id"]], column)
@@ -218,6 +225,13 @@ def main() -> None:
         help="KEY=V1,V2,...: evaluate each cell at every value (repeat it for a grid; a single "
         "value sets that setting for every evaluation)",
     )
+    p.add_argument(
+        "--pair-within",
+        nargs="+",
+        metavar="AXIS",
+        help="pair every two cells that agree on these axes (e.g. seed eval.icp), not only "
+        "those that differ in one axis",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--csv", type=Path, required=True, help="the table to write")
     args = p.parse_args()
@@ -268,7 +282,8 @@ def main() -> None:
     table = pd.DataFrame(rows)
     write_csv(table, args.csv)
     write_csv(pd.concat(bins), args.csv.with_name(args.csv.stem + "_by_miou.csv"))
-    write_csv(paired(wide_frames, cells), args.csv.with_name(args.csv.stem + "_paired.csv"))
+    pairs = paired(wide_frames, cells, args.pair_within)
+    write_csv(pairs, args.csv.with_name(args.csv.stem + "_paired.csv"))
     print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
 
 

@@ -15,6 +15,10 @@ unless CUDA.
   medium preset's N = 4096, its attention layers as written or with their linear maps moved
   before the gathers (``PointTransformerLayer.forward``), cache on for both.
 
+- ``test_bench_batch_norm_reestimate``: ED_S's BatchNorm re-estimate before a validation at
+  the easy preset (``train.bn_source = "epoch"``, 2 of the epoch's own batches, whose
+  neighbour structure the cache holds) against the preset before it (8 fresh batches).
+
 Every round steps a different batch of the sample pool (re-collated, as every epoch is).
 """
 
@@ -214,3 +218,68 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
             info[f"{name}_{clock}_s"] = round(med, 3)
             info[f"{name}_{clock}_speedup"] = round(base_medians[j] / med, 2)
     benchmark.extra_info.update(info)
+
+
+def test_bench_batch_norm_reestimate(benchmark, synth_dataset):
+    """Times the easy preset's re-estimate: ``train.seg_bn_batches`` (2) batches that the
+    epoch's last steps ran, so their FPS, ball queries and kNN are cache hits. Every round
+    first re-estimates from ``train.bn_batches`` (8) fresh batches with the cache off (a
+    fresh draw is computed anew; a miss would add its digests, ~1-2 %), the preset before;
+    its median and the ratio go to ``extra_info``. N = 4096, batch 8, 1 thread."""
+    benchmark.group = "ED_S BatchNorm re-estimate, pointnet2, easy preset, 1 thread"
+    cfg = named_preset("easy")
+    assert cfg.train.bn_source == "epoch" and cfg.train.seg_bn_batches < cfg.train.bn_batches
+    pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
+    device = torch.device("cpu")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        batches = Batches(pool, cfg.train.batch_seg, device)
+        torch.manual_seed(0)
+        model = models.build_model(cfg)
+        module = model.networks()["ed_s"]
+        variant = losses.loss_variant(cfg.loss.name)
+
+        def forward(batch):
+            return train.STEP_LOSSES["ed_s"](model, batch, variant, 0.8, 0.2)
+
+        cache.clear()
+        recent = [batches()[0][0] for _ in range(cfg.train.seg_bn_batches)]
+        for batch in recent:  # the epoch's last steps: their coordinates enter the cache
+            forward(batch)
+        fresh_s: list[float] = []
+
+        def fresh_first():
+            fresh = [batches()[0][0] for _ in range(cfg.train.bn_batches)]
+            with cache.switch(False):
+                start = time.perf_counter()
+                train.recompute_batch_norm(module, forward, fresh)
+                fresh_s.append(time.perf_counter() - start)
+            return (), {}
+
+        epoch_s: list[float] = []
+
+        def from_the_epoch():
+            start = time.perf_counter()
+            train.recompute_batch_norm(module, forward, recent)
+            epoch_s.append(time.perf_counter() - start)
+
+        benchmark.pedantic(
+            from_the_epoch,
+            setup=fresh_first,
+            rounds=3,
+            warmup_rounds=1,
+        )
+    finally:
+        torch.set_num_threads(previous)
+    assert all(
+        torch.isfinite(m.running_var).all() for m in module.modules() if hasattr(m, "running_var")
+    )
+    fresh, epoch = statistics.median(fresh_s), statistics.median(epoch_s)
+    benchmark.extra_info.update(
+        fresh_batches=cfg.train.bn_batches,
+        epoch_batches=cfg.train.seg_bn_batches,
+        fresh_s=round(fresh, 3),
+        epoch_s=round(epoch, 3),
+        speedup=round(fresh / epoch, 2),
+    )

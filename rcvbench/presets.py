@@ -113,13 +113,13 @@ def _cpu(
 
 
 def _easy() -> Config:
-    # Does the pipeline learn: ED_S 160 steps (~7 min on 2 quiet cores), ED_M 1,000 (~5
+    # Does the pipeline learn: ED_S 160 steps (~4 min on 2 quiet cores), ED_M 1,000 (~2.5
     # min); ablations/easy_budget.toml and easy_steps.toml measured the alternatives. 2,400
     # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
     # The foreground gated at 0.5 diameters: ED_S also marks patches of the neighbours, and
     # on 40 other scenes the gate gave +10.0 +- 4.3 points of ADD(S) after ICP. BatchNorm
     # from the epoch's own last batches, 2 for ED_S: from 8 fresh ones it was 27 % of ED_S's
-    # training for the same validation mIoU; ED_M keeps 8, which cost it 3 % and which its
+    # training for the same validation mIoU; ED_M keeps 8, which cost it 3-4 % and which its
     # validation VCS needed (docs/decisions.md). medium and lmo keep 8 fresh ones until
     # their matrices are trained again.
     return _cpu(

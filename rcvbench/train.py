@@ -265,7 +265,11 @@ def fit(
         # validation (BatchNorm statistics first, when asked), checkpoints, history
         t_val = time.perf_counter()
         if budget.bn_batches:
-            batches = list(recent) or _bn_draws(train_set, cfg, obj_id, network, epoch)
+            batches = (
+                list(recent)
+                if cfg.train.bn_source == "epoch"
+                else _bn_draws(train_set, budget, cfg, obj_id, network, epoch)
+            )
             _batch_norm_at_weights(
                 model, network, batches, device, step_loss, (variant, alpha, beta)
             )
@@ -350,7 +354,8 @@ class Budget:
     val_samples: the fixed validation subset (0: the whole held-out share).
     (``train.seg_val_samples`` / ``reg_val_samples``).
     bn_batches: training batches re-estimating BatchNorm before each validation (0: none;
-    ``train.seg_bn_batches`` or ``bn_batches`` / ``bn_batches``).
+    ED_S and ED_SM ``train.seg_bn_batches``, or ``bn_batches`` when that is 0; ED_M
+    ``bn_batches``).
     """
 
     steps: int
@@ -394,10 +399,11 @@ class Budget:
         return Subset(val_set, sorted(pick.tolist()))
 
 
-def _bn_draws(train_set: Dataset, cfg: Config, obj_id: int, network: str, epoch: int) -> DataLoader:
-    """The network's BatchNorm batches (:class:`Budget`) drawn with this epoch's own seed,
-    for ``train.bn_source = "seeded"`` (``"epoch"`` reuses the epoch's last batches)."""
-    budget = Budget.of(cfg, network)
+def _bn_draws(
+    train_set: Dataset, budget: Budget, cfg: Config, obj_id: int, network: str, epoch: int
+) -> DataLoader:
+    """``budget.bn_batches`` training batches drawn with this epoch's own seed, for
+    ``train.bn_source = "seeded"`` (``"epoch"`` reuses the epoch's last batches)."""
     n = budget.bn_batches * budget.batch
     return _loader(train_set, budget.batch, n, cfg, obj_id, network, f"bn/{epoch}")
 

@@ -15,6 +15,28 @@ from rcvbench.errors import InputError
 from rcvbench.voting import accumulators, api, search
 from rcvbench.voting import grid as grid_module
 
+SEARCHES = ("torch", "compiled")
+
+
+def _pin_search(monkeypatch, kind: str) -> None:
+    """Make vote() use one peak search (the compiled one needs numba: skip without it)."""
+    if kind == "compiled" and not api.HAS_NUMBA:
+        pytest.skip("the compiled search needs numba (a dependency of rcvbench)")
+    monkeypatch.setattr(api, "_SEARCH", kind)
+
+
+@pytest.fixture(params=SEARCHES)
+def each_search(request, monkeypatch):
+    """Run the test once with each peak search."""
+    _pin_search(monkeypatch, request.param)
+    return request.param
+
+
+@pytest.fixture
+def torch_search(monkeypatch):
+    """The test checks the torch search's own internals."""
+    _pin_search(monkeypatch, "torch")
+
 
 def _random_case(seed: int, m_max: int = 30, k: int = 2):
     """Small random voter sets: grids of ~30^3 voxels at rho = 4 mm keep the oracle quick."""
@@ -52,7 +74,7 @@ def test_fast_accumulator_matches_oracle(shell, seed):
 
 @pytest.mark.parametrize("shell", voting.SHELLS)
 @pytest.mark.parametrize("seed", range(4, 8))
-def test_peak_search_matches_oracle(shell, seed):
+def test_peak_search_matches_oracle(each_search, shell, seed):
     voters, radii = _random_case(seed, m_max=60, k=2)
     fast = voting.vote(voters, radii, 0.004, shell=shell)
     oracle = voting.vote_bruteforce(voters, radii, 0.004, shell=shell, return_accumulators=True)
@@ -65,11 +87,11 @@ def test_peak_search_matches_oracle(shell, seed):
 
 
 @pytest.mark.parametrize("bound", ["no-probe", "dive"])
-def test_peak_search_exact_from_any_first_bound(monkeypatch, bound):
+def test_peak_search_exact_from_any_first_bound(monkeypatch, torch_search, bound):
     # The search must stay exact whatever its first lower bound: none at all, or the
     # greedy dives forced at the first level.
     if bound == "no-probe":
-        monkeypatch.setattr(search, "_probe", lambda grid, k: 0)
+        monkeypatch.setattr(search, "_probe", lambda grid, k: (0, 0))
     else:
         monkeypatch.setattr(search, "_DIVE_ABOVE", 0)
     for seed in (20, 21):
@@ -99,7 +121,7 @@ def _small_one_sided(name: str, seed: int = 0, rho: float = 0.005):
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, name):
+def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, torch_search, name):
     # Voters on one side (what a depth camera sees) with noisy radii and outliers: weak
     # peaks. Once as the search runs at this size, once with slab bounds at every level.
     voters, radii = _small_one_sided(name, seed=len(name))
@@ -120,7 +142,9 @@ def test_peak_search_matches_oracle_on_noisy_one_sided_voters(monkeypatch, name)
 
 @pytest.mark.parametrize("budget", ["nothing", "a few levels"])
 @pytest.mark.parametrize("name", ["sigma20mm+out10", "exact+out10"])
-def test_search_over_its_budget_falls_back_to_the_exact_accumulator(monkeypatch, budget, name):
+def test_search_over_its_budget_falls_back_to_the_exact_accumulator(
+    monkeypatch, torch_search, budget, name
+):
     voters, radii = _small_one_sided(name, seed=3)
     oracle = voting.vote_bruteforce(voters, radii, 0.005)
     fallbacks = []
@@ -174,6 +198,86 @@ def test_search_work_stays_within_its_budget(monkeypatch):
         assert sum(visits) <= budget + (dives[-1] if dives else 0)
 
 
+@pytest.fixture
+def compiled():
+    """The compiled search's module (imports numba)."""
+    if not api.HAS_NUMBA:
+        pytest.skip("the compiled search needs numba (a dependency of rcvbench)")
+    from rcvbench.voting import compiled
+
+    return compiled
+
+
+def _compiled_search(compiled, grid, k: int, first, slab):
+    """compiled._search on keypoint k: (peak (3,) int64, count, pair visits + slab pairs)."""
+    q = grid.q.numpy()
+    flat, count, visits, slab_pairs = compiled._search(
+        *(np.ascontiguousarray(q[:, a]) for a in range(3)),
+        np.ascontiguousarray(grid.lo2[:, k].numpy()),
+        np.ascontiguousarray(grid.hi2[:, k].numpy()),
+        grid.open,
+        grid.shape,
+        *first,
+        slab,
+    )
+    return torch.tensor(np.unravel_index(flat, grid.shape)), count, visits + slab_pairs
+
+
+_SLABS = {"default": (4, 8, 16), "none": (1 << 20, 1 << 20, 0), "every box": (2, 1 << 20, 0)}
+
+
+@pytest.mark.parametrize("shell", voting.SHELLS)
+@pytest.mark.parametrize("name", list(CASES))
+def test_compiled_search_matches_oracle_with_any_slab_bounds(compiled, shell, name):
+    # Weak and strong peaks; slab bounds as the search uses them, nowhere, and at every box
+    # (edge 2 included), from the probe's first bound and from none at all.
+    voters, radii = _small_one_sided(name, seed=len(name) + 1)
+    oracle = voting.vote_bruteforce(voters, radii, 0.005, shell=shell, return_accumulators=True)
+    grid = grid_module._prepare(voters, radii, 0.005, shell, None, 2, 10**8)
+    for k in range(radii.shape[1]):
+        assert int(oracle.accumulators[k].max()) == int(oracle.counts[k]) > 0
+        for slab in _SLABS.values():
+            for first in (search._probe(grid, k), (0, 0)):
+                peak, count, _ = _compiled_search(compiled, grid, k, first, slab)
+                assert count == int(oracle.counts[k])
+                assert torch.equal(peak, oracle.peaks[k])
+
+
+@pytest.mark.parametrize("case", ["sigma50mm+out10", "sigma20mm", "uniform radii"])
+def test_compiled_search_work_stays_below_the_shell_accumulators(compiled, case):
+    # Whatever the radii, the search visits fewer voter-box pairs (slab bounds included)
+    # than the exact accumulator writes shell votes (measured: 0.03-0.31 of them).
+    if case == "uniform radii":
+        g = torch.Generator().manual_seed(2)
+        voters = torch.rand(300, 3, generator=g) * 0.1
+        radii = torch.rand(300, 2, generator=g) * 0.1
+    else:
+        voters, radii = _small_one_sided(case, seed=4)
+    grid = grid_module._prepare(voters, radii, 0.005, "default", None, 2, 10**8)
+    for k in range(radii.shape[1]):
+        shell_votes = int(accumulators._accumulate_shells(grid, k).sum())
+        for first in (search._probe(grid, k), (0, 0)):
+            _, _, work = _compiled_search(compiled, grid, k, first, _SLABS["default"])
+            assert 0 < work < shell_votes
+
+
+def test_vote_takes_the_torch_search_without_numba(monkeypatch):
+    calls = []
+    real_peaks = api._peaks
+    monkeypatch.setattr(api, "_peaks", lambda grid: calls.append(1) or real_peaks(grid))
+    voters, radii = _random_case(12, m_max=40)
+    has_numba = api.HAS_NUMBA
+    monkeypatch.setattr(api, "HAS_NUMBA", False)
+    without = voting.vote(voters, radii, 0.004)
+    assert calls == [1]
+    if has_numba:
+        monkeypatch.setattr(api, "HAS_NUMBA", True)
+        with_numba = voting.vote(voters, radii, 0.004)
+        assert calls == [1]  # compiled on CPU
+        assert torch.equal(with_numba.peaks, without.peaks)
+        assert torch.equal(with_numba.counts, without.counts)
+
+
 @pytest.mark.parametrize("shell", voting.SHELLS)
 def test_shell_accumulator_is_exact_on_shell_edges(shell):
     # Shell radii equal to the oracle's own d2 at voxel centres: the square-root interval
@@ -216,7 +320,7 @@ def test_vote_runs_on_one_thread_and_restores_the_callers_setting(monkeypatch):
         torch.set_num_threads(before)
 
 
-def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
+def test_chunked_evaluation_gives_the_same_answer(monkeypatch, torch_search):
     # Tiny blocks force every chunked loop (pairs, slab bounds, counts, oracle) through many
     # chunks, with boxes whose pairs straddle block ends.
     voters, radii = _random_case(30, m_max=40, k=2)
@@ -232,7 +336,7 @@ def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
         assert torch.equal(a, b)
 
 
-def test_ties_go_to_the_lowest_flat_index():
+def test_ties_go_to_the_lowest_flat_index(each_search):
     # One voter at a voxel centre: every shell voxel has count 1, a maximal tie.
     voters = torch.zeros(1, 3, dtype=torch.float64)
     radii = torch.full((1, 1), 0.02, dtype=torch.float64)
@@ -244,7 +348,7 @@ def test_ties_go_to_the_lowest_flat_index():
     assert torch.equal(res.peaks, acc.peaks)
 
 
-def test_shell_rules_on_a_worked_voxel():
+def test_shell_rules_on_a_worked_voxel(each_search):
     # A voter at the centre of voxel [5, 5, 5] with radius 3 rho votes for [8, 5, 5]
     # (d = r exactly) under the default rule; the reference rule needs R - d > 0.
     rho = 0.25  # exact in binary
@@ -261,7 +365,7 @@ def test_shell_rules_on_a_worked_voxel():
         assert torch.equal(voting.vote(voters, radii, rho, shell=shell).counts, res.counts)
 
 
-def test_no_votes_gives_nan_keypoint_and_zero_count():
+def test_no_votes_gives_nan_keypoint_and_zero_count(each_search):
     # reference rule: radii of 1 mm round to 0 voxels at rho = 5 mm, and 0 < 0 - d never holds
     voters = torch.tensor([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
     radii = torch.full((2, 1), 0.001)
@@ -272,7 +376,7 @@ def test_no_votes_gives_nan_keypoint_and_zero_count():
 
 
 @pytest.mark.parametrize("shell", voting.SHELLS)
-def test_keypoint_recovered_within_rho_from_noisy_voters(shell):
+def test_keypoint_recovered_within_rho_from_noisy_voters(each_search, shell):
     rho = 0.005
     voters, radii, keypoint = _sphere_voters(400, seed=1, noise=0.001)
     res = voting.vote(voters, radii, rho, shell=shell)
@@ -281,7 +385,7 @@ def test_keypoint_recovered_within_rho_from_noisy_voters(shell):
     assert int(res.counts[0]) > 0.2 * 400
 
 
-def test_all_keypoints_in_one_call_match_separate_calls():
+def test_all_keypoints_in_one_call_match_separate_calls(each_search):
     voters, radii = _random_case(11, m_max=40, k=3)
     together = voting.vote(voters, radii, 0.004)
     assert together.keypoints.shape == (3, 3) and together.counts.shape == (3,)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 
 import torch
 
@@ -75,13 +76,27 @@ def vote(
         return _vote(grid, refine_radius, return_accumulators)
 
 
+_SEARCH = "auto"  # "auto": compiled on CPU where numba is installed, else torch; tests pin one
+HAS_NUMBA = importlib.util.find_spec("numba") is not None
+
+
+def _find_peaks(grid: _Grid) -> list[tuple[torch.Tensor, int]]:
+    """Every keypoint's peak voxel and count: the compiled search on CPU where numba is
+    installed (:mod:`~rcvbench.voting.compiled`), else the torch one (same answer)."""
+    if _SEARCH == "compiled" or (_SEARCH == "auto" and HAS_NUMBA and grid.q.device.type == "cpu"):
+        from rcvbench.voting import compiled  # numba's import (~0.3 s): on the first vote
+
+        return compiled.peaks(grid)
+    return _peaks(grid)
+
+
 def _vote(grid: _Grid, refine_radius: int, return_accumulators: bool) -> VoteResult:
     n_keypoints = grid.lo2.shape[1]
     if return_accumulators:
         accs = [_accumulate_shells(grid, k) for k in range(n_keypoints)]
         return _from_accumulators(grid, accs, refine_radius, True)
     peaks, counts, keypoints = [], [], []
-    for k, (peak, count) in enumerate(_peaks(grid)):
+    for k, (peak, count) in enumerate(_find_peaks(grid)):
         idx, inside = _neighbourhood(peak, refine_radius, grid.shape)
         w = torch.zeros(idx.shape[0], dtype=torch.int64, device=idx.device)
         w[inside] = _counts_at(grid, k, idx[inside])

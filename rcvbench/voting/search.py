@@ -283,8 +283,9 @@ def _dive_from(grid: _Grid, boxes, kp, size: int, pairs: _Pairs, bounds, best):
     return best, visits
 
 
-def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
-    """The largest exact count near a robust least-squares intersection of the spheres.
+def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> tuple[int, int]:
+    """The largest exact count near a robust least-squares intersection of the spheres, and
+    the flat index of its voxel (the lowest, on ties): (count, flat).
 
     Subtracting the mean of |x - q_m|^2 = r_m^2 over the voters leaves a linear system in x.
     Its solution is refit (up to ``rounds`` times, until it moves less than a quarter voxel)
@@ -313,7 +314,10 @@ def _probe(grid: _Grid, k: int, radius: int = 1, rounds: int = 6) -> int:
     shape = torch.tensor(grid.shape, device=q.device)
     idx, _ = _neighbourhood(x.round().long(), radius, grid.shape)
     idx = torch.minimum(idx.clamp(min=0), shape - 1)
-    return int(_counts_at(grid, k, idx).max())
+    counts = _counts_at(grid, k, idx)
+    count = int(counts.max())
+    flat = (idx[:, 0] * grid.shape[1] + idx[:, 1]) * grid.shape[2] + idx[:, 2]
+    return count, int(flat[counts == count].min())
 
 
 def _root_pairs(grid: _Grid, size: int) -> _Pairs:
@@ -357,7 +361,7 @@ def _search_peaks(grid: _Grid, budget: float):
     kp = torch.arange(n_keypoints, device=dev)
     pairs = _root_pairs(grid, size)
     centroid = pairs.f[0:3, : grid.q.shape[0]].mean(1) + (size - 1) / 2
-    best = torch.tensor([_probe(grid, k) for k in range(n_keypoints)], device=dev)
+    best = torch.tensor([_probe(grid, k)[0] for k in range(n_keypoints)], device=dev)
     work = 0
     while True:
         n_pairs = pairs.box.shape[0]

@@ -278,6 +278,17 @@ def test_vote_takes_the_torch_search_without_numba(monkeypatch):
         assert torch.equal(with_numba.counts, without.counts)
 
 
+def test_an_unknown_search_or_a_missing_numba_is_a_clear_error(monkeypatch):
+    voters, radii = _random_case(13)
+    monkeypatch.setattr(api, "_SEARCH", "fast")
+    with pytest.raises(InputError, match="RCVBENCH_VOTING_SEARCH='fast': expected one of auto"):
+        voting.vote(voters, radii, 0.004)
+    monkeypatch.setattr(api, "_SEARCH", "compiled")
+    monkeypatch.setattr(api, "HAS_NUMBA", False)
+    with pytest.raises(InputError, match="numba is not installed"):
+        voting.vote(voters, radii, 0.004)
+
+
 @pytest.mark.parametrize("shell", voting.SHELLS)
 def test_shell_accumulator_is_exact_on_shell_edges(shell):
     # Shell radii equal to the oracle's own d2 at voxel centres: the square-root interval

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import os
 
 import torch
 
@@ -76,13 +77,22 @@ def vote(
         return _vote(grid, refine_radius, return_accumulators)
 
 
-_SEARCH = "auto"  # "auto": compiled on CPU where numba is installed, else torch; tests pin one
+SEARCHES = ("auto", "compiled", "torch")
+# which peak search vote() takes: "auto" is the compiled one on CPU where numba is installed,
+# else the torch one (the same answer; timings are what differ)
+_SEARCH = os.environ.get("RCVBENCH_VOTING_SEARCH", "auto")
 HAS_NUMBA = importlib.util.find_spec("numba") is not None
 
 
 def _find_peaks(grid: _Grid) -> list[tuple[torch.Tensor, int]]:
-    """Every keypoint's peak voxel and count: the compiled search on CPU where numba is
-    installed (:mod:`~rcvbench.voting.compiled`), else the torch one (same answer)."""
+    """Every keypoint's peak voxel and count, by the search ``RCVBENCH_VOTING_SEARCH`` names:
+    the compiled one (:mod:`~rcvbench.voting.compiled`) or the torch one."""
+    if _SEARCH not in SEARCHES:
+        raise InputError(
+            f"RCVBENCH_VOTING_SEARCH={_SEARCH!r}: expected one of {', '.join(SEARCHES)}"
+        )
+    if _SEARCH == "compiled" and not HAS_NUMBA:
+        raise InputError("RCVBENCH_VOTING_SEARCH=compiled: numba is not installed")
     if _SEARCH == "compiled" or (_SEARCH == "auto" and HAS_NUMBA and grid.q.device.type == "cpu"):
         from rcvbench.voting import compiled  # numba's import (~0.3 s): on the first vote
 

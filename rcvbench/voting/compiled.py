@@ -334,11 +334,12 @@ def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
 def peaks(grid, slab=(_SLAB_FROM, _SLAB_UP_TO, _SLAB_ABOVE)) -> list[tuple[torch.Tensor, int]]:
     """Every keypoint's peak voxel ((3,) int64) and count, by the compiled search.
 
-    grid: a :class:`~rcvbench.voting.grid._Grid` on CPU. slab: (smallest edge, largest
-    edge, fewest voters + 1) of the boxes given a slab bound (tests vary it)."""
-    q = grid.q.numpy()
+    grid: a :class:`~rcvbench.voting.grid._Grid` (on another device its arrays are copied
+    to the CPU; the voxels come back on its device). slab: (smallest edge, largest edge,
+    fewest voters + 1) of the boxes given a slab bound (tests vary it)."""
+    q = grid.q.cpu().numpy()
     px, py, pz = (np.ascontiguousarray(q[:, a]) for a in range(3))
-    lo2, hi2 = grid.lo2.numpy(), grid.hi2.numpy()
+    lo2, hi2 = grid.lo2.cpu().numpy(), grid.hi2.cpu().numpy()
     out = []
     for k in range(lo2.shape[1]):
         count, flat = _probe(grid, k)
@@ -354,6 +355,6 @@ def peaks(grid, slab=(_SLAB_FROM, _SLAB_UP_TO, _SLAB_ABOVE)) -> list[tuple[torch
             flat,
             slab,
         )
-        voxel = torch.tensor(np.unravel_index(flat, grid.shape), dtype=torch.int64)
+        voxel = torch.tensor(np.unravel_index(flat, grid.shape), device=grid.q.device)
         out.append((voxel, int(count)))
     return out

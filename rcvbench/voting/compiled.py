@@ -49,11 +49,15 @@ _GROUPS = 4
 
 
 def _jit(fn=None, fastmath=False):
-    """numba.njit, compiled once and cached on disk (~6 s the first time, ~0.1 s to load).
+    """numba.njit, compiled once and cached on disk (~6 s the first time, ~0.1 s to load;
+    where numba finds no writable cache location, compiled in every process instead).
     fastmath only where the results are bounds with margins, never on the exact vote test."""
     if fn is None:
         return lambda f: _jit(f, fastmath)
-    return numba.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
+    try:
+        return numba.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(nogil=True, fastmath=fastmath)(fn)
 
 
 @_jit

@@ -204,6 +204,63 @@ def _push(stack, top, i, j, k, edge, off, n, region_end):
 
 
 @_jit
+def _scratch(m, edge):
+    """Work arrays of :func:`_slab_bound` for up to m voters and boxes up to this edge: per
+    voter n (3 axes), D, padded shell radii, group and bin range; per group the histogram,
+    the hot bins and the direction m_g."""
+    n_bins = int((edge - 1) * math.sqrt(3.0) / _BIN) + 3
+    per_voter = (np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m))
+    index = (np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64))
+    per_group = (
+        np.empty((_GROUPS, n_bins), np.int64),
+        np.empty((_GROUPS, n_bins), np.int64),
+        np.empty((_GROUPS, 3)),
+    )
+    return per_voter + index + per_group
+
+
+@_jit
+def _voxel_counts(px, py, pz, lo2, hi2, open_, buf, off, n, bx, by, bz, count):
+    """The exact counts of the 8 voxels of the edge-2 box at (bx, by, bz) from the voters
+    buf[off:off + n], into count (8,), child c = 4 i + 2 j + k: the oracle's test, in its
+    float64 arithmetic."""
+    count[:] = 0
+    for t in range(n):
+        v = buf[off + t]
+        dx0, dy0, dz0 = bx - px[v], by - py[v], bz - pz[v]
+        dx1, dy1, dz1 = dx0 + 1.0, dy0 + 1.0, dz0 + 1.0
+        for c in range(8):
+            dx = dx1 if c & 4 else dx0
+            dy = dy1 if c & 2 else dy0
+            dz = dz1 if c & 1 else dz0
+            d2 = (dx * dx + dy * dy) + dz * dz
+            if open_:
+                count[c] += (d2 > lo2[v]) & (d2 < hi2[v])
+            else:
+                count[c] += (d2 >= lo2[v]) & (d2 <= hi2[v])
+
+
+@_jit
+def _split(px, py, pz, lo_pad, hi_pad, buf, off, n, bx, by, bz, half, shape, base, count):
+    """The voters buf[off:off + n] whose padded shell meets each child of the box at (bx, by,
+    bz), edge 2 half: child c's list at buf[base + c n:] (count[c] of them), child c = 4 i +
+    2 j + k."""
+    nx, ny, nz = shape
+    count[:] = 0
+    for t in range(n):
+        v = buf[off + t]
+        nx0, nx1, fx0, fx1 = _axis_ranges(px[v], bx, half, nx)
+        ny0, ny1, fy0, fy1 = _axis_ranges(py[v], by, half, ny)
+        nz0, nz1, fz0, fz1 = _axis_ranges(pz[v], bz, half, nz)
+        lo, hi = lo_pad[v], hi_pad[v]
+        for c in range(8):
+            near = (nx1 if c & 4 else nx0) + (ny1 if c & 2 else ny0) + (nz1 if c & 1 else nz0)
+            far = (fx1 if c & 4 else fx0) + (fy1 if c & 2 else fy0) + (fz1 if c & 1 else fz0)
+            buf[base + c * n + count[c]] = v  # kept only if it hits: branch-free
+            count[c] += (near <= hi) & (far >= lo)
+
+
+@_jit
 def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
     """Exact argmax (lowest flat index on ties) of one keypoint's accumulator: (flat index,
     count, pair visits of the splits, pairs given a slab bound).
@@ -213,43 +270,20 @@ def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
     edge, largest edge, fewest voters + 1) of the boxes given a slab bound."""
     m = px.shape[0]
     nx, ny, nz = shape
-    size = 2
+    size, depth = 2, 1
     while size < max(nx, ny, nz):
-        size *= 2
-    depth = 1
-    while (1 << depth) < size:
-        depth += 1
-    lo_pad = np.empty(m)
-    hi_pad = np.empty(m)
-    for v in range(m):
-        lo_pad[v] = lo2[v] - _PAD * (1.0 + lo2[v])
-        hi_pad[v] = hi2[v] + _PAD * (1.0 + hi2[v])
-    rlo = np.sqrt(np.maximum(lo_pad, 0.0))
-    rhi = np.sqrt(hi_pad)
-    max_bins = int((slab[1] - 1) * math.sqrt(3.0) / _BIN) + 3
-    scratch = (
-        np.empty(m),
-        np.empty(m),
-        np.empty(m),
-        np.empty(m),
-        np.empty(m),
-        np.empty(m),
-        np.empty(m, np.int64),
-        np.empty(m, np.int64),
-        np.empty(m, np.int64),
-        np.empty((_GROUPS, max_bins), np.int64),
-        np.empty((_GROUPS, max_bins), np.int64),
-        np.empty((_GROUPS, 3)),
-    )
+        size, depth = size * 2, depth + 1
+    lo_pad = lo2 - _PAD * (1.0 + lo2)
+    hi_pad = hi2 + _PAD * (1.0 + hi2)
+    rlo, rhi = np.sqrt(np.maximum(lo_pad, 0.0)), np.sqrt(hi_pad)
+    scratch = _scratch(m, slab[1])
     # the boxes' voters, stacked: a split writes its 8 children's lists (n each) above
     # everything still in use; a popped box's region ends where its siblings' lists end
     buf = np.empty(8 * m * (depth + 1) + m, np.int32)
-    for v in range(m):
-        buf[v] = v
+    buf[:m] = np.arange(m)
     stack = np.empty((8 * (depth + 2), 7), np.int64)  # corner (3), edge, offset, n, region end
     top = _push(stack, 0, 0, 0, 0, size, 0, m, m)
-    visits = 0
-    slab_pairs = 0
+    visits = slab_pairs = 0
     count = np.empty(8, np.int64)
     order = np.empty(8, np.int64)
     while top > 0:
@@ -260,41 +294,16 @@ def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
             continue
         if slab[0] <= edge <= slab[1] and n > slab[2]:
             slab_pairs += n
+            corner = (bx, by, bz)
             n = _slab_bound(
-                px,
-                py,
-                pz,
-                rlo,
-                rhi,
-                buf,
-                off,
-                n,
-                (bx, by, bz),
-                edge,
-                shape,
-                best,
-                best_flat,
-                scratch,
+                px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, best_flat, scratch
             )
             if n < 0:
                 continue
         visits += n
         half = edge // 2
-        count[:] = 0
-        if half == 1:  # voxel children: the oracle's test, in its float64 arithmetic
-            for t in range(n):
-                v = buf[off + t]
-                dx0, dy0, dz0 = bx - px[v], by - py[v], bz - pz[v]
-                dx1, dy1, dz1 = dx0 + 1.0, dy0 + 1.0, dz0 + 1.0
-                for c in range(8):
-                    dx = dx1 if c & 4 else dx0
-                    dy = dy1 if c & 2 else dy0
-                    dz = dz1 if c & 1 else dz0
-                    d2 = (dx * dx + dy * dy) + dz * dz
-                    if open_:
-                        count[c] += (d2 > lo2[v]) & (d2 < hi2[v])
-                    else:
-                        count[c] += (d2 >= lo2[v]) & (d2 <= hi2[v])
+        if half == 1:
+            _voxel_counts(px, py, pz, lo2, hi2, open_, buf, off, n, bx, by, bz, count)
             for c in range(8):
                 i, j, k = bx + (c >> 2), by + ((c >> 1) & 1), bz + (c & 1)
                 if i < nx and j < ny and k < nz:
@@ -303,17 +312,7 @@ def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
                         best, best_flat = count[c], flat
             continue
         base = region_end
-        for t in range(n):
-            v = buf[off + t]
-            nx0, nx1, fx0, fx1 = _axis_ranges(px[v], bx, half, nx)
-            ny0, ny1, fy0, fy1 = _axis_ranges(py[v], by, half, ny)
-            nz0, nz1, fz0, fz1 = _axis_ranges(pz[v], bz, half, nz)
-            lo, hi = lo_pad[v], hi_pad[v]
-            for c in range(8):
-                near = (nx1 if c & 4 else nx0) + (ny1 if c & 2 else ny0) + (nz1 if c & 1 else nz0)
-                far = (fx1 if c & 4 else fx0) + (fy1 if c & 2 else fy0) + (fz1 if c & 1 else fz0)
-                buf[base + c * n + count[c]] = v  # kept only if it hits: branch-free
-                count[c] += (near <= hi) & (far >= lo)
+        _split(px, py, pz, lo_pad, hi_pad, buf, off, n, bx, by, bz, half, shape, base, count)
         kept = 0
         for c in range(8):
             i, j, k = bx + (c >> 2) * half, by + ((c >> 1) & 1) * half, bz + (c & 1) * half

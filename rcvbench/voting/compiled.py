@@ -81,52 +81,19 @@ def _slab_bound(px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, be
     that can still vote where the peak can be, compacted to the front of buf[off:off + n], or
     -1 when no voxel of the box can beat (best, best_flat)."""
     ux, uy, uz, dist, lo, hi, group, lo_bin, hi_bin, hist, hot, gm = scratch
-    bx, by, bz = corner
-    nx, ny, nz = shape
     a = (edge - 1) / 2.0
     reach = a * math.sqrt(3.0)
-    cx, cy, cz = bx + a, by + a, bz + a
+    cx, cy, cz = corner[0] + a, corner[1] + a, corner[2] + a
     for t in range(n):  # gathered once, so the passes below run on contiguous arrays
         v = buf[off + t]
         ux[t], uy[t], uz[t] = cx - px[v], cy - py[v], cz - pz[v]
         lo[t], hi[t] = rlo[v], rhi[v]
-    mx = my = mz = 0.0
     for t in range(n):  # n = u / D: the direction from the voter to the box centre
         d = math.sqrt(ux[t] * ux[t] + uy[t] * uy[t] + uz[t] * uz[t])
         inv = 1.0 / max(d, 1e-12)
         ux[t], uy[t], uz[t] = ux[t] * inv, uy[t] * inv, uz[t] * inv
         dist[t] = d
-        mx += ux[t]
-        my += uy[t]
-        mz += uz[t]
-    length = math.sqrt(mx * mx + my * my + mz * mz)
-    if length < 1e-12:
-        mx, my, mz = 1.0, 0.0, 0.0
-    else:
-        mx, my, mz = mx / length, my / length, mz / length
-    # e, f: two unit axes perpendicular to m; a voter's group is the signs of n.e and n.f
-    ex, ey, ez = (1.0, 0.0, 0.0) if abs(mx) < 0.9 else (0.0, 1.0, 0.0)
-    dot = ex * mx + ey * my + ez * mz
-    ex, ey, ez = ex - dot * mx, ey - dot * my, ez - dot * mz
-    length = math.sqrt(ex * ex + ey * ey + ez * ez)
-    ex, ey, ez = ex / length, ey / length, ez / length
-    fx, fy, fz = my * ez - mz * ey, mz * ex - mx * ez, mx * ey - my * ex
-    for t in range(n):
-        on_e = ux[t] * ex + uy[t] * ey + uz[t] * ez > 0
-        on_f = ux[t] * fx + uy[t] * fy + uz[t] * fz > 0
-        group[t] = 2 * np.int64(on_e) + np.int64(on_f)
-    gm[:] = 0.0
-    for t in range(n):
-        g = group[t]
-        gm[g, 0] += ux[t]
-        gm[g, 1] += uy[t]
-        gm[g, 2] += uz[t]
-    for g in range(_GROUPS):
-        length = math.sqrt(gm[g, 0] ** 2 + gm[g, 1] ** 2 + gm[g, 2] ** 2)
-        if length < 1e-12:
-            gm[g, 0], gm[g, 1], gm[g, 2] = mx, my, mz
-        else:
-            gm[g, 0], gm[g, 1], gm[g, 2] = gm[g, 0] / length, gm[g, 1] / length, gm[g, 2] / length
+    _group_directions(ux, uy, uz, n, group, gm)
     n_bins = int(2 * reach / _BIN) + 2
     for t in range(n):  # each voter's bins along t = m_g.delta (-1: every bin, -2: none)
         g = group[t]
@@ -151,8 +118,68 @@ def _slab_bound(px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, be
     for g in range(_GROUPS):
         for b in range(1, n_bins + 1):
             hist[g, b] += hist[g, b - 1]
+    args = (corner, edge, shape, gm, hist, everywhere, n_bins, best, best_flat, hot)
+    if not _hot_bins(*args):
+        return -1
+    kept = 0
+    for t in range(n):  # useful: a hot bin of its group lies in its range
+        b0 = lo_bin[t]
+        buf[off + kept] = buf[off + t]  # kept only if useful: branch-free
+        if b0 >= 0:
+            kept += hot[group[t], hi_bin[t] + 1] > hot[group[t], b0]
+        else:
+            kept += b0 == -1
+    return kept
+
+
+@_jit(fastmath=True)
+def _group_directions(ux, uy, uz, n, group, gm):
+    """Each voter's group (the signs of n.e and n.f, e and f two unit axes perpendicular to
+    the voters' mean direction m) into group (n,), and each group's unit mean direction m_g
+    into gm (G, 3) (m itself for an empty group)."""
+    mx, my, mz = ux[:n].sum(), uy[:n].sum(), uz[:n].sum()
+    length = math.sqrt(mx * mx + my * my + mz * mz)
+    if length < 1e-12:
+        mx, my, mz = 1.0, 0.0, 0.0
+    else:
+        mx, my, mz = mx / length, my / length, mz / length
+    ex, ey, ez = (1.0, 0.0, 0.0) if abs(mx) < 0.9 else (0.0, 1.0, 0.0)
+    dot = ex * mx + ey * my + ez * mz
+    ex, ey, ez = ex - dot * mx, ey - dot * my, ez - dot * mz
+    length = math.sqrt(ex * ex + ey * ey + ez * ez)
+    ex, ey, ez = ex / length, ey / length, ez / length
+    fx, fy, fz = my * ez - mz * ey, mz * ex - mx * ez, mx * ey - my * ex
+    for t in range(n):
+        on_e = ux[t] * ex + uy[t] * ey + uz[t] * ez > 0
+        on_f = ux[t] * fx + uy[t] * fy + uz[t] * fz > 0
+        group[t] = 2 * np.int64(on_e) + np.int64(on_f)
+    gm[:] = 0.0
+    for t in range(n):
+        g = group[t]
+        gm[g, 0] += ux[t]
+        gm[g, 1] += uy[t]
+        gm[g, 2] += uz[t]
+    for g in range(_GROUPS):
+        length = math.sqrt(gm[g, 0] ** 2 + gm[g, 1] ** 2 + gm[g, 2] ** 2)
+        if length < 1e-12:
+            gm[g, 0], gm[g, 1], gm[g, 2] = mx, my, mz
+        else:
+            gm[g, 0], gm[g, 1], gm[g, 2] = gm[g, 0] / length, gm[g, 1] / length, gm[g, 2] / length
+
+
+@_jit(fastmath=True)
+def _hot_bins(corner, edge, shape, gm, hist, everywhere, n_bins, best, best_flat, hot):
+    """Each voxel's bound (the voters counting everywhere plus, per group, its histogram at
+    the voxel's bin along m_g); the bins of the voxels whose bound can still beat (best,
+    best_flat) are *hot*. hot (G, n_bins + 1) becomes, per group, the number of hot bins
+    before each bin. Returns whether any voxel is hot."""
+    bx, by, bz = corner
+    nx, ny, nz = shape
+    a = (edge - 1) / 2.0
+    reach = a * math.sqrt(3.0)
+    cx, cy, cz = bx + a, by + a, bz + a
     hot[:, : n_bins + 1] = 0
-    n_hot = 0
+    any_hot = False
     bins = np.empty(_GROUPS, np.int64)
     for i in range(bx, min(bx + edge, nx)):
         for j in range(by, min(by + edge, ny)):
@@ -166,26 +193,16 @@ def _slab_bound(px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, be
                     bins[g] = t_bin
                     bound += hist[g, t_bin]
                 if bound > best or (bound == best and row + k <= best_flat):
-                    n_hot += 1
+                    any_hot = True
                     for g in range(_GROUPS):
                         hot[g, bins[g]] = 1
-    if n_hot == 0:
-        return -1
-    for g in range(_GROUPS):  # hot[g, b] := hot bins of group g before bin b
+    for g in range(_GROUPS):
         running = 0
         for b in range(n_bins + 1):
             h = hot[g, b]
             hot[g, b] = running
             running += h
-    kept = 0
-    for t in range(n):
-        b0 = lo_bin[t]
-        buf[off + kept] = buf[off + t]  # kept only if useful: branch-free
-        if b0 >= 0:
-            kept += hot[group[t], hi_bin[t] + 1] > hot[group[t], b0]
-        else:
-            kept += b0 == -1
-    return kept
+    return any_hot
 
 
 @_jit

@@ -293,7 +293,7 @@ def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
     lo_pad = lo2 - _PAD * (1.0 + lo2)
     hi_pad = hi2 + _PAD * (1.0 + hi2)
     rlo, rhi = np.sqrt(np.maximum(lo_pad, 0.0)), np.sqrt(hi_pad)
-    scratch = _scratch(m, slab[1])
+    scratch = _scratch(m, min(slab[1], size))  # no box is larger than the root
     # the boxes' voters, stacked: a split writes its 8 children's lists (n each) above
     # everything still in use; a popped box's region ends where its siblings' lists end
     buf = np.empty(8 * m * (depth + 1) + m, np.int32)

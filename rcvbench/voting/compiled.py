@@ -49,7 +49,7 @@ _GROUPS = 4
 
 
 def _jit(fn=None, fastmath=False):
-    """numba.njit, compiled once and cached on disk (6-10 s the first time, then loaded;
+    """numba.njit, compiled once and cached on disk (6-15 s the first time, then loaded;
     where numba finds no writable cache location, compiled in every process instead).
     fastmath only where the results are bounds with margins, never on the exact vote test."""
     if fn is None:

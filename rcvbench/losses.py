@@ -5,6 +5,11 @@ Segmentation (ED_S, or the first channel of ED_SM) takes per-point logits::
     bce            L_bce, binary cross-entropy on the sigmoid of the logits
     seg_smooth_l1  L_s (PVNet style), smooth L1 between sigmoid probability and label
 
+Both take ``pos_weight`` w, the weight of a foreground point's term (``loss.seg_pos_weight``;
+1, the paper's: every point weighs the same). The mean still divides by the point count, as
+``torch``'s ``pos_weight`` does, so w > 1 scales the foreground's gradient by w and moves
+the best constant prediction from the share f to w f / (w f + 1 - f).
+
 Regression (ED_M, or the radii channels of ED_SM) takes radii ``r_hat (B, M, K)`` against GT
 ``r (B, M, K)``, with ``eps = r_hat - r``::
 
@@ -33,7 +38,8 @@ Variants for the ablations (Tab. e2evs2s), :data:`VARIANTS`::
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -63,16 +69,26 @@ def _masked_mean(values: torch.Tensor, valid: torch.Tensor | None) -> torch.Tens
 # --- segmentation ------------------------------------------------------------------------
 
 
-def bce(logits: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor | None = None):
-    """L_bce: binary cross-entropy of sigmoid(logits) against 0/1 labels.
+def _class_weight(labels: torch.Tensor, pos_weight: float) -> torch.Tensor | float:
+    """Per-point weight (B, N): ``pos_weight`` on the foreground, 1 elsewhere."""
+    return 1.0 if pos_weight == 1.0 else 1.0 + (pos_weight - 1.0) * labels
+
+
+def bce(
+    logits: torch.Tensor,
+    labels: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    pos_weight: float = 1.0,
+) -> torch.Tensor:
+    """L_bce: binary cross-entropy of sigmoid(logits) against 0/1 labels, the foreground's
+    terms weighted by ``pos_weight``.
 
     logits: (B, N) raw scores.  labels: (B, N) float 0/1.  valid: (B, N) bool or None.
     Returns () mean over valid points.
     """
-    per_point = F.binary_cross_entropy_with_logits(
-        logits, labels.to(logits.dtype), reduction="none"
-    )
-    return _masked_mean(per_point, valid)
+    labels = labels.to(logits.dtype)
+    per_point = F.binary_cross_entropy_with_logits(logits, labels, reduction="none")
+    return _masked_mean(per_point * _class_weight(labels, pos_weight), valid)
 
 
 def seg_smooth_l1(
@@ -80,14 +96,17 @@ def seg_smooth_l1(
     labels: torch.Tensor,
     valid: torch.Tensor | None = None,
     sl1_beta: float = 1.0,
+    pos_weight: float = 1.0,
 ) -> torch.Tensor:
-    """L_s for segmentation (PVNet style): SL1(sigmoid(logits) - labels).
+    """L_s for segmentation (PVNet style): SL1(sigmoid(logits) - labels), the foreground's
+    terms weighted by ``pos_weight``.
 
     logits: (B, N).  labels: (B, N) float 0/1.  valid: (B, N) bool or None.
     Returns () mean over valid points.
     """
-    per_point = smooth_l1(torch.sigmoid(logits) - labels.to(logits.dtype), sl1_beta)
-    return _masked_mean(per_point, valid)
+    labels = labels.to(logits.dtype)
+    per_point = smooth_l1(torch.sigmoid(logits) - labels, sl1_beta)
+    return _masked_mean(per_point * _class_weight(labels, pos_weight), valid)
 
 
 # --- regression --------------------------------------------------------------------------
@@ -220,13 +239,22 @@ VARIANTS: dict[str, LossVariant] = {
 }
 
 
-def loss_variant(name: str) -> LossVariant:
-    """The variant called ``name`` (``loss.name`` of the config)."""
+def loss_variant(name: str, seg_pos_weight: float = 1.0) -> LossVariant:
+    """The variant called ``name`` (``loss.name`` of the config), its segmentation loss
+    weighting the foreground by ``seg_pos_weight`` (``loss.seg_pos_weight``)."""
     if name not in VARIANTS:
         raise ConfigError(
             f"loss.name: unknown loss {name!r} (expected one of {', '.join(VARIANTS)})"
         )
-    return VARIANTS[name]
+    variant = VARIANTS[name]
+    if seg_pos_weight == 1.0:
+        return variant
+    return replace(variant, seg=partial(variant.seg, pos_weight=seg_pos_weight))
+
+
+def variant_of(loss_cfg: LossConfig) -> LossVariant:
+    """The loss variant a config's ``loss`` section names, with its foreground weight."""
+    return loss_variant(loss_cfg.name, loss_cfg.seg_pos_weight)
 
 
 __all__ = [
@@ -238,6 +266,7 @@ __all__ = [
     "radial_pair_loss_reference",
     "regression_loss",
     "alpha_beta",
+    "variant_of",
     "LossVariant",
     "VARIANTS",
     "loss_variant",

@@ -202,7 +202,7 @@ def fit(
     once at the start with the resumed rows); train() uses it to keep history.json current.
     """
     module = model.networks()[network]
-    variant = losses.loss_variant(cfg.loss.name)
+    variant = losses.variant_of(cfg.loss)
     step_loss = STEP_LOSSES[network]
     budget = Budget.of(cfg, network)
     train_set = budget.training_frames(train_set)

@@ -61,7 +61,7 @@ def main() -> None:
     model = build_model(cfg, object_diameter=samples.model.diameter)
     path = runs.checkpoint_path(args.probe, args.obj, network, args.which)
     runs.load_network(model, network, runs.load_checkpoint(path, cfg, network, device))
-    variant = losses.loss_variant(cfg.loss.name)
+    variant = losses.variant_of(cfg.loss)
     alpha, beta = losses.alpha_beta(cfg.train.epochs - 1, cfg.loss)
     batch = train.Budget.of(cfg, network).batch
     step_loss = train.STEP_LOSSES[network]

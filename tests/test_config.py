@@ -56,6 +56,7 @@ def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
         ("[data]\nn_foreground = 99999999\n", "data.n_foreground"),
         ("[voting]\nrho = -1.0\n", "voting.rho"),
         ("[model]\nseg_prior = 1.0\n", "model.seg_prior"),
+        ("[loss]\nseg_pos_weight = 0.0\n", "loss.seg_pos_weight"),
         ('[eval]\ncheckpoint = "first"\n', "eval.checkpoint"),
         ("[eval]\nfg_gate = -0.5\n", "eval.fg_gate"),
         ("[eval]\nicp_robust_rel = -0.1\n", "eval.icp_robust_rel"),
@@ -149,6 +150,7 @@ MOVES = {
     "model.seg_prior": (0.03, {"ed_s", "ed_sm", "training", "group", "cell"}),
     "model.voter_centre": ("median", {"ed_m", "training", "group", "cell"}),
     "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
+    "loss.seg_pos_weight": (4.0, SEG),
     "loss.alpha_beta_switch_epoch": (2, REG),
     "loss.alpha_beta_before": ((0.5, 0.5), REG),
     "loss.alpha_beta_after": ((0.5, 0.5), REG),

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from rcvbench import losses
 from rcvbench.config import LossConfig, preset
@@ -105,6 +106,38 @@ def test_seg_smooth_l1_matches_hand_computation():
     labels = torch.tensor([[1.0, 0.0, 0.0]])
     valid = torch.tensor([[True, True, False]])
     assert losses.seg_smooth_l1(logits, labels, valid).item() == pytest.approx(0.203125)
+
+
+def test_foreground_weight_scales_the_foreground_terms_only():
+    # w = 4 on the label-1 point: (4 ln 2 + ln 4) / 2 valid points; L_s: (4 * 0.125 + 0.28125) / 2.
+    logits = torch.tensor([[0.0, math.log(3.0), 50.0]])
+    labels = torch.tensor([[1.0, 0.0, 1.0]])
+    valid = torch.tensor([[True, True, False]])
+    assert losses.bce(logits, labels, valid, pos_weight=4.0).item() == pytest.approx(
+        3.0 * math.log(2), rel=1e-6
+    )
+    assert losses.seg_smooth_l1(logits, labels, valid, pos_weight=4.0).item() == pytest.approx(
+        (4 * 0.125 + 0.28125) / 2
+    )
+
+
+def test_foreground_weight_is_torchs_pos_weight():
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn(3, 50, generator=gen)
+    labels = (torch.rand(3, 50, generator=gen) < 0.1).float()
+    expected = F.binary_cross_entropy_with_logits(logits, labels, pos_weight=torch.tensor(20.0))
+    assert losses.bce(logits, labels, pos_weight=20.0).item() == pytest.approx(expected.item())
+
+
+def test_a_config_variant_carries_its_foreground_weight():
+    logits, labels = torch.tensor([[0.0, 1.0]]), torch.tensor([[1.0, 0.0]])
+    paper = losses.variant_of(LossConfig())
+    assert paper is losses.VARIANTS["Lr+Lbce"]  # w = 1 is the paper's loss itself
+    weighted = losses.variant_of(LossConfig(name="Ls", seg_pos_weight=10.0))
+    assert not weighted.pair and weighted.name == "Ls"
+    assert weighted.seg(logits, labels, None).item() == pytest.approx(
+        losses.seg_smooth_l1(logits, labels, None, pos_weight=10.0).item()
+    )
 
 
 def test_alpha_beta_follows_the_paper_schedule():

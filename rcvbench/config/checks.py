@@ -118,6 +118,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
             f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "
             "(a foreground share; 0 keeps the backend's init)"
         )
+    if not cfg.loss.seg_pos_weight > 0.0:
+        raise ConfigError(
+            f"{source}: loss.seg_pos_weight = {cfg.loss.seg_pos_weight!r} must be > 0 "
+            "(the foreground's weight in the segmentation loss; 1 is the paper's)"
+        )
     if not cfg.data.objects:
         raise ConfigError(f"{source}: data.objects is empty (expected at least one obj_id)")
     if cfg.synth.objects_per_scene > cfg.synth.n_objects:

@@ -159,6 +159,10 @@ class LossConfig:
     """The loss variant (Tab. e2evs2s) and the alpha/beta schedule of L_r (Eq. 6)."""
 
     name: str = setting("Lr+Lbce", *_ALL_NETS, views={ED_S: _seg_loss})
+    # Weight w of a foreground point in the segmentation loss (1: the paper's unweighted
+    # L_bce). Not the paper's; for objects whose foreground is ~1 % of the N points, where
+    # an ED_S can stay "all background" (docs/decisions.md has the measured effect).
+    seg_pos_weight: float = setting(1.0, *_SEG_NETS, omit_default=True)
     alpha_beta_switch_epoch: int = setting(100, *_REG_NETS)
     alpha_beta_before: tuple[float, float] = setting((0.8, 0.2), *_REG_NETS)
     alpha_beta_after: tuple[float, float] = setting((0.2, 0.8), *_REG_NETS)

@@ -47,7 +47,7 @@ def bench_backends(
     from rcvbench.train import STEP_LOSSES
 
     seg_batch, reg_batch = _batches(samples, cfg, device)
-    variant = losses.loss_variant(cfg.loss.name)
+    variant = losses.variant_of(cfg.loss)
     item_s = seconds / (4 * max(1, len(backends)))
     rows = []
     for name in backends:

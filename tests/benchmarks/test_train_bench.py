@@ -103,7 +103,7 @@ def _stepper(cfg, network: str, device: torch.device, as_written: bool = False):
             elif isinstance(layer, SharedMLP):
                 layer.forward = layer.reference
     optimizer = torch.optim.Adam(module.parameters(), lr=cfg.train.lr)
-    variant = losses.loss_variant(cfg.loss.name)
+    variant = losses.variant_of(cfg.loss)
 
     def step(batch):
         loss, _ = train.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
@@ -238,7 +238,7 @@ def test_bench_batch_norm_reestimate(benchmark, synth_dataset):
         torch.manual_seed(0)
         model = models.build_model(cfg)
         module = model.networks()["ed_s"]
-        variant = losses.loss_variant(cfg.loss.name)
+        variant = losses.variant_of(cfg.loss)
 
         def forward(batch):
             return train.STEP_LOSSES["ed_s"](model, batch, variant, 0.8, 0.2)

@@ -2,7 +2,9 @@
 
 Read top to bottom: :func:`train` opens the data, then for every object in
 ``cfg.data.objects`` builds a model and fits each of its networks in turn with :func:`fit`,
-whose epoch loop is the whole story::
+whose epoch loop is the whole story (a cascade's ED_M, which learns from GT voters and needs
+nothing of ED_S, fits beside it in a second process on a multi-core CPU,
+``train.side_process``: the same weights as in turn, at the threads each got)::
 
     cascade   ED_S  on the N scene points, loss L_bce or L_s, batch train.batch_seg
               ED_M  on the GT foreground (up to M voters), L_r or L_eps, batch train.batch_reg
@@ -45,7 +47,11 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 import shutil
+import subprocess
+import sys
+import tempfile
 import time
 from collections import deque
 from collections.abc import Callable
@@ -58,6 +64,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
 
 from rcvbench import losses, runs
+from rcvbench.atomic import atomic_write_bytes
 from rcvbench.config import Config, save
 from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
@@ -144,39 +151,157 @@ def _train(
 
     source = sample_source(cfg, run_dir, dataset, progress, cache_dir)
     result = TrainResult(run_dir=run_dir)
+    threads = torch.get_num_threads()
     for obj_id in cfg.data.objects:
         samples = source(cfg.data.train_split, obj_id)
         train_set, val_set = split_train_val(samples, cfg, obj_id)
-        runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, "init"))
-        diameter = getattr(getattr(samples, "model", None), "diameter", None)
-        model = build_model(cfg, object_diameter=diameter).to(device)
+        model = _build(cfg, samples, obj_id, device)
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
+        side = _side_network(cfg, model, device, dataset, threads)
+        aside = _Aside(cfg, run_dir, dataset, cache_dir, obj_id, side, resume) if side else None
+        try:
+            for network in model.networks():
+                if network == side:
+                    continue
+
+                def on_epoch(rows, obj_id=obj_id, network=network):
+                    result.history[obj_id][network] = rows
+                    runs.write_history(run_dir, result.history)
+
+                with runs.torch_threads(threads - 1 if side else threads):
+                    fit(
+                        model,
+                        network,
+                        obj_id,
+                        train_set,
+                        val_set,
+                        cfg,
+                        run_dir,
+                        device,
+                        resume=resume,
+                        progress=progress,
+                        recorder=recorder,
+                        on_epoch=on_epoch,
+                    )
+            if aside is not None:
+                result.history[obj_id][side] = aside.result(recorder)
+        finally:
+            if aside is not None:
+                aside.close()
         for network in model.networks():
-
-            def on_epoch(rows, obj_id=obj_id, network=network):
-                result.history[obj_id][network] = rows
-                runs.write_history(run_dir, result.history)
-
-            fit(
-                model,
-                network,
-                obj_id,
-                train_set,
-                val_set,
-                cfg,
-                run_dir,
-                device,
-                resume=resume,
-                progress=progress,
-                recorder=recorder,
-                on_epoch=on_epoch,
-            )
             result.checkpoints[obj_id][network] = runs.checkpoint_path(
                 run_dir, obj_id, network, "best"
             )
         runs.write_history(run_dir, result.history)
     result.seconds = time.perf_counter() - t_start
     return result
+
+
+def _build(cfg: Config, samples: Dataset, obj_id: int, device: torch.device):
+    """The object's model at its initial weights (seeded per object, so every process that
+    builds it gets the same ones)."""
+    runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, "init"))
+    diameter = getattr(getattr(samples, "model", None), "diameter", None)
+    return build_model(cfg, object_diameter=diameter).to(device)
+
+
+# --- ED_M beside ED_S ----------------------------------------------------------------------
+
+
+def _side_network(
+    cfg: Config, model: Cascade | Parallel, device: torch.device, dataset: Any, threads: int
+) -> str | None:
+    """The network to train in a second process (``train.side_process``), or None: a
+    cascade's ED_M, on the CPU with 2 or more threads, where the data can be reopened in
+    another process (a dataset, not a SampleSource callable)."""
+    if not cfg.train.side_process or device.type != "cpu" or threads < 2:
+        return None
+    if "ed_m" not in model.networks():
+        return None
+    if callable(dataset) and not hasattr(dataset, "frame_keys"):
+        return None
+    return "ed_m"
+
+
+def _fit_aside(job: Path) -> None:
+    """A second process's whole job (``python -c ... _fit_aside(job)``): :func:`fit` of one
+    network on one thread, the model built as :func:`_train` builds it. ``job/args.pkl``
+    holds fit's inputs; ``job/result.pkl`` gets (True, (rows, recorder calls)) or (False,
+    the exception)."""
+    cfg, run_dir, dataset, cache_dir, obj_id, network, resume = pickle.loads(
+        (job / "args.pkl").read_bytes()
+    )
+    try:
+        torch.set_num_threads(1)
+        device = torch.device("cpu")
+        samples = sample_source(cfg, run_dir, dataset, False, cache_dir)(
+            cfg.data.train_split, obj_id
+        )
+        train_set, val_set = split_train_val(samples, cfg, obj_id)
+        model = _build(cfg, samples, obj_id, device)
+        log = _CallLog()
+        rows = fit(
+            model, network, obj_id, train_set, val_set, cfg, run_dir, device, resume, False, log
+        )
+        outcome: tuple[bool, Any] = (True, (rows, log.calls))
+    except Exception as err:  # handed to the parent, which raises it
+        outcome = (False, err)
+    atomic_write_bytes(job / "result.pkl", pickle.dumps(outcome))
+
+
+class _CallLog:
+    """A TrainingRecorder that keeps its calls, for the parent's recorder to replay."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple[Any, ...], dict[str, float]]] = []
+
+    def log_step(self, step: int, network: str, **scalars: float) -> None:
+        self.calls.append(("log_step", (step, network), scalars))
+
+    def log_epoch(self, epoch: int, network: str, **scalars: float) -> None:
+        self.calls.append(("log_epoch", (epoch, network), scalars))
+
+
+class _Aside:
+    """:func:`_fit_aside` in a new Python process (not multiprocessing's spawn, which would
+    run the caller's main script again), started at once. :meth:`result` waits for its
+    history rows (replaying its recorder calls into ``recorder``) or raises what it raised;
+    :meth:`close` ends it, so an interrupted parent leaves no training behind."""
+
+    def __init__(self, cfg, run_dir, dataset, cache_dir, obj_id, network, resume) -> None:
+        self._label = f"obj_{obj_id:06d}/{network}"
+        self._job = Path(tempfile.mkdtemp(prefix="rcvbench-aside-"))
+        args = (cfg, run_dir, dataset, cache_dir, obj_id, network, resume)
+        (self._job / "args.pkl").write_bytes(pickle.dumps(args))
+        code = "import sys; from rcvbench import train; train._fit_aside(train.Path(sys.argv[1]))"
+        # the child imports this rcvbench, wherever the caller's sys.path found it
+        here = str(Path(__file__).resolve().parents[1])
+        env = {
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])),
+        }
+        self._process = subprocess.Popen([sys.executable, "-c", code, str(self._job)], env=env)
+
+    def result(self, recorder: TrainingRecorder | None) -> list[dict[str, float]]:
+        code = self._process.wait()
+        path = self._job / "result.pkl"
+        if not path.exists():
+            raise RuntimeError(
+                f"{self._label}: its training process ended without a result (exit code {code})"
+            )
+        ok, payload = pickle.loads(path.read_bytes())
+        if not ok:
+            raise payload
+        rows, calls = payload
+        for name, args, scalars in calls if recorder is not None else ():
+            getattr(recorder, name)(*args, **scalars)
+        return rows
+
+    def close(self) -> None:
+        if self._process.poll() is None:
+            self._process.terminate()
+            self._process.wait()
+        shutil.rmtree(self._job, ignore_errors=True)
 
 
 # --- one network ---------------------------------------------------------------------------

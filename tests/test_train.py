@@ -618,3 +618,72 @@ def test_samples_without_foreground_are_masked_not_fatal(mlp_backend):
     assert mixed.item() == pytest.approx(alone.item(), rel=1e-6)
     none, parts = train.reg_step(model, collate([empty, empty]), variant, 0.8, 0.2)
     assert none.item() == 0.0 and not none.requires_grad
+
+
+# --- ED_M beside ED_S ----------------------------------------------------------------------
+
+
+def _ci_run(threads: int, epochs: int = 1) -> config.Config:
+    # the real ci networks: the second process builds its own, so mlp_backend cannot reach it
+    cfg = config.preset("ci")
+    return replace(cfg, train=replace(cfg.train, epochs=epochs, threads=threads, device="cpu"))
+
+
+def test_ed_m_beside_ed_s_ends_with_the_weights_of_training_them_in_turn(tmp_path, monkeypatch):
+    started = []
+
+    class Spied(train._Aside):
+        def __init__(self, *args):
+            super().__init__(*args)
+            started.append((args[-2], self._process.pid))
+
+    monkeypatch.setattr(train, "_Aside", Spied)
+    in_turn = train.train(_ci_run(threads=1), tmp_path / "in_turn", progress=False)
+    assert not started
+    log = Recorder()
+    beside = train.train(_ci_run(threads=2), tmp_path / "beside", progress=False, recorder=log)
+    assert [network for network, _ in started] == ["ed_m"]
+    # ED_S here on 1 thread, ED_M in the second process on 1: both as in turn on 1 thread
+    for network in ("ed_s", "ed_m"):
+        a, b = (_last_weights(r.run_dir, [network])[network] for r in (in_turn, beside))
+        assert all(torch.equal(a[k], b[k]) for k in a), network
+    timeless = lambda rows: [{k: v for k, v in r.items() if "seconds" not in k} for r in rows]  # noqa: E731
+    for network in ("ed_s", "ed_m"):
+        assert timeless(beside.history[1][network]) == timeless(in_turn.history[1][network])
+    assert {n for _, n, _ in log.steps} == {"obj_000001/ed_s", "obj_000001/ed_m"}
+    assert [e for e, n, _ in log.epochs if n.endswith("ed_m")] == [0]  # replayed from there
+    history = json.loads((beside.run_dir / "history.json").read_text())
+    assert list(history["obj_000001"]) == ["ed_s", "ed_m"]
+    assert torch.get_num_threads() == 1  # one_thread's, given back
+
+
+def test_a_failure_in_the_second_process_is_raised_here(tmp_path):
+    cfg = _ci_run(threads=2)
+    train.train(cfg, tmp_path, progress=False)  # a generated dataset to point at
+    aside = train._Aside(cfg, tmp_path, None, None, 99, "ed_m", True)  # no obj 99 there
+    try:
+        with pytest.raises(DatasetError, match="99"):
+            aside.result(None)
+    finally:
+        aside.close()
+    killed = train._Aside(cfg, tmp_path / "elsewhere", None, None, 1, "ed_m", True)
+    killed._process.kill()
+    with pytest.raises(RuntimeError, match="obj_000001/ed_m: its training process ended"):
+        killed.result(None)
+    killed.close()
+    assert not killed._job.exists()
+
+
+def test_ed_m_trains_in_turn_where_a_second_process_cannot_help(mlp_backend, tmp_path):
+    model = models.build_model(small_cfg())
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    off = small_cfg(threads=2, side_process=False)
+    assert train._side_network(small_cfg(threads=2), model, cpu, None, 2) == "ed_m"
+    assert train._side_network(off, model, cpu, None, 2) is None  # switched off
+    assert train._side_network(small_cfg(), model, cpu, None, 1) is None  # one thread
+    assert train._side_network(small_cfg(), model, cuda, None, 2) is None  # on a GPU
+    assert train._side_network(small_cfg(), model, cpu, fake_source(), 2) is None  # a callable
+    parallel = models.build_model(
+        replace(small_cfg(), model=replace(small_cfg().model, architecture="parallel"))
+    )
+    assert train._side_network(small_cfg(), parallel, cpu, None, 2) is None  # one network

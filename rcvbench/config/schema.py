@@ -206,6 +206,10 @@ class TrainConfig:
     seg_bn_batches: int = setting(0, *_SEG_NETS, omit_default=True)
     device: str = setting("auto")
     threads: int = setting(0)  # torch intra-op threads; 0 -> os.cpu_count()
+    # A cascade on the CPU with 2 or more threads trains ED_M in a second process beside
+    # ED_S (ED_S on threads - 1, ED_M on 1): ED_M learns from GT voters, so it needs nothing
+    # of ED_S, and its small steps gain nothing from a second thread (train.py).
+    side_process: bool = setting(True)
     val_fraction: float = setting(0.1, *_ALL_NETS)  # training split held out for validation
     # What ranks the epochs for ``<network>_best.pt``: mIoU at this threshold (ED_S, ED_SM)
     # and VCS at this rho in metres (ED_M, ED_SM). Training settings, so that evaluating at

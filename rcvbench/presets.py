@@ -113,9 +113,12 @@ def _cpu(
 
 
 def _easy() -> Config:
-    # Does the pipeline learn: ED_S 160 steps (~4 min on 2 quiet cores), ED_M 1,000 (~2.5
-    # min); ablations/easy_budget.toml and easy_steps.toml measured the alternatives. 2,400
-    # training frames of light clutter (~2 min to generate, once); 80 test frames of obj 1.
+    # Does the pipeline learn: ED_S 160 steps (~5 min on one core), ED_M 2,500 (~6 min on
+    # the other, beside it: train.side_process); ablations/easy_budget.toml, easy_steps.toml
+    # and easy_reg.toml measured the alternatives. ED_M's voters centred on their median:
+    # with it 2,500 steps gave +11 to +15 points of ADD(S) before ICP over 1,000 on 40 other
+    # scenes (3 seeds; with the box centre more steps lost them, reports/voter_centre.md).
+    # 2,400 training frames of light clutter (~2 min to generate, once); 80 test frames.
     # The foreground gated at 0.5 diameters: ED_S also marks patches of the neighbours, and
     # on 40 other scenes the gate gave +10.0 +- 4.3 points of ADD(S) after ICP. BatchNorm
     # from the epoch's own last batches, 2 for ED_S: from 8 fresh ones it was 27 % of ED_S's
@@ -126,7 +129,8 @@ def _easy() -> Config:
         "easy",
         200,
         160,
-        1000,
+        2500,
+        voter_centre="median",
         fg_gate=0.5,
         seg_bn_batches=2,
         bn_source="epoch",

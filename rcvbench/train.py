@@ -159,6 +159,8 @@ def _train(
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
         side = _side_network(cfg, model, device, dataset, threads)
         aside = _Aside(cfg, run_dir, dataset, cache_dir, obj_id, side, resume) if side else None
+        if aside is not None and progress:
+            print(f"{aside.label}: trains in a second process beside the first", file=sys.stderr)
         try:
             for network in model.networks():
                 if network == side:
@@ -269,7 +271,7 @@ class _Aside:
     :meth:`close` ends it, so an interrupted parent leaves no training behind."""
 
     def __init__(self, cfg, run_dir, dataset, cache_dir, obj_id, network, resume) -> None:
-        self._label = f"obj_{obj_id:06d}/{network}"
+        self.label = f"obj_{obj_id:06d}/{network}"
         self._job = Path(tempfile.mkdtemp(prefix="rcvbench-aside-"))
         args = (cfg, run_dir, dataset, cache_dir, obj_id, network, resume)
         (self._job / "args.pkl").write_bytes(pickle.dumps(args))
@@ -287,7 +289,7 @@ class _Aside:
         path = self._job / "result.pkl"
         if not path.exists():
             raise RuntimeError(
-                f"{self._label}: its training process ended without a result (exit code {code})"
+                f"{self.label}: its training process ended without a result (exit code {code})"
             )
         ok, payload = pickle.loads(path.read_bytes())
         if not ok:

@@ -171,6 +171,7 @@ MOVES = {
     "train.reg_val_samples": (4, {"ed_m", "training", "group", "cell"}),
     "train.device": ("cpu", set()),
     "train.threads": (1, set()),
+    "train.side_process": (False, set()),
     "train.val_fraction": (0.2, TRAINING),
     "train.val_threshold": (0.4, SEG),  # it ranks ED_S's epochs by mIoU
     "train.val_rho": (0.02, REG),  # it ranks ED_M's epochs by VCS

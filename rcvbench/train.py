@@ -215,12 +215,16 @@ def _side_network(
 ) -> str | None:
     """The network to train in a second process (``train.side_process``), or None: a
     cascade's ED_M, on the CPU with 2 or more threads, where the data can be reopened in
-    another process (a dataset, not a SampleSource callable)."""
+    another process (a dataset that pickles, not a SampleSource callable)."""
     if not cfg.train.side_process or device.type != "cpu" or threads < 2:
         return None
     if "ed_m" not in model.networks():
         return None
     if callable(dataset) and not hasattr(dataset, "frame_keys"):
+        return None
+    try:
+        pickle.dumps(dataset)
+    except Exception:  # noqa: BLE001 - a dataset held open trains in turn
         return None
     return "ed_m"
 

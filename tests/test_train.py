@@ -683,6 +683,14 @@ def test_ed_m_trains_in_turn_where_a_second_process_cannot_help(mlp_backend, tmp
     assert train._side_network(small_cfg(), model, cpu, None, 1) is None  # one thread
     assert train._side_network(small_cfg(), model, cuda, None, 2) is None  # on a GPU
     assert train._side_network(small_cfg(), model, cpu, fake_source(), 2) is None  # a callable
+
+    class Unpicklable:
+        frame_keys = None
+
+        def __reduce__(self):
+            raise TypeError("held open")
+
+    assert train._side_network(small_cfg(), model, cpu, Unpicklable(), 2) is None
     parallel = models.build_model(
         replace(small_cfg(), model=replace(small_cfg().model, architecture="parallel"))
     )

@@ -38,6 +38,7 @@ def _cpu(
     reg_steps: int,
     voter_centre: str = "bbox",
     fg_gate: float = 0.0,
+    seg_threshold: float = 0.3,
     seg_bn_batches: int = 0,
     bn_source: str = "seeded",
     **synth,
@@ -46,22 +47,22 @@ def _cpu(
 
     N = 4096 scene points (at 2048 an object has a median of 50 voters, at 4096 twice as
     many), M = 128 voters, the narrow ``smoke`` widths, ED_M's ball radii x3 (pointnet2's
-    radii assume a unit scene; ED_M's voters are in object radii, where the first balls
-    held about two voters), keypoints 1 half-extent out instead of 2 (the same radius
-    error moves them half as far; docs/decisions.md has both measured). 10 epochs of
-    validation and checkpoints (20 made ED_S's validation ~20 % of its training);
-    lr 3e-3 (the paper starts at 1e-4 for 250 epochs), x0.1 once, at 4/5 (a decay at 2/5
-    left ED_S 64 steps at full rate, and it had only just left "all background"); ED_S's
-    output starts at a 3 % foreground prior (``model.seg_prior``, the easy level's share);
-    alpha/beta switch at 2/5 of training, as the paper's 100 of 250 epochs. BatchNorm's
-    statistics re-estimated from 8 training batches before each validation
-    (``train.bn_batches``; ``seg_bn_batches`` and ``bn_source`` say how many and which for
-    ED_S): with the running averages an ED_S validated as "all background" for its first
-    64 of 160 steps and swung by up to 0.3 mIoU between epochs. ED_S's
-    foreground at inference: probability >= 0.3 (from the prior its probabilities sit low;
-    ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each of
-    its 4 budgets). ICP in two stages, first at 0.2 diameters of max correspondence, then at
-    0.1 (``eval.icp_coarse_rel``): a keypoint pose 0.1-0.25 diameters off is outside the
+    radii assume a unit scene; ED_M's voters are in object radii, where the first balls held
+    about two voters), keypoints 1 half-extent out instead of 2 (the same radius error moves
+    them half as far; docs/decisions.md has both measured). 10 epochs of validation and
+    checkpoints (20 made ED_S's validation ~20 % of its training); lr 3e-3 (the paper starts
+    at 1e-4 for 250 epochs), x0.1 once, at 4/5 (a decay at 2/5 left ED_S 64 steps at full
+    rate, and it had only just left "all background"); ED_S's output starts at a 3 %
+    foreground prior (``model.seg_prior``, the easy level's share); alpha/beta switch at 2/5
+    of training, as the paper's 100 of 250 epochs. BatchNorm's statistics re-estimated from
+    8 training batches before each validation (``train.bn_batches``; ``seg_bn_batches`` and
+    ``bn_source`` say how many and which for ED_S): with the running averages an ED_S
+    validated as "all background" for its first 64 of 160 steps and swung by up to 0.3 mIoU
+    between epochs. ED_S's foreground at inference: probability >= ``seg_threshold``, 0.3
+    unless the level says (from the prior its probabilities sit low;
+    ablations/easy_steps.toml: +2.5 to +7.5 points of ADD(S) after ICP against 0.5 in each
+    of its 4 budgets). ICP in two stages, first at 0.2 diameters of max correspondence, then
+    at 0.1 (``eval.icp_coarse_rel``): a keypoint pose 0.1-0.25 diameters off is outside the
     fine stage's basin, and CPU-trained radii leave many there (on 160 frames of 40 scenes,
     four networks: +1.9 to +12.5 points after ICP, medium +5.6 +- 2.1;
     reports/eval_levers_paired.csv). The synthetic set: ``train_scenes`` of 12 frames, 80
@@ -104,7 +105,7 @@ def _cpu(
         ),
         voting=VotingConfig(rho=0.005),
         eval=EvalConfig(
-            seg_threshold=0.3,
+            seg_threshold=seg_threshold,
             icp_coarse_rel=0.2,
             fg_gate=fg_gate,
             icp_model_points=ICP_MODEL_POINTS,
@@ -153,8 +154,11 @@ def _lmo() -> Config:
     # The LM-O-like level on a CPU: a learning curve's worth (ED_M ~1 h), not the paper's
     # budget (which is the paper preset, on a GPU). 4,800 training frames. The foreground
     # gated at 0.5 diameters: +5.6 +- 2.4 and +6.9 +- 2.8 points of ADD(S) after ICP for two
-    # lmo networks on 40 other scenes (docs/decisions.md).
-    return _cpu("lmo", 400, 480, 12000, fg_gate=0.5)
+    # lmo networks on 40 other scenes (docs/decisions.md). ED_S's foreground at probability
+    # >= 0.1: its 480 steps leave the rarer objects' probabilities low, and on 40 other
+    # scenes 0.1 against 0.3 gave obj_3 +16.3 +- 4.4 and obj_4 +6.5 +- 2.7 points after ICP
+    # (from 0 and 1 %), obj_1, obj_2, obj_5 0 / +5.6 / 0 (reports/seg_threshold_lmo_wide*).
+    return _cpu("lmo", 400, 480, 12000, fg_gate=0.5, seg_threshold=0.1)
 
 
 def _ci() -> Config:

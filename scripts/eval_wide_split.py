@@ -60,13 +60,19 @@ def scene_stats(frames: pd.DataFrame, column: str) -> tuple[float, float, int]:
     return float(frames[column].mean() * 100), se, n
 
 
+def axis_columns(values: dict) -> dict:
+    """A cell's axis values as table columns: a list (``data.objects``) as its JSON text, as
+    the matrices' results CSVs write it."""
+    return {k: json.dumps(v) if isinstance(v, list | tuple) else v for k, v in values.items()}
+
+
 def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:
     acc, se, n_scenes = scene_stats(frames, C.CORRECT)
     acc_icp, se_icp, _ = scene_stats(frames, C.CORRECT + C.ICP)
     error_icp = frames[C.ERR_ADD_OR_ADDS + C.ICP]
     return {
         "cell_id": cell["cell_id"],
-        **cell["values"],
+        **axis_columns(cell["values"]),
         "split": split,
         "frames": len(frames),
         "scenes": n_scenes,
@@ -99,7 +105,7 @@ def by_miou(frames: pd.DataFrame, cell: dict) -> pd.DataFrame:
     out["vcs"] *= 100
     out = out.reset_index().rename(columns={C.MIOU: "miou_bin"})
     out["miou_bin"] = out["miou_bin"].astype(str)
-    return out.assign(cell_id=cell["cell_id"], **cell["values"])
+    return out.assign(cell_id=cell["cell_id"], **axis_columns(cell["values"]))
 
 
 def paired(

@@ -239,22 +239,22 @@ VARIANTS: dict[str, LossVariant] = {
 }
 
 
-def loss_variant(name: str, seg_pos_weight: float = 1.0) -> LossVariant:
-    """The variant called ``name`` (``loss.name`` of the config), its segmentation loss
-    weighting the foreground by ``seg_pos_weight`` (``loss.seg_pos_weight``)."""
+def loss_variant(name: str) -> LossVariant:
+    """The variant called ``name`` (``loss.name`` of the config)."""
     if name not in VARIANTS:
         raise ConfigError(
             f"loss.name: unknown loss {name!r} (expected one of {', '.join(VARIANTS)})"
         )
-    variant = VARIANTS[name]
-    if seg_pos_weight == 1.0:
-        return variant
-    return replace(variant, seg=partial(variant.seg, pos_weight=seg_pos_weight))
+    return VARIANTS[name]
 
 
 def variant_of(loss_cfg: LossConfig) -> LossVariant:
-    """The loss variant a config's ``loss`` section names, with its foreground weight."""
-    return loss_variant(loss_cfg.name, loss_cfg.seg_pos_weight)
+    """The loss variant a config's ``loss`` section names, its segmentation loss weighting
+    the foreground by ``loss.seg_pos_weight`` (at 1, the named variant itself)."""
+    variant = loss_variant(loss_cfg.name)
+    if loss_cfg.seg_pos_weight == 1.0:
+        return variant
+    return replace(variant, seg=partial(variant.seg, pos_weight=loss_cfg.seg_pos_weight))
 
 
 __all__ = [

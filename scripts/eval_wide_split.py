@@ -44,6 +44,7 @@ import pandas as pd
 
 from rcvbench import atomic, config, evaluate, metrics
 from rcvbench import columns as C
+from rcvbench.ablation.gathering import axis_columns
 from rcvbench.data import synth
 from rcvbench.data.bop import BopDataset
 from rcvbench.errors import ConfigError
@@ -58,12 +59,6 @@ def scene_stats(frames: pd.DataFrame, column: str) -> tuple[float, float, int]:
     n = len(per_scene)
     se = float(per_scene.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
     return float(frames[column].mean() * 100), se, n
-
-
-def axis_columns(values: dict) -> dict:
-    """A cell's axis values as table columns: a list (``data.objects``) as its JSON text, as
-    the matrices' results CSVs write it."""
-    return {k: json.dumps(v) if isinstance(v, list | tuple) else v for k, v in values.items()}
 
 
 def row_of(frames: pd.DataFrame, split: str, cell: dict) -> dict:

@@ -76,18 +76,20 @@ def _symmetric_flags(cell_dir: Path) -> dict[int, bool]:
     return {int(o): bool(v) for o, v in rows.groupby(C.OBJ_ID)[C.SYMMETRIC].first().items()}
 
 
+def axis_columns(values: dict[str, Any]) -> dict[str, Any]:
+    """A cell's axis values as table columns: a list (``data.objects``) as its JSON text."""
+    return {k: json.dumps(v) if isinstance(v, list | tuple) else v for k, v in values.items()}
+
+
 def _row(cell: Cell, meta: dict[str, Any], obj_id: int, metrics: dict[str, float]):
     icp = cell.config.eval.icp
     sfx = C.ICP if icp else ""
     metrics = C.upgrade(metrics)  # a cell evaluated by an older rcvbench
     hist = meta.get("history", {}).get(str(obj_id), {})  # its training's, per object
-    values = {
-        k: (json.dumps(v) if isinstance(v, list | tuple) else v) for k, v in cell.values.items()
-    }
     row = {
         C.CELL_ID: cell.cell_id,
         C.GROUP: cell.group,
-        **values,
+        **axis_columns(cell.values),
         C.SEED: cell.config.seed,
         C.ICP_RAN: icp,
         C.OBJ_ID: obj_id,

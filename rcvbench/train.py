@@ -153,9 +153,7 @@ def _train(
     result = TrainResult(run_dir=run_dir)
     threads = torch.get_num_threads()
     for obj_id in cfg.data.objects:
-        samples = source(cfg.data.train_split, obj_id)
-        train_set, val_set = split_train_val(samples, cfg, obj_id)
-        model = _build(cfg, samples, obj_id, device)
+        train_set, val_set, model = _object(cfg, source, obj_id, device)
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
         side = _side_network(cfg, model, device, dataset, threads)
         aside = _Aside(cfg, run_dir, dataset, cache_dir, obj_id, side, resume) if side else None
@@ -199,12 +197,14 @@ def _train(
     return result
 
 
-def _build(cfg: Config, samples: Dataset, obj_id: int, device: torch.device):
-    """The object's model at its initial weights (seeded per object, so every process that
-    builds it gets the same ones)."""
+def _object(cfg: Config, source: Any, obj_id: int, device: torch.device):
+    """An object's training and validation sets and its model at its initial weights
+    (seeded per object, so every process that builds it gets the same ones)."""
+    samples = source(cfg.data.train_split, obj_id)
+    train_set, val_set = split_train_val(samples, cfg, obj_id)
     runs.seed_everything(runs.derive_seed(cfg.seed, obj_id, "init"))
     diameter = getattr(getattr(samples, "model", None), "diameter", None)
-    return build_model(cfg, object_diameter=diameter).to(device)
+    return train_set, val_set, build_model(cfg, object_diameter=diameter).to(device)
 
 
 # --- ED_M beside ED_S ----------------------------------------------------------------------
@@ -231,20 +231,17 @@ def _side_network(
 
 def _fit_aside(job: Path) -> None:
     """A second process's whole job (``python -c ... _fit_aside(job)``): :func:`fit` of one
-    network on one thread, the model built as :func:`_train` builds it. ``job/args.pkl``
-    holds fit's inputs; ``job/result.pkl`` gets (True, (rows, recorder calls)) or (False,
-    the exception)."""
+    network on one thread, the object set up by :func:`_object` as in :func:`_train`.
+    ``job/args.pkl`` holds fit's inputs; ``job/result.pkl`` gets (True, (rows, recorder
+    calls)) or (False, the exception)."""
     cfg, run_dir, dataset, cache_dir, obj_id, network, resume = pickle.loads(
         (job / "args.pkl").read_bytes()
     )
     try:
         torch.set_num_threads(1)
         device = torch.device("cpu")
-        samples = sample_source(cfg, run_dir, dataset, False, cache_dir)(
-            cfg.data.train_split, obj_id
-        )
-        train_set, val_set = split_train_val(samples, cfg, obj_id)
-        model = _build(cfg, samples, obj_id, device)
+        source = sample_source(cfg, run_dir, dataset, False, cache_dir)
+        train_set, val_set, model = _object(cfg, source, obj_id, device)
         log = _CallLog()
         rows = fit(
             model, network, obj_id, train_set, val_set, cfg, run_dir, device, resume, False, log

@@ -49,9 +49,7 @@ import math
 import os
 import pickle
 import shutil
-import subprocess
 import sys
-import tempfile
 import time
 from collections import deque
 from collections.abc import Callable
@@ -64,7 +62,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
 
 from rcvbench import losses, runs
-from rcvbench.atomic import atomic_write_bytes
+from rcvbench.aside import Aside
 from rcvbench.config import Config, save
 from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
@@ -156,9 +154,14 @@ def _train(
         train_set, val_set, model = _object(cfg, source, obj_id, device)
         result.history[obj_id], result.checkpoints[obj_id] = {}, {}
         side = _side_network(cfg, model, device, dataset, threads)
-        aside = _Aside(cfg, run_dir, dataset, cache_dir, obj_id, side, resume) if side else None
-        if aside is not None and progress:
-            print(f"{aside.label}: trains in a second process beside the first", file=sys.stderr)
+        aside = None
+        if side:  # started first, so that it runs while this process fits the others
+            job = (cfg, run_dir, dataset, cache_dir, obj_id, side, resume)
+            aside = Aside(f"obj_{obj_id:06d}/{side}", _fit_aside, *job)
+            if progress:
+                print(
+                    f"{aside.label}: trains in a second process beside the first", file=sys.stderr
+                )
         try:
             for network in model.networks():
                 if network == side:
@@ -184,7 +187,7 @@ def _train(
                         on_epoch=on_epoch,
                     )
             if aside is not None:
-                result.history[obj_id][side] = aside.result(recorder)
+                result.history[obj_id][side] = _aside_rows(aside, recorder)
         finally:
             if aside is not None:
                 aside.close()
@@ -229,27 +232,25 @@ def _side_network(
     return "ed_m"
 
 
-def _fit_aside(job: Path) -> None:
-    """A second process's whole job (``python -c ... _fit_aside(job)``): :func:`fit` of one
+def _fit_aside(
+    cfg: Config,
+    run_dir: Path,
+    dataset: Any,
+    cache_dir: Any,
+    obj_id: int,
+    network: str,
+    resume: bool,
+) -> tuple[list[dict[str, float]], list[tuple]]:
+    """The second process's job (an :class:`~rcvbench.aside.Aside`): :func:`fit` of one
     network on one thread, the object set up by :func:`_object` as in :func:`_train`.
-    ``job/args.pkl`` holds fit's inputs; ``job/result.pkl`` gets (True, (rows, recorder
-    calls)) or (False, the exception)."""
-    cfg, run_dir, dataset, cache_dir, obj_id, network, resume = pickle.loads(
-        (job / "args.pkl").read_bytes()
-    )
-    try:
-        torch.set_num_threads(1)
-        device = torch.device("cpu")
-        source = sample_source(cfg, run_dir, dataset, False, cache_dir)
-        train_set, val_set, model = _object(cfg, source, obj_id, device)
-        log = _CallLog()
-        rows = fit(
-            model, network, obj_id, train_set, val_set, cfg, run_dir, device, resume, False, log
-        )
-        outcome: tuple[bool, Any] = (True, (rows, log.calls))
-    except Exception as err:  # handed to the parent, which raises it
-        outcome = (False, err)
-    atomic_write_bytes(job / "result.pkl", pickle.dumps(outcome))
+    Returns its history rows and its recorder calls, for the parent's recorder to replay."""
+    torch.set_num_threads(1)
+    device = torch.device("cpu")
+    source = sample_source(cfg, run_dir, dataset, False, cache_dir)
+    train_set, val_set, model = _object(cfg, source, obj_id, device)
+    log = _CallLog()
+    rows = fit(model, network, obj_id, train_set, val_set, cfg, run_dir, device, resume, False, log)
+    return rows, log.calls
 
 
 class _CallLog:
@@ -265,46 +266,12 @@ class _CallLog:
         self.calls.append(("log_epoch", (epoch, network), scalars))
 
 
-class _Aside:
-    """:func:`_fit_aside` in a new Python process (not multiprocessing's spawn, which would
-    run the caller's main script again), started at once. :meth:`result` waits for its
-    history rows (replaying its recorder calls into ``recorder``) or raises what it raised;
-    :meth:`close` ends it, so an interrupted parent leaves no training behind."""
-
-    def __init__(self, cfg, run_dir, dataset, cache_dir, obj_id, network, resume) -> None:
-        self.label = f"obj_{obj_id:06d}/{network}"
-        self._job = Path(tempfile.mkdtemp(prefix="rcvbench-aside-"))
-        args = (cfg, run_dir, dataset, cache_dir, obj_id, network, resume)
-        (self._job / "args.pkl").write_bytes(pickle.dumps(args))
-        code = "import sys; from rcvbench import train; train._fit_aside(train.Path(sys.argv[1]))"
-        # the child imports this rcvbench, wherever the caller's sys.path found it
-        here = str(Path(__file__).resolve().parents[1])
-        env = {
-            **os.environ,
-            "PYTHONPATH": os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])),
-        }
-        self._process = subprocess.Popen([sys.executable, "-c", code, str(self._job)], env=env)
-
-    def result(self, recorder: TrainingRecorder | None) -> list[dict[str, float]]:
-        code = self._process.wait()
-        path = self._job / "result.pkl"
-        if not path.exists():
-            raise RuntimeError(
-                f"{self.label}: its training process ended without a result (exit code {code})"
-            )
-        ok, payload = pickle.loads(path.read_bytes())
-        if not ok:
-            raise payload
-        rows, calls = payload
-        for name, args, scalars in calls if recorder is not None else ():
-            getattr(recorder, name)(*args, **scalars)
-        return rows
-
-    def close(self) -> None:
-        if self._process.poll() is None:
-            self._process.terminate()
-            self._process.wait()
-        shutil.rmtree(self._job, ignore_errors=True)
+def _aside_rows(aside: Aside, recorder: TrainingRecorder | None) -> list[dict[str, float]]:
+    """The second process's history rows, once it ends, its recorder calls replayed."""
+    rows, calls = aside.result()
+    for name, args, scalars in calls if recorder is not None else ():
+        getattr(recorder, name)(*args, **scalars)
+    return rows
 
 
 # --- one network ---------------------------------------------------------------------------

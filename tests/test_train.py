@@ -15,7 +15,7 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from rcvbench import config, models, runs, train
+from rcvbench import aside, config, models, runs, train
 from rcvbench.data.cloud import normalise
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
@@ -632,12 +632,12 @@ def _ci_run(threads: int, epochs: int = 1) -> config.Config:
 def test_ed_m_beside_ed_s_ends_with_the_weights_of_training_them_in_turn(tmp_path, monkeypatch):
     started = []
 
-    class Spied(train._Aside):
-        def __init__(self, *args):
-            super().__init__(*args)
+    class Spied(aside.Aside):
+        def __init__(self, label, function, *args):
+            super().__init__(label, function, *args)
             started.append((args[-2], self._process.pid))
 
-    monkeypatch.setattr(train, "_Aside", Spied)
+    monkeypatch.setattr(train, "Aside", Spied)
     in_turn = train.train(_ci_run(threads=1), tmp_path / "in_turn", progress=False)
     assert not started
     log = Recorder()
@@ -660,16 +660,18 @@ def test_ed_m_beside_ed_s_ends_with_the_weights_of_training_them_in_turn(tmp_pat
 def test_a_failure_in_the_second_process_is_raised_here(tmp_path):
     cfg = _ci_run(threads=2)
     train.train(cfg, tmp_path, progress=False)  # a generated dataset to point at
-    aside = train._Aside(cfg, tmp_path, None, None, 99, "ed_m", True)  # no obj 99 there
+    job = (cfg, tmp_path, None, None, 99, "ed_m", True)  # no obj 99 there
+    failing = aside.Aside("obj_000099/ed_m", train._fit_aside, *job)
     try:
         with pytest.raises(DatasetError, match="99"):
-            aside.result(None)
+            failing.result()
     finally:
-        aside.close()
-    killed = train._Aside(cfg, tmp_path / "elsewhere", None, None, 1, "ed_m", True)
+        failing.close()
+    job = (cfg, tmp_path / "elsewhere", None, None, 1, "ed_m", True)
+    killed = aside.Aside("obj_000001/ed_m", train._fit_aside, *job)
     killed._process.kill()
-    with pytest.raises(RuntimeError, match="obj_000001/ed_m: its training process ended"):
-        killed.result(None)
+    with pytest.raises(RuntimeError, match="obj_000001/ed_m: its process ended without"):
+        killed.result()
     killed.close()
     assert not killed._job.exists()
 

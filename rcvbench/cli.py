@@ -594,6 +594,12 @@ def _args_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", help="as given to ablate")
     p.add_argument("--benchmark", help="as given to ablate")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument(
+        "--store-only",
+        action="store_true",
+        help="only the store's results: drop the cells that only the report's committed "
+        "<matrix>_results.csv has (by default they are kept)",
+    )
 
 
 @command(
@@ -604,7 +610,8 @@ def _run_report(args: argparse.Namespace) -> int:
 
     for path in args.matrix:
         m = ablation.load_matrix(path, dataset=args.dataset, benchmark=args.benchmark)
-        ours = report.store_results(m, args.runs)
+        committed = None if args.store_only else report.report_files(m.name, args.out).results
+        ours = report.store_results(m, args.runs, committed)
         if ours.stale:  # the matrix was edited since the run: its results no longer name them
             print(
                 f"note: {ours.store.results}: left out {len(ours.stale)} cells that "
@@ -615,10 +622,17 @@ def _run_report(args: argparse.Namespace) -> int:
             m,
             ours.results,
             args.out,
-            store_root=ours.store.root,
+            store_root=ours.store.root if ours.store.root.exists() else None,
             figures=not args.no_figures,
             cells_total=ours.cells_total,
+            committed=len(ours.committed),
         )
+        if ours.committed:
+            print(
+                f"note: {len(ours.committed)} cells kept from {committed} (not in "
+                f"{ours.store.root}; --store-only drops them)",
+                file=sys.stderr,
+            )
         print(
             f"{files.markdown}, {files.latex}, {files.results}, {len(files.figures)} figure files"
         )

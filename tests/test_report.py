@@ -384,6 +384,46 @@ def test_a_partial_or_edited_run_is_reported_as_such(tmp_path, capsys):
     assert "|  | ours | **250.0 s** | <u>300.0 s</u> | - | - |" in md
 
 
+def test_a_store_that_reran_part_of_a_matrix_keeps_the_committed_results_of_the_rest(
+    tmp_path, capsys
+):
+    """A store on a new machine re-ran one cell: the report keeps the other cells from the
+    committed <matrix>_results.csv (the store's own cell wins), unless --store-only."""
+    from rcvbench import cli
+
+    m, results = geo_fixture()
+    path = geo_matrix_file(tmp_path)
+    ids = [c.cell_id for c in ablation.expand(ablation.load_matrix(path))]
+    results["cell_id"] = results["cell_id"].map({f"cell{i:02d}": cid for i, cid in enumerate(ids)})
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    results.to_csv(reports / "fixture_geo_results.csv", index=False)  # all four, committed
+    args = [str(path), "--runs", str(tmp_path / "runs"), "--out", str(reports), "--no-figures"]
+    assert cli.main(["report", *args]) == 0  # no store at all: the committed results alone
+    md = (reports / "fixture_geo.md").read_text()
+    assert "4 of the 4 cells are the committed `fixture_geo_results.csv`'s" in md
+    assert "| ours | 250.0 s | 300.0 s | **150.0 s** | <u>200.0 s</u> |" in md
+
+    rerun = results.iloc[:1].copy()
+    rerun["converge_seconds"] = 100.0
+    (tmp_path / "runs" / "fixture_geo").mkdir(parents=True)
+    rerun.to_parquet(tmp_path / "runs" / "fixture_geo" / "results.parquet")
+    capsys.readouterr()
+    assert cli.main(["report", *args]) == 0
+    assert "3 cells kept from" in capsys.readouterr().err
+    md = (reports / "fixture_geo.md").read_text()
+    assert "3 of the 4 cells are the committed" in md and "partial run" not in md
+    assert "| ours | **100.0 s** | 300.0 s | <u>150.0 s</u> | 200.0 s |" in md
+    written = pd.read_csv(reports / "fixture_geo_results.csv")
+    assert list(written["cell_id"]) == ids  # the matrix's order, the re-run cell the store's
+    assert list(written["converge_seconds"]) == [100.0, 300.0, 150.0, 200.0]
+
+    assert cli.main(["report", *args, "--store-only"]) == 0
+    md = (reports / "fixture_geo.md").read_text()
+    assert "**A partial run: 1 of the matrix's 4 cells have results**" in md
+    assert "committed" not in md
+
+
 def test_regenerating_a_report_removes_the_figures_it_no_longer_makes(tmp_path):
     m, results = votes_fixture()
     fig_dir = tmp_path / "reports" / "fixture_votes_figures"

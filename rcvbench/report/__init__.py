@@ -54,6 +54,7 @@ from rcvbench.report.document import (
     cells_markdown,
     header_lines,
     render,
+    report_files,
     write_report,
 )
 from rcvbench.report.figures import (
@@ -118,6 +119,7 @@ __all__ = [
     "cells_markdown",
     "header_lines",
     "render",
+    "report_files",
     "write_report",
     "ReportFiles",
     "make_figures",

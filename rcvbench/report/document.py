@@ -38,9 +38,12 @@ def cells_markdown(m: Any, results: Any) -> str:
     return "\n".join(out) + "\n"
 
 
-def header_lines(m: Any, results: Any, cells_total: int | None = None) -> list[str]:
+def header_lines(
+    m: Any, results: Any, cells_total: int | None = None, committed: int = 0
+) -> list[str]:
     """The report's preamble; cells_total: the matrix's cell count, to say when a run is
-    partial (None: not known, nothing said)."""
+    partial (None: not known, nothing said); committed: how many of the cells' results come
+    from the committed results CSV, not from the store (:func:`rcvbench.report.store_results`)."""
     base = m.base_config()
     objects = sorted(int(o) for o in results[C.OBJ_ID].unique()) if len(results) else []
     bench = "LM-O" if m.benchmark == "lmo" else "YCB-V"
@@ -58,6 +61,12 @@ def header_lines(m: Any, results: Any, cells_total: int | None = None) -> list[s
             f"**A partial run: {cells} of the matrix's {cells_total} cells have results**; "
             f"the tables show those and `-` for the rest (`rcvbench ablate {m.path}` "
             "resumes the run)."
+        )
+    if committed:
+        lines.append(
+            f"{committed} of the {cells} cells are the committed `{m.name}_results.csv`'s, not "
+            "this store's (their runs are elsewhere: the training curves and snapshots show "
+            "only the store's cells)."
         )
     if base.preset != "paper":
         lines.append(
@@ -96,9 +105,11 @@ def _pairing_lines(m: Any, objects: list[int], bench: str, names: tuple[str, ...
     ]
 
 
-def render(m: Any, results: Any, cells_total: int | None = None) -> tuple[str, str]:
+def render(
+    m: Any, results: Any, cells_total: int | None = None, committed: int = 0
+) -> tuple[str, str]:
     """(Markdown, LaTeX) of the matrix's tables for ``results`` (pure: no files);
-    cells_total: see :func:`header_lines`."""
+    cells_total, committed: see :func:`header_lines`."""
     base = flatten(to_dict(m.base_config()))
     objects = column_objects(m, results)
     synthetic = m.dataset == "synthetic"
@@ -106,7 +117,7 @@ def render(m: Any, results: Any, cells_total: int | None = None) -> tuple[str, s
         build_table(lay, results, base, m.benchmark, objects, synthetic)
         for lay in report_layouts(m)
     ]
-    head = header_lines(m, results, cells_total)
+    head = header_lines(m, results, cells_total, committed)
     md = [f"# {m.name}", "", *[f"{line}  " for line in head], ""]
     md += [table_markdown(t) for t in tables]
     if learning_curve.is_learning_curve(results):
@@ -134,6 +145,14 @@ class ReportFiles:
     notes: list[str] = field(default_factory=list)
 
 
+def report_files(name: str, out_dir: str | Path = "reports") -> ReportFiles:
+    """Where matrix ``name``'s report goes in ``out_dir`` (its figures not yet listed)."""
+    out_dir = Path(out_dir)
+    return ReportFiles(
+        out_dir / f"{name}.md", out_dir / f"{name}.tex", out_dir / f"{name}_results.csv"
+    )
+
+
 def write_report(
     m: Any,
     results: Any,
@@ -141,18 +160,18 @@ def write_report(
     store_root: str | Path | None = None,
     figures: bool = True,
     cells_total: int | None = None,
+    committed: int = 0,
 ) -> ReportFiles:
     """Write ``<out_dir>/<name>.md``, ``.tex``, ``_results.csv`` (``results``, one row per
-    cell and object) and figures in ``<out_dir>/<name>_figures/``.
+    cell and object; :func:`report_files` names them) and figures in
+    ``<out_dir>/<name>_figures/``. cells_total, committed: see :func:`header_lines`.
 
     The figure folder ends up holding exactly this report's figures: files an earlier
     report made that this one does not (a snapshot no longer drawn) are removed.
     """
     out_dir = Path(out_dir)
-    md, tex = render(m, results, cells_total)
-    files = ReportFiles(
-        out_dir / f"{m.name}.md", out_dir / f"{m.name}.tex", out_dir / f"{m.name}_results.csv"
-    )
+    md, tex = render(m, results, cells_total, committed)
+    files = report_files(m.name, out_dir)
     if figures and len(results):
         fig_dir = out_dir / f"{m.name}_figures"
         files.figures, files.notes = make_figures(m, results, fig_dir, store_root)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -111,20 +111,52 @@ class StoreResults:
     results: Any  # DataFrame: one row per (cell, object), the matrix's current cells only
     stale: list[str]  # cell ids in results.parquet that the matrix no longer has
     cells_total: int  # the matrix's cells, with results or not
+    committed: list[str] = field(default_factory=list)  # cell ids kept from committed results
 
 
-def store_results(m: Any, runs: str | os.PathLike[str]) -> StoreResults:
+def store_results(
+    m: Any, runs: str | os.PathLike[str], committed: str | os.PathLike[str] | None = None
+) -> StoreResults:
     """The results of matrix ``m``'s store under ``runs`` (:func:`read_results`), without the
     cells the matrix no longer has: edited since its run, it does not name them any more.
 
-    Raises AblationError when the store has no results yet.
+    committed: a report's ``<matrix>_results.csv`` (None: none). Its cells that the matrix
+    still has and the store has no results for are kept, so that a store on a new machine
+    that re-ran part of a matrix reports the whole of it instead of overwriting the rest:
+    run stores are local, the committed CSV is what survives them. The store's own result of
+    a cell wins over the committed one (a cell id is a hash of the cell's whole config).
+
+    Raises AblationError when neither has results for the matrix.
     """
     store = Store(Path(runs) / m.name)
-    if not store.results.exists():
-        raise AblationError(f"{store.results}: no results; run `rcvbench ablate {m.path}` first")
-    results = read_results(store.results)  # old names upgraded
     cell_ids = [c.cell_id for c in expand(m)]
+    results, stale = _current(store.results, cell_ids)
+    kept: list[str] = []
+    if committed is not None and Path(committed).exists():
+        import pandas as pd
+
+        earlier, _ = _current(Path(committed), cell_ids)
+        have = set(results[C.CELL_ID]) if results is not None else set()
+        earlier = earlier[~earlier[C.CELL_ID].isin(have)]
+        kept = [c for c in cell_ids if c in set(earlier[C.CELL_ID])]
+        if kept:
+            frames = [f for f in (results, earlier) if f is not None and len(f)]
+            results = pd.concat(frames, ignore_index=True)
+            order = {c: i for i, c in enumerate(cell_ids)}  # the matrix's cell order
+            results = results.sort_values(C.CELL_ID, key=lambda s: s.map(order), kind="stable")
+            results = results.reset_index(drop=True)
+    if results is None:
+        raise AblationError(f"{store.results}: no results; run `rcvbench ablate {m.path}` first")
+    return StoreResults(store, results, stale, len(cell_ids), kept)
+
+
+def _current(path: Path, cell_ids: list[str]) -> tuple[Any, list[str]]:
+    """(The results at ``path`` of the cells in ``cell_ids``, or None when there is no
+    file; the ids of its other cells)."""
+    if not path.exists():
+        return None, []
+    results = read_results(path)  # old names upgraded
     stale = sorted(set(results[C.CELL_ID]) - set(cell_ids)) if len(results) else []
     if stale:
         results = results[results[C.CELL_ID].isin(cell_ids)]
-    return StoreResults(store, results, stale, len(cell_ids))
+    return results, stale

@@ -359,6 +359,12 @@ def _args_eval(p: argparse.ArgumentParser) -> None:
         help="voters and ICP only from the foreground within this many object diameters of "
         "its densest part (0: no gate; default: the run's eval.fg_gate)",
     )
+    p.add_argument(
+        "--seg-min-points",
+        type=int,
+        help="at least this many foreground points, the most probable, where fewer pass the "
+        "threshold (0: the thresholded ones only; default: the run's eval.seg_min_points)",
+    )
     from rcvbench.config import CHECKPOINTS  # light: no torch
 
     p.add_argument(
@@ -405,6 +411,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     if args.fg_gate is not None:
         cfg = replace(cfg, eval=replace(cfg.eval, fg_gate=args.fg_gate))
         cfg = config.validate(cfg, "--fg-gate")
+    if args.seg_min_points is not None:
+        cfg = replace(cfg, eval=replace(cfg.eval, seg_min_points=args.seg_min_points))
+        cfg = config.validate(cfg, "--seg-min-points")
     if args.checkpoint is not None:
         cfg = replace(cfg, eval=replace(cfg.eval, checkpoint=args.checkpoint))
     dataset = None

@@ -133,10 +133,13 @@ def refine_icp(
     return R, t, float(icp.fitness), float(icp.rmse)
 
 
-def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0, gate_radius=0.0):
+def _predict(
+    sample, model, generator, oracle, timings, oracle_noise=0.0, gate_radius=0.0, min_points=0
+):
     """Voters (M, 3), radii (M, K), validity (M,), probabilities (N,) and the foreground
-    (N,) bool the voters came from, of one sample: the networks' (the foreground gated at
-    ``gate_radius`` metres, :func:`rcvbench.models.gate_foreground`), or the GT ones in
+    (N,) bool the voters came from, of one sample: the networks' (at least ``min_points``
+    of it, :func:`rcvbench.models.at_least`, gated at ``gate_radius`` metres,
+    :func:`rcvbench.models.gate_foreground`), or the GT ones in
     oracle mode (radii + N(0, oracle_noise^2) metres, clamped at 0, drawn from a generator
     of the frame's ids)."""
     if oracle:
@@ -155,7 +158,9 @@ def _predict(sample, model, generator, oracle, timings, oracle_noise=0.0, gate_r
         )
     batch = {k: (v.unsqueeze(0) if isinstance(v, torch.Tensor) else v) for k, v in sample.items()}
     with torch.no_grad():
-        pred = model.predict(batch, generator=generator, gate_radius=gate_radius)
+        pred = model.predict(
+            batch, generator=generator, gate_radius=gate_radius, min_points=min_points
+        )
     timings.update({stage: float(sec) for stage, sec in pred.timings.items()})
     return (
         pred.voters[0].cpu(),
@@ -205,7 +210,7 @@ def evaluate_sample(
 
     gate = cfg.eval.fg_gate * float(obj.diameter)
     voters, radii, voter_valid, probs, foreground = _predict(
-        sample, model, generator, oracle, timings, oracle_noise, gate
+        sample, model, generator, oracle, timings, oracle_noise, gate, cfg.eval.seg_min_points
     )
     pred_fg = (probs >= cfg.eval.seg_threshold) & point_valid  # ED_S's own segmentation
     row[C.MIOU] = float(metrics.miou(pred_fg[point_valid], labels[point_valid]))

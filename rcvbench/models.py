@@ -238,13 +238,41 @@ class _Clock:
 
 
 def _foreground(
-    probs: torch.Tensor, batch: dict[str, Any], threshold: float, gate_radius: float
+    probs: torch.Tensor,
+    batch: dict[str, Any],
+    threshold: float,
+    gate_radius: float,
+    min_points: int = 0,
 ) -> torch.Tensor:
-    """(B, N) bool: valid points with ``probs >= threshold``, gated (:func:`gate_foreground`)."""
-    cand = probs >= threshold
-    if "point_valid" in batch:
-        cand = cand & batch["point_valid"].bool()
+    """(B, N) bool: valid points with ``probs >= threshold`` (at least the ``min_points``
+    most probable: :func:`at_least`), gated (:func:`gate_foreground`)."""
+    valid = batch["point_valid"].bool() if "point_valid" in batch else torch.ones_like(probs).bool()
+    cand = at_least(probs, (probs >= threshold) & valid, valid, min_points)
     return gate_foreground(batch["points_cam"], cand, probs, gate_radius)
+
+
+def at_least(
+    probs: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, k: int
+) -> torch.Tensor:
+    """The candidates of each cloud, or its ``k`` most probable valid points where it has
+    fewer than ``k`` candidates (``eval.seg_min_points``; all its valid points where it has
+    fewer than ``k``).
+
+    probs: (B, N) foreground probabilities.  candidates, valid: (B, N) bool, candidates a
+    subset of valid.  k: >= 0 (0: the candidates unchanged).  Returns (B, N) bool.
+    Ties at the k-th probability go to the lower index (a stable sort).
+    """
+    if k <= 0:
+        return candidates
+    few = candidates.sum(1) < k  # (B,)
+    if not bool(few.any()):
+        return candidates
+    score = probs.float().masked_fill(~valid, -math.inf)
+    order = torch.sort(score, dim=1, descending=True, stable=True).indices[
+        :, : min(k, score.shape[1])
+    ]
+    top = torch.zeros_like(candidates).scatter_(1, order, True) & valid
+    return torch.where(few[:, None], top, candidates)
 
 
 # --- the architectures -------------------------------------------------------------------
@@ -327,11 +355,14 @@ class Cascade(nn.Module):
         generator: torch.Generator | None = None,
         threshold: float | None = None,
         gate_radius: float = 0.0,
+        min_points: int = 0,
     ) -> Prediction:
         """The cascade up to voting. ``batch`` (or one sample) needs ``points`` (B, N, 3)
         normalised, ``points_cam`` (B, N, 3) metres and optionally ``point_valid`` (B, N).
         gate_radius: metres, voters only from the foreground's densest part
-        (:func:`gate_foreground`; ``eval.fg_gate`` x the object's diameter); 0: no gate."""
+        (:func:`gate_foreground`; ``eval.fg_gate`` x the object's diameter); 0: no gate.
+        min_points: at least this many foreground points, the most probable
+        (:func:`at_least`; ``eval.seg_min_points``); 0: the thresholded ones only."""
         batch = _to_device(_as_batch(batch), _device_of(self))
         threshold = self.seg_threshold if threshold is None else threshold
         points = batch["points"].float()
@@ -340,7 +371,7 @@ class Cascade(nn.Module):
         probs = torch.sigmoid(self.segment(points))
         clock.lap("segment")
 
-        fg = _foreground(probs, batch, threshold, gate_radius)
+        fg = _foreground(probs, batch, threshold, gate_radius, min_points)
         index, valid = sample_voters(probs, fg, self.n_foreground, generator)
         voters = gather_points(batch["points_cam"].float(), index)
         voters = torch.where(valid.unsqueeze(-1), voters, 0.0)
@@ -390,6 +421,7 @@ class Parallel(nn.Module):
         generator: torch.Generator | None = None,
         threshold: float | None = None,
         gate_radius: float = 0.0,
+        min_points: int = 0,
     ) -> Prediction:
         """As :meth:`Cascade.predict`; also needs ``norm_scale`` (B,) of the scene cloud."""
         batch = _to_device(_as_batch(batch), _device_of(self))
@@ -401,7 +433,7 @@ class Parallel(nn.Module):
         probs = torch.sigmoid(logits)
         clock.lap("segment")
 
-        fg = _foreground(probs, batch, threshold, gate_radius)
+        fg = _foreground(probs, batch, threshold, gate_radius, min_points)
         index, valid = sample_voters(probs, fg, self.n_foreground, generator)
         voters = gather_points(batch["points_cam"].float(), index)
         voters = torch.where(valid.unsqueeze(-1), voters, 0.0)

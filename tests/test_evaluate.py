@@ -185,11 +185,25 @@ def test_eval_on_another_dataset_writes_only_to_out(ci_run, tmp_path, capsys):
     assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == before
 
 
+def test_eval_seg_min_points_gives_voters_where_none_pass_the_threshold(ci_run, tmp_path, capsys):
+    _, run_dir, _ = ci_run
+    argv = ["eval", str(run_dir), "--seg-threshold", "1.0", "--no-icp", "--no-record", "--quiet"]
+    assert cli.main([*argv, "--out", str(tmp_path / "none")]) == 0  # no probability is 1
+    none = pd.read_parquet(tmp_path / "none" / "results.parquet")
+    assert (none["n_voters"] == 0).all() and none["failure"].str.startswith("only 0 voters").all()
+    assert cli.main([*argv, "--out", str(tmp_path / "some"), "--seg-min-points", "16"]) == 0
+    capsys.readouterr()
+    some = pd.read_parquet(tmp_path / "some" / "results.parquet")
+    assert (some["n_voters"] == 16).all()  # they vote (the ci networks' votes may not fit)
+    assert not some["failure"].str.contains("voters above the segmentation threshold").any()
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
         (["--data", "{other}"], "--data {other}: needs --out (where its results go)"),
         (["--seg-threshold", "1.5"], "eval.seg_threshold = 1.5 must lie in [0, 1]"),
+        (["--seg-min-points", "-2"], "--seg-min-points: eval.seg_min_points = -2 must be >= 0"),
         (["--data", "{missing}", "--out", "{out}"], "{missing}"),
     ],
 )

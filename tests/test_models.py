@@ -241,6 +241,37 @@ def test_a_gated_prediction_draws_voters_only_from_the_target():
     assert ungated.foreground.all()
 
 
+def test_at_least_takes_the_most_probable_valid_points_only_where_too_few_pass():
+    probs = torch.tensor([[0.9, 0.2, 0.05, 0.3, 0.3, 0.01], [0.6, 0.7, 0.8, 0.1, 0.2, 0.9]])
+    valid = torch.tensor([[True, True, True, False, True, True], [True] * 6])
+    cand = (probs >= 0.5) & valid  # one point in the first cloud, four in the second
+    keep = models.at_least(probs, cand, valid, 3)
+    # the first: its three most probable valid points (the invalid 0.3 is not one; the tie
+    # at 0.3 is no tie once it is out); the second keeps its candidates
+    assert keep.tolist() == [
+        [True, True, False, False, True, False],
+        [True, True, True, False, False, True],
+    ]
+    assert torch.equal(models.at_least(probs, cand, valid, 0), cand)  # off
+    everything = models.at_least(probs, cand, valid, 10)  # more than there are: all valid
+    assert torch.equal(everything[0], valid[0])
+    ties = models.at_least(torch.full((1, 4), 0.2), torch.zeros(1, 4, dtype=torch.bool),
+                           torch.ones(1, 4, dtype=torch.bool), 2)  # fmt: skip
+    assert ties.tolist() == [[True, True, False, False]]  # the lower indices
+
+
+def test_a_prediction_below_the_threshold_still_gets_its_min_points_voters():
+    model = models.Cascade(Constant(1, -5.0), Constant(3, 1.0), 16, 3, voter_scale=0.1).eval()
+    batch = fake_batch()
+    none = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.5)
+    assert not none.voter_valid.any()  # sigmoid(-5) < 0.5 everywhere
+    some = model.predict(batch, torch.Generator().manual_seed(0), threshold=0.5, min_points=8)
+    assert some.foreground.sum(1).tolist() == [8, 8] and some.voter_valid.sum(1).tolist() == [8, 8]
+    for b in range(2):  # voters are the valid points it took
+        index = some.voter_index[b][some.voter_valid[b]]
+        assert bool(batch["point_valid"][b, index].all() and some.foreground[b, index].all())
+
+
 def test_cascade_predict_shapes_and_radii_in_metres():
     m, k = 16, 3
     model = models.Cascade(PointMLP(0, 1), Constant(k, 1.0), m, k, voter_scale=0.12).eval()

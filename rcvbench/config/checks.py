@@ -67,6 +67,7 @@ _NON_NEGATIVE = {
         + ("seg_val_samples", "reg_val_samples", "bn_batches", "seg_bn_batches", "threads")
     ),
     "eval.fg_gate": "object diameters; 0: no gate",
+    "eval.seg_min_points": "0: the thresholded points only",
     "eval.icp_coarse_rel": "0: one ICP stage",
     "eval.icp_robust_rel": "0: least squares",
     "eval.icp_model_points": "0: the model's vertices",

@@ -256,6 +256,11 @@ class EvalConfig:
     # densest part before voters are drawn and ICP runs (models.gate_foreground): patches of
     # neighbouring objects that ED_S also marks leave. 0: every candidate (the paper).
     fg_gate: float = setting(0.0, EVAL, omit_default=True)
+    # > 0: a frame where fewer points pass seg_threshold takes this many of its most probable
+    # valid points instead (then the gate), so an ED_S whose probabilities sit below the
+    # threshold on a small or rare object still hands ED_M voters where it ranks them
+    # highest. 0: the thresholded points only (the paper).
+    seg_min_points: int = setting(0, EVAL, omit_default=True)
     # Which epoch of each network is evaluated: "best" (its validation ranks it, train.py)
     # or "last" (the end of the schedule; a small validation subset can rank a lucky epoch
     # of a still-swinging network first).

@@ -371,6 +371,25 @@ def test_results_of_cells_the_matrix_no_longer_has_are_left_out_or_flagged(tmp_p
     assert len(r.frame) == 1 and "earlier version" in r.notes[0]
 
 
+def test_a_partial_store_is_read_with_the_cells_only_the_committed_results_have(tmp_path):
+    m = ablation.load_matrix(REPO / "ablations/backends.toml")
+    cells = ablation.expand(m)[:3]
+    rows = [
+        {"cell_id": c.cell_id, **{k: claims._norm(v) for k, v in c.values.items()},
+         "obj_id": 1, "seed": 0, "params": float(i)}
+        for i, c in enumerate(cells)
+    ]  # fmt: skip
+    reports, store = tmp_path / "reports", tmp_path / "runs" / "backends"
+    reports.mkdir()
+    store.mkdir(parents=True)
+    pd.DataFrame(rows).to_csv(reports / "backends_results.csv", index=False)  # all three
+    pd.DataFrame([{**rows[1], "params": 10.0}]).to_parquet(store / "results.parquet")  # re-run
+    _, r = claims.load_results(REPO / "ablations/backends.toml", tmp_path / "runs", reports)
+    assert list(r.frame["cell_id"]) == [c.cell_id for c in cells]
+    assert list(r.frame["params"]) == [0.0, 10.0, 2.0]  # the store's own result wins
+    assert r.source == str(store / "results.parquet") and "2 cells from" in r.notes[0]
+
+
 # --- the report and the command ---------------------------------------------------------------
 
 

@@ -52,9 +52,10 @@ def _read(path: Path) -> Any:
 
 
 def results_file(name: str, runs: Path, reports: Path) -> Path | None:
-    """Where a matrix's results are: the run store's ``results.parquet``, else the report's
-    ``<name>_results.csv``, else one ``<reports>/*/<name>_results.csv`` (a report written
-    with ``--out`` into a folder of its own); None when there are none."""
+    """Where a matrix's results are: the run store's ``results.parquet`` (with the cells
+    only the report's ``<name>_results.csv`` has: :func:`load_results`), else that CSV,
+    else one ``<reports>/*/<name>_results.csv`` (a report written with ``--out`` into a
+    folder of its own); None when there are none."""
     for path in (runs / name / "results.parquet", reports / f"{name}_results.csv"):
         if path.is_file():
             return path
@@ -92,6 +93,14 @@ def load_results(
         raise ClaimError(f"{m.name}: results file {path} does not exist")
     frame = _read(path)
     notes: list[str] = []
+    committed = Path(reports) / f"{m.name}_results.csv"
+    if not given and path.name == "results.parquet" and committed.is_file():
+        # as the report does: the cells only the committed results have are kept
+        from rcvbench.report import with_committed
+
+        frame, kept = with_committed(frame, committed, [c.cell_id for c in expand(m)])
+        if kept:
+            notes.append(f"{len(kept)} cells from {committed}, which the store does not have")
     if len(frame) and "cell_id" in frame.columns:
         current = frame["cell_id"].isin({c.cell_id for c in expand(m)})
         if current.all():

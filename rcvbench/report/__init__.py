@@ -78,6 +78,7 @@ from rcvbench.report.ours import (
     select,
     store_results,
     symmetric_objects,
+    with_committed,
 )
 from rcvbench.report.plotting import MAX_BAR_COLUMNS, MAX_BARS, MAX_HEIGHT_IN, MAX_LEGEND
 from rcvbench.report.snapshots import snapshot_picks, snapshots
@@ -99,6 +100,7 @@ from rcvbench.report.training import (
 __all__ = [
     "read_results",
     "store_results",
+    "with_committed",
     "StoreResults",
     "Col",
     "Row",

@@ -131,23 +131,32 @@ def store_results(
     store = Store(Path(runs) / m.name)
     cell_ids = [c.cell_id for c in expand(m)]
     results, stale = _current(store.results, cell_ids)
-    kept: list[str] = []
-    if committed is not None and Path(committed).exists():
-        import pandas as pd
-
-        earlier, _ = _current(Path(committed), cell_ids)
-        have = set(results[C.CELL_ID]) if results is not None else set()
-        earlier = earlier[~earlier[C.CELL_ID].isin(have)]
-        kept = [c for c in cell_ids if c in set(earlier[C.CELL_ID])]
-        if kept:
-            frames = [f for f in (results, earlier) if f is not None and len(f)]
-            results = pd.concat(frames, ignore_index=True)
-            order = {c: i for i, c in enumerate(cell_ids)}  # the matrix's cell order
-            results = results.sort_values(C.CELL_ID, key=lambda s: s.map(order), kind="stable")
-            results = results.reset_index(drop=True)
+    results, kept = with_committed(results, committed, cell_ids)
     if results is None:
         raise AblationError(f"{store.results}: no results; run `rcvbench ablate {m.path}` first")
     return StoreResults(store, results, stale, len(cell_ids), kept)
+
+
+def with_committed(
+    results: Any, committed: str | os.PathLike[str] | None, cell_ids: list[str]
+) -> tuple[Any, list[str]]:
+    """(``results`` (a store's, or None) with the rows of the cells in ``cell_ids`` that
+    only the ``committed`` results file has, in ``cell_ids``' order; the ids of those cells).
+    No file, or nothing to add: ``results`` as given."""
+    if committed is None or not Path(committed).exists():
+        return results, []
+    import pandas as pd
+
+    earlier, _ = _current(Path(committed), cell_ids)
+    have = set(results[C.CELL_ID]) if results is not None else set()
+    earlier = earlier[~earlier[C.CELL_ID].isin(have)]
+    kept = [c for c in cell_ids if c in set(earlier[C.CELL_ID])]
+    if not kept:
+        return results, []
+    merged = pd.concat([f for f in (results, earlier) if f is not None and len(f)])
+    order = {c: i for i, c in enumerate(cell_ids)}  # the matrix's cell order
+    merged = merged.sort_values(C.CELL_ID, key=lambda s: s.map(order), kind="stable")
+    return merged.reset_index(drop=True), kept
 
 
 def _current(path: Path, cell_ids: list[str]) -> tuple[Any, list[str]]:

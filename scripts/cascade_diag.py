@@ -29,7 +29,7 @@ from rcvbench import config, metrics, runs
 from rcvbench.data.bop import BopDataset
 from rcvbench.data.open import sample_source
 
-THRESHOLDS = (0.2, 0.3, 0.5, 0.7, 0.9)
+THRESHOLDS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
 MIOU_BINS = [0.0, 0.6, 0.7, 0.8, 0.9, 1.0]
 
 
@@ -91,12 +91,21 @@ def main() -> None:
     p.add_argument("--obj", type=int, default=1)
     p.add_argument("--split", default="test")
     p.add_argument("--frames", type=int, default=80)
+    p.add_argument(
+        "--data",
+        type=Path,
+        help="the BOP root (default: the run's data.root; an ablation group's synthetic "
+        "dataset is <runs>/datasets/<id>)",
+    )
     args = p.parse_args()
     torch.set_num_threads(1)
 
     cfg = config.load(args.run / "config.toml")
     model = runs.load_trained(cfg, args.run, args.obj, device="cpu")
-    source = sample_source(cfg, args.run, BopDataset(Path(cfg.data.root)), progress=False)
+    root = args.data or Path(cfg.data.root)
+    if not str(root) or str(root) == ".":
+        p.error(f"{args.run}: its data.root is empty (a synthetic dataset): pass --data ROOT")
+    source = sample_source(cfg, args.run, BopDataset(root), progress=False)
     samples = source(args.split, args.obj)
     frames = np.linspace(0, len(samples) - 1, min(len(samples), args.frames)).astype(int)
     gate = cfg.eval.fg_gate * float(samples.model.diameter)

@@ -285,7 +285,7 @@ def main() -> None:
     write_csv(pd.concat(bins), args.csv.with_name(args.csv.stem + "_by_miou.csv"))
     pairs = paired(wide_frames, cells, args.pair_within)
     write_csv(pairs, args.csv.with_name(args.csv.stem + "_paired.csv"))
-    print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))  # 0.05 stays 0.05
 
 
 if __name__ == "__main__":

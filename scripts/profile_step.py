@@ -1,7 +1,8 @@
 """Profile one ED_S training step per backend: where the time goes (docs/profile.md).
 
     PYTHONPATH=<checkout> OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
-        [--backends pointnet2 lppf] [--no-cache] [--as-written] [--steps 6] [--table 20]
+        [--backends pointnet2 lppf] [--no-cache] [--no-compiled] [--as-written] [--steps 6] \
+        [--table 20] [--n-points 4096]
 
 Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the CPU presets'
 N = 2048), batch 8, each step a new batch of the pool (re-collated as every epoch is), after
@@ -172,15 +173,25 @@ def main() -> None:
     parser.add_argument("--n-points", type=int, default=2048)
     parser.add_argument("--no-cache", action="store_true", help="turn rcvbench.ops.cache off")
     parser.add_argument("--as-written", action="store_true", help="pointnet2: reference layers")
+    parser.add_argument(
+        "--no-compiled", action="store_true", help="NumPy FPS and KD-tree searches (no numba)"
+    )
     parser.add_argument("--table", type=int, default=0, help="torch.profiler top-N operators")
     args = parser.parse_args()
     if cache is not None:
         cache.set_enabled(not args.no_cache)
+    if args.no_compiled:
+        from rcvbench.ops import dispatch
+
+        dispatch.set_compiled(False)
     points, labels = load_samples(args.n_points)
     cols = ("wall", "cpu", "forward", "backward", "optimizer", "coordinate", "gather")
     cols += ("interpolate", "knn_features", "rows", "dense_forward")
     using = cache is not None and cache.enabled()
-    print(f"{len(points)} samples, N = {args.n_points}, batch 8, cache {using}")
+    print(
+        f"{len(points)} samples, N = {args.n_points}, batch 8, cache {using}, "
+        f"compiled ops {not args.no_compiled}"
+    )
     print("| backend | threads | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 2))
     for name in args.backends:

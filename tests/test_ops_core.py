@@ -49,7 +49,7 @@ def fps_oracle(points: list[list[float]], s: int, start: int) -> list[int]:
     return chosen
 
 
-@pytest.mark.parametrize("impl", ["numpy", "torch"])
+@pytest.mark.parametrize("impl", ["compiled", "numpy", "torch"])
 def test_fps_matches_python_loop(impl):
     x = cloud(2, 300, seed=1)
     idx = fps(x, 40, start=7, impl=impl)
@@ -179,7 +179,7 @@ def ball_oracle(q: torch.Tensor, r: torch.Tensor, radius: float, k: int) -> torc
     return out
 
 
-@pytest.mark.parametrize("impl", ["kdtree", "torch"])
+@pytest.mark.parametrize("impl", ["compiled", "kdtree", "torch"])
 @pytest.mark.parametrize("radius", [0.02, 0.05, 0.5])
 def test_ball_query_matches_loop(impl, radius):
     r = cloud(2, 400, seed=10)
@@ -192,7 +192,7 @@ def test_ball_query_matches_loop(impl, radius):
 def test_ball_query_empty_ball_gives_nearest_and_k_may_exceed_n():
     r = torch.tensor([[[0.0, 0, 1], [1, 0, 1], [0.3, 0, 1]]])
     q = torch.tensor([[[0.9, 0, 1], [5.0, 0, 1]]])
-    for impl in ("kdtree", "torch"):
+    for impl in ("compiled", "kdtree", "torch"):
         idx = ball_query(q, r, 0.05, 5, impl=impl)
         assert idx[0, 0].tolist() == [1] * 5 and idx[0, 1].tolist() == [1] * 5
         idx = ball_query(q, r, 10.0, 5, impl=impl)
@@ -202,7 +202,7 @@ def test_ball_query_empty_ball_gives_nearest_and_k_may_exceed_n():
 def test_ball_query_keeps_millimetre_balls_at_depth():
     x = torch.arange(64, dtype=torch.float32).reshape(1, 64, 1) * 1e-3
     x = torch.cat([x, torch.zeros(1, 64, 1), torch.full((1, 64, 1), 1.5)], dim=-1)
-    for impl in ("kdtree", "torch"):
+    for impl in ("compiled", "kdtree", "torch"):
         idx = ball_query(x, x, 1.5e-3, 4, impl=impl)
         assert idx[0, 10].tolist() == [9, 10, 11, 9]
         assert idx[0, 0].tolist() == [0, 1, 0, 0]
@@ -317,12 +317,21 @@ def test_max_pool_has_amax_values_and_gradient_totals_with_ties():
     assert torch.equal(y.grad, z.grad)
 
 
-def test_auto_search_takes_brute_force_for_small_clouds_and_the_tree_for_large_ones():
+def test_auto_search_takes_brute_force_for_small_clouds_and_compiled_or_tree_for_large():
+    from rcvbench.ops import dispatch
     from rcvbench.ops.neighbors import TORCH_BELOW, _resolve
 
     cpu = torch.device("cpu")
+    large = {"ball_query": "compiled" if dispatch.HAS_NUMBA else "kdtree", "knn": "kdtree"}
     for op, below in TORCH_BELOW.items():
         assert _resolve("auto", cpu, 3, op, below - 1) == "torch"
-        assert _resolve("auto", cpu, 3, op, below) == "kdtree"
+        assert _resolve("auto", cpu, 3, op, below) == large[op]
         assert _resolve("kdtree", cpu, 3, op, 1) == "kdtree"  # an explicit choice stands
+        previous = dispatch.set_compiled(False)
+        try:
+            assert _resolve("auto", cpu, 3, op, below) == "kdtree"
+        finally:
+            dispatch.set_compiled(previous)
     assert _resolve("auto", cpu, 8, "knn", 2**30) == "torch"  # feature space
+    with pytest.raises(InputError, match="impl"):
+        knn(cloud(1, 5), cloud(1, 8), 2, impl="compiled")  # kNN has no compiled path

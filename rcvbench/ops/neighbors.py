@@ -2,11 +2,13 @@
 
 Both dispatch by device and size behind one function (``impl="auto"``): a SciPy KD-tree on
 CPU (``cKDTree`` with as many workers as torch has intra-op threads, so the caller's thread
-budget is respected) unless the search is small, chunked brute force in torch on CUDA and
-for small CPU searches (below ``TORCH_BELOW`` query-reference pairs per cloud the tree's
-per-cloud Python overhead costs more than all the distances: ED_M's 128-voter clouds, the
-coarse PointNet++ levels). ``impl="torch"`` is the pure
-torch reference path on any device, the one the tests compare the KD-tree path to.
+budget is respected; for the ball query, where numba is installed, the compiled scan of
+:mod:`rcvbench.ops.compiled` instead, which returns exactly the tree path's balls) unless the
+search is small, chunked brute force in torch on CUDA and for small CPU searches (below
+``TORCH_BELOW`` query-reference pairs per cloud the tree's per-cloud Python overhead costs
+more than all the distances: ED_M's 128-voter clouds, the coarse PointNet++ levels).
+``impl="torch"`` is the pure torch reference path on any device, the one the tests compare
+the others to.
 
 Precision: brute force uses the expansion |q|^2 - 2 q.r + |r|^2, which in float32 loses
 the small distances between points at 0.6-1.5 m depth; both clouds are therefore centred
@@ -26,10 +28,11 @@ import torch
 from scipy.spatial import cKDTree
 
 from rcvbench.errors import InputError
-from rcvbench.ops import cache
+from rcvbench.ops import cache, dispatch
 from rcvbench.ops._checks import check_count, check_impl, check_points, check_same_batch
 
 IMPLS = ("auto", "kdtree", "torch")
+BALL_IMPLS = ("auto", "compiled", "kdtree", "torch")
 CHUNK_ELEMS = {"cpu": 2**23, "cuda": 2**26}  # distances per brute-force block (32 MB / 256 MB)
 _RERANK_MARGIN = 8  # extra expansion candidates re-ranked with exact differences
 
@@ -43,12 +46,15 @@ TORCH_BELOW = {"ball_query": 2**20, "knn": 2**16}
 
 def _resolve(impl: str, device: torch.device, dim: int = 3, op: str = "", pairs: int = 0) -> str:
     """``impl`` itself unless "auto"; then torch on CUDA, beyond ``KDTREE_MAX_DIM`` and for
-    searches of fewer than ``TORCH_BELOW[op]`` query-reference ``pairs`` per cloud."""
+    searches of fewer than ``TORCH_BELOW[op]`` query-reference ``pairs`` per cloud; else the
+    compiled ball query where numba is installed and the KD-tree for everything else."""
+    if impl == "compiled" and not dispatch.HAS_NUMBA:
+        raise InputError(f"{op}: impl = 'compiled' needs numba, which is not installed")
     if impl != "auto":
         return impl
     if device.type != "cpu" or dim > KDTREE_MAX_DIM or pairs < TORCH_BELOW.get(op, 0):
         return "torch"
-    return "kdtree"
+    return "compiled" if op == "ball_query" and dispatch.compiled() else "kdtree"
 
 
 def _workers() -> int:
@@ -110,7 +116,9 @@ def knn(
     query: (B, S, 3), ref: (B, N, 3). Returns ``dist2: (B, S, k)`` squared distances sorted
     ascending (differentiable w.r.t. query and ref, by direct differences) and
     ``idx: (B, S, k)`` long indices into ref; equal distances in ascending index order.
-    A point of ``query`` that is also in ``ref`` finds itself first.
+    A point of ``query`` that is also in ``ref`` finds itself first. Of two references tied
+    exactly at the k-th distance the torch path keeps the lower index, the KD-tree either
+    (depth frames' pixel lattice makes such ties: 2 of 100 easy-preset batches had one).
     ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA and for small searches),
     ``"kdtree"`` or ``"torch"``.
     Feature-space neighbours (DGCNN's dynamic graph): any last dimension D works, (B, S, D)
@@ -201,8 +209,8 @@ def ball_query(
     (in index order) with squared distance < radius^2, padded by repeating the first one
     found; a query with no point inside the ball gets its nearest point (PointNet++ would
     give index 0 there). ``k`` may exceed N (the padding covers it). No gradient.
-    ``impl``: ``"auto"`` (KD-tree on CPU, chunked torch on CUDA and for small searches),
-    ``"kdtree"`` or ``"torch"``.
+    ``impl``: ``"auto"`` (compiled where numba is installed, else KD-tree, on CPU; chunked
+    torch on CUDA and for small searches), ``"compiled"``, ``"kdtree"`` or ``"torch"``.
     """
     check_points("ball_query", "query", query)
     check_points("ball_query", "ref", ref)
@@ -213,13 +221,19 @@ def ball_query(
     if not float(radius) > 0:
         raise InputError(f"ball_query: radius = {radius!r} must be > 0")
     pairs = query.shape[1] * ref.shape[1]
-    impl = _resolve(check_impl("ball_query", impl, IMPLS), query.device, 3, "ball_query", pairs)
+    impl = check_impl("ball_query", impl, BALL_IMPLS)
+    impl = _resolve(impl, query.device, 3, "ball_query", pairs)
     radius = float(radius)
 
     @torch.no_grad()
     def compute(q: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor]:
         if impl == "kdtree":
             return (_ball_kdtree(q, r, radius, k),)
+        if impl == "compiled":
+            from rcvbench.ops import compiled  # numba's import: on the first call
+
+            q32, r32 = (t.detach().cpu().float().numpy() for t in (q, r))
+            return (torch.from_numpy(compiled.ball_query(q32, r32, radius, k)).to(q.device),)
         return (_ball_torch(q, r, radius, k, chunk_elems),)
 
     return cache.batched("ball_query", (radius, k, impl), (query, ref), compute)[0]

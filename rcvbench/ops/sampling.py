@@ -1,10 +1,11 @@
 """Farthest point sampling (FPS): the centres of every set-abstraction / transition-down layer.
 
-``fps`` dispatches by device: on CPU a NumPy loop over the S samples with in-place vectorised
-distance updates (no per-op torch dispatch), on CUDA the same loop in torch (it stays on the
-device, no host syncs). ``fps_reference`` is the plain torch loop the tests compare against.
-Both compute squared distances by direct differences in float32 in the same order, so they
-pick the same indices; ties go to the lowest index (first maximum).
+``fps`` dispatches by device: on CPU one compiled loop (:mod:`rcvbench.ops.compiled`, numba;
+where numba is not installed a NumPy loop over the S samples with in-place vectorised
+distance updates), on CUDA the same loop in torch (it stays on the device, no host syncs).
+``fps_reference`` is the plain torch loop the tests compare against. All of them compute
+squared distances by direct differences in float32 in the same order, so they pick the same
+indices; ties go to the lowest index (first maximum).
 """
 
 from __future__ import annotations
@@ -13,10 +14,10 @@ import numpy as np
 import torch
 
 from rcvbench.errors import InputError
-from rcvbench.ops import cache
+from rcvbench.ops import cache, dispatch
 from rcvbench.ops._checks import check_count, check_impl, check_points
 
-IMPLS = ("auto", "numpy", "torch")
+IMPLS = ("auto", "compiled", "numpy", "torch")
 
 
 def _start_indices(
@@ -43,21 +44,30 @@ def fps(
     xyz: (B, N, 3). Returns idx: (B, S) long with S = ``n_samples``; ``idx[:, 0]`` is ``start``
     (or, if ``start`` is None, a random index drawn from ``generator``), and each next index is
     the point farthest from those already chosen (ties: lowest index). No gradient.
-    ``impl``: ``"auto"`` (NumPy on CPU, torch on CUDA), ``"numpy"`` or ``"torch"``.
+    ``impl``: ``"auto"`` (compiled on CPU where numba is installed, else NumPy; torch on
+    CUDA), ``"compiled"``, ``"numpy"`` or ``"torch"``.
     """
     check_points("fps", "xyz", xyz)
     b, n, _ = xyz.shape
     check_count("fps", "n_samples", n_samples, n, "xyz")
     check_impl("fps", impl, IMPLS)
     starts = _start_indices("fps", start, b, n, generator)
-    if impl == "auto":
-        impl = "numpy" if xyz.device.type == "cpu" else "torch"
+    if impl == "compiled" and not dispatch.HAS_NUMBA:
+        raise InputError("fps: impl = 'compiled' needs numba, which is not installed")
+    if impl == "auto" and xyz.device.type == "cpu":
+        impl = "compiled" if dispatch.compiled() else "numpy"
+    elif impl == "auto":
+        impl = "torch"
 
     def compute(x: torch.Tensor) -> tuple[torch.Tensor]:
         s = starts[: x.shape[0]]  # a fixed start, the same for every element
         if impl == "torch":
             return (_fps_torch(x, n_samples, s.to(x.device)),)
         pts = x.detach().to("cpu", torch.float32).numpy()
+        if impl == "compiled":
+            from rcvbench.ops import compiled  # numba's import: on the first call
+
+            return (torch.from_numpy(compiled.fps(pts, n_samples, s.numpy())).to(x.device),)
         return (torch.from_numpy(_fps_numpy(pts, n_samples, s.numpy())).to(x.device),)
 
     if start is None:  # random starts: nothing to reuse

@@ -1,5 +1,5 @@
-"""Point ops on CPU at the backends' sizes: fast path (KD-tree / NumPy / Open3D) vs the pure
-torch reference. Points lie on a surface at 0.6-1.5 m depth, like a sampled depth frame.
+"""Point ops on CPU at the backends' sizes: fast paths (compiled / KD-tree / NumPy / Open3D) vs
+the pure torch reference. Points lie on a surface at 0.6-1.5 m depth, like a sampled depth frame.
 
 ``test_cache_*``: the same calls through ``rcvbench.ops.cache`` at the training batch of the
 smoke preset (8 clouds of 2048 points), every element a hit, against computing them.
@@ -42,7 +42,7 @@ def _rounds(impl: str, n: int) -> int:
 
 
 @pytest.mark.benchmark(group="fps N=2^15 -> 1024")
-@pytest.mark.parametrize("impl", ["numpy", "torch"])
+@pytest.mark.parametrize("impl", ["compiled", "numpy", "torch"])
 def test_fps(benchmark, clouds, impl):
     x = clouds[2**15]
     idx = benchmark.pedantic(fps, (x, 1024), {"impl": impl}, rounds=3, iterations=1)
@@ -61,7 +61,7 @@ def test_knn(benchmark, clouds, impl, k, n):
 
 
 @pytest.mark.benchmark(group="ball_query 1024 centres in N=2^15, r=5cm, k=32")
-@pytest.mark.parametrize("impl", ["kdtree", "torch"])
+@pytest.mark.parametrize("impl", ["compiled", "kdtree", "torch"])
 def test_ball_query(benchmark, clouds, impl):
     x = clouds[2**15]
     centres = gather(x, fps(x, 1024))
@@ -142,3 +142,32 @@ def test_cache(benchmark, op, mode):
         want if isinstance(want, tuple) else (want,), got if isinstance(got, tuple) else (got,)
     ):
         assert torch.equal(a, b)
+
+
+def _first_level_batch() -> tuple[torch.Tensor, torch.Tensor]:
+    """(8, 4096, 3) surfaces normalised to [-1, 1] (the easy preset's ED_S input) and their
+    (8, 1024, 3) FPS centres: PointNet++'s first level, what a cold training step computes."""
+    x = torch.cat([surface(4096, seed=s) for s in range(8)])
+    x = (x - x.mean(1, keepdim=True)) / 0.3
+    return x, gather(x, fps(x, 1024))
+
+
+FIRST_LEVEL_OPS = {
+    "fps 4096 -> 1024": lambda x, c, impl: fps(x, 1024, impl=impl),
+    "ball_query r=0.1 k=16": lambda x, c, impl: ball_query(c, x, 0.1, 16, impl=impl),
+    "ball_query r=0.2 k=32": lambda x, c, impl: ball_query(c, x, 0.2, 32, impl=impl),
+}
+
+
+@pytest.mark.parametrize("op", list(FIRST_LEVEL_OPS))
+@pytest.mark.parametrize("impl", ["compiled", "tree-or-numpy"])
+def test_first_level(benchmark, op, impl):
+    """The compiled kernels against the paths "auto" took before them (same results)."""
+    benchmark.group = f"first level, batch 8, N=4096: {op}"
+    x, centres = _first_level_batch()
+    if impl != "compiled":
+        impl = "numpy" if op.startswith("fps") else "kdtree"
+    call = FIRST_LEVEL_OPS[op]
+    want = call(x, centres, "compiled")
+    got = benchmark.pedantic(call, (x, centres, impl), rounds=5, iterations=1, warmup_rounds=1)
+    assert torch.equal(want, got)

@@ -11,6 +11,8 @@ unless CUDA.
   ``written-nocache`` to the others are in ``extra_info`` (``--benchmark-json``); that of
   ``fast-cache`` is the speed-up of issue 19 over the code before it, whose ``ops.gather``
   was slower still (see docs/profile.md).
+- ``test_bench_ed_s_cold_step``: the easy preset's ED_S step with the cache off (what a short
+  budget's mostly unseen samples cost), coordinate ops compiled or by NumPy and the KD-tree.
 - ``test_bench_point_transformer_attention``: the same for Point Transformer's ED_S at the
   medium preset's N = 4096, its attention layers as written or with their linear maps moved
   before the gathers (``PointTransformerLayer.forward``), cache on for both.
@@ -36,7 +38,7 @@ from rcvbench.backends.point_transformer import PointTransformerLayer
 from rcvbench.backends.pointnet2 import FeaturePropagation, SetAbstractionMSG, SharedMLP
 from rcvbench.config import preset as named_preset
 from rcvbench.data.samples import ObjectSamples, collate
-from rcvbench.ops import cache
+from rcvbench.ops import cache, dispatch
 
 
 def preset(name: str):
@@ -170,10 +172,24 @@ def test_bench_point_transformer_attention(benchmark, synth_dataset):
     _interleaved(benchmark, cfg, pool, variants, "written", "fast", threads=1)
 
 
+def test_bench_ed_s_cold_step(benchmark, synth_dataset):
+    """The easy preset's ED_S step (N = 4096, batch 8, 1 thread) with the coordinate cache
+    off, as in a short budget's steps, whose samples are mostly new: FPS and the first
+    level's ball queries by the compiled kernels (``rcvbench.ops.compiled``, timed) against
+    NumPy's FPS and the KD-tree (``numpy-kdtree``), which return the same, stepped first on
+    every batch."""
+    benchmark.group = "ED_S cold step (cache off), pointnet2, easy preset, 1 thread"
+    cfg = named_preset("easy")
+    pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
+    variants = {"numpy-kdtree": (False, False, False), "compiled": (False, False, True)}
+    _interleaved(benchmark, cfg, pool, variants, "numpy-kdtree", "compiled", threads=1)
+
+
 def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, threads: int):
     """Benchmark ``timed_variant``'s ED_S step; every round first steps the other variants
-    ({name: (layers as written, cache on)}) on the same batch, and their median wall and
-    process CPU times and speed-ups over ``base`` go to ``extra_info``."""
+    ({name: (layers as written, cache on[, compiled coordinate ops])}) on the same batch,
+    and their median wall and process CPU times and speed-ups over ``base`` go to
+    ``extra_info``."""
     device = torch.device("cpu")
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -181,13 +197,18 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
     times: dict[str, list[tuple[float, float]]] = {name: [] for name in variants}
     try:
         batches = Batches(pool, cfg.train.batch_seg, device)
-        steps = {name: _stepper(cfg, "ed_s", device, w) for name, (w, _) in variants.items()}
+        steps = {name: _stepper(cfg, "ed_s", device, v[0]) for name, v in variants.items()}
 
         def timed(name: str, batch) -> float:
-            with cache.switch(variants[name][1]):
-                wall, cpu = time.perf_counter(), time.process_time()
-                loss = steps[name](batch)
-                times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+            compiled = variants[name][2] if len(variants[name]) > 2 else True
+            previous_compiled = dispatch.set_compiled(compiled)
+            try:
+                with cache.switch(variants[name][1]):
+                    wall, cpu = time.perf_counter(), time.process_time()
+                    loss = steps[name](batch)
+                    times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+            finally:
+                dispatch.set_compiled(previous_compiled)
             return loss
 
         for batch in batches.warm():  # the first epoch: fills the cache
@@ -209,7 +230,8 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
         stats = cache.stats()
     finally:
         torch.set_num_threads(previous)
-    assert torch.isfinite(torch.tensor(loss)) and stats["hits"] > 0
+    cached = any(v[1] for v in variants.values())
+    assert torch.isfinite(torch.tensor(loss)) and (stats["hits"] > 0 or not cached)
     info = {"threads": threads, "cache_mib": round(stats["bytes"] / 2**20, 2)}
     base_medians = [statistics.median(r[j] for r in times[base]) for j in (0, 1)]
     for name, rows in times.items():

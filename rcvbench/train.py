@@ -544,32 +544,59 @@ def recompute_batch_norm(
 # --- losses of one step, per network ------------------------------------------------------
 
 
+# Each step's ``outputs``, when given a dict, receives what validation scores: ED_S's
+# ``logits`` (B, N) and ED_M's ``radii_m`` (B, M, K), the GT voters' radii in metres, so a
+# validation batch needs one forward for its loss and its score.
+
+
 def seg_step(
-    model: Cascade, batch: Batch, variant: losses.LossVariant, alpha: float, beta: float
+    model: Cascade,
+    batch: Batch,
+    variant: losses.LossVariant,
+    alpha: float,
+    beta: float,
+    outputs: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """ED_S: L_bce (or L_s) of the logits of the N scene points against the GT labels."""
     logits = model.segment(batch["points"])
     loss = variant.seg(logits, batch["labels"], batch["point_valid"])
+    if outputs is not None:
+        outputs["logits"] = logits
     return loss, {"seg": loss.detach()}
 
 
 def reg_step(
-    model: Cascade, batch: Batch, variant: losses.LossVariant, alpha: float, beta: float
+    model: Cascade,
+    batch: Batch,
+    variant: losses.LossVariant,
+    alpha: float,
+    beta: float,
+    outputs: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """ED_M on the GT foreground: L_r (or L_eps) in foreground-normalised units."""
     pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
     target = batch["radii"] / scale[:, None, None]
+    if outputs is not None:
+        outputs["radii_m"] = pred * scale[:, None, None]
     return _reg_loss(pred, target, batch["fg_valid"], variant, alpha, beta)
 
 
 def parallel_step(
-    model: Parallel, batch: Batch, variant: losses.LossVariant, alpha: float, beta: float
+    model: Parallel,
+    batch: Batch,
+    variant: losses.LossVariant,
+    alpha: float,
+    beta: float,
+    outputs: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """ED_SM: seg loss on all N points + reg loss on the GT voters, in scene units."""
     logits, radii_all = model(batch["points"])
     seg = variant.seg(logits, batch["labels"], batch["point_valid"])
     pred = gather_points(radii_all, batch["fg_index"])
     target = batch["radii"] / batch["norm_scale"].reshape(-1, 1, 1)
+    if outputs is not None:
+        outputs["logits"] = logits
+        outputs["radii_m"] = pred * batch["norm_scale"].reshape(-1, 1, 1)
     reg, parts = _reg_loss(pred, target, batch["fg_valid"], variant, alpha, beta)
     return seg + reg, {"seg": seg.detach(), **parts}
 
@@ -625,10 +652,11 @@ def validate(
     pairs: list[tuple[torch.Tensor, torch.Tensor]] = []  # ED_M: (GT, predicted) radii per sample
     for batch in loader:
         batch = runs.to_device(batch, device)
-        loss, _ = step_loss(model, batch, variant, alpha, beta)
+        outputs: dict[str, torch.Tensor] = {}
+        loss, _ = step_loss(model, batch, variant, alpha, beta, outputs)
         total, count = total + loss.item() * len(batch["points"]), count + len(batch["points"])
         if network in ("ed_s", "ed_sm"):
-            probs = torch.sigmoid(model.segment(batch["points"]))
+            probs = torch.sigmoid(outputs["logits"])
             pred = (probs >= cfg.train.val_threshold).cpu().numpy()
             gt = (batch["labels"] > 0.5).cpu().numpy()
             valid = batch["point_valid"].bool().cpu().numpy()
@@ -636,7 +664,7 @@ def validate(
                 float(metrics.miou(pred[b][valid[b]], gt[b][valid[b]])) for b in range(len(pred))
             ]
         if network in ("ed_m", "ed_sm"):
-            radii_m = _predicted_gt_voter_radii(model, network, batch)
+            radii_m = outputs["radii_m"]
             for b in range(len(radii_m)):
                 mask = batch["fg_valid"][b].bool().cpu()
                 if bool(mask.any()):
@@ -680,15 +708,6 @@ def radius_scores(pairs: list[tuple[torch.Tensor, torch.Tensor]], rho: float) ->
         "val_vcs_const": _nanmean(base_const),
         "val_vcs_frame_mean": _nanmean(base_frame),
     }
-
-
-def _predicted_gt_voter_radii(model: Cascade | Parallel, network: str, batch: Batch):
-    """Radii (B, M, K) in metres that the network predicts for the GT voters."""
-    if network == "ed_m":
-        pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
-        return pred * scale[:, None, None]
-    _, radii_all = model(batch["points"])
-    return gather_points(radii_all, batch["fg_index"]) * batch["norm_scale"].reshape(-1, 1, 1)
 
 
 def rank_key(row: dict[str, float]) -> list[float]:

@@ -7,6 +7,7 @@ two; the end-to-end test at the bottom runs the real pipeline on the ``ci`` pres
 
 from __future__ import annotations
 
+import collections
 import json
 from dataclasses import replace
 
@@ -153,6 +154,61 @@ def test_loss_goes_down_over_a_few_steps(mlp_backend):
             opt.step()
             history.append(loss.item())
         assert history[-1] < 0.6 * history[0], (network, history[0], history[-1])
+
+
+@pytest.mark.parametrize("architecture", ["cascade", "parallel"])
+def test_validation_scores_each_batch_from_the_forward_of_its_loss(mlp_backend, architecture):
+    """One forward per validation batch, and the scores a second forward would give."""
+    from rcvbench import metrics
+    from rcvbench.models import gather_points
+
+    torch.manual_seed(0)
+    cfg = small_cfg()
+    cfg = replace(cfg, model=replace(cfg.model, architecture=architecture))
+    model = models.build_model(cfg).eval()
+    variant = train.losses.loss_variant("Lr+Lbce")
+    val_set = FakeSamples(5)
+    networks = ["ed_s", "ed_m"] if architecture == "cascade" else ["ed_sm"]
+    calls = collections.Counter()
+
+    def counting(name, real):
+        def counted(*args, **kwargs):
+            calls.update([name])
+            return real(*args, **kwargs)
+
+        return counted
+
+    for name in ("segment", "regress_voters", "forward"):
+        if hasattr(model, name):
+            setattr(model, name, counting(name, getattr(model, name)))
+    cpu = torch.device("cpu")
+    for network in networks:
+        calls.clear()
+        out = train.validate(model, network, val_set, cfg, cpu, variant, 0.8, 0.2, 2)
+        assert sum(calls.values()) == 3  # batches of 2, 2 and 1
+        batch = collate([val_set[i] for i in range(5)])
+        with torch.no_grad():
+            if network == "ed_m":
+                pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
+                radii_m = pred * scale[:, None, None]
+            else:
+                logits = model(batch["points"])[0] if network == "ed_sm" else None
+                logits = model.segment(batch["points"]) if logits is None else logits
+                pred = (torch.sigmoid(logits) >= cfg.train.val_threshold).numpy()
+                gt = (batch["labels"] > 0.5).numpy()
+                valid = batch["point_valid"].bool().numpy()
+                mious = [metrics.miou(pred[b][valid[b]], gt[b][valid[b]]) for b in range(5)]
+                assert out["val_miou"] == pytest.approx(float(np.mean(mious)), abs=1e-12)
+            if network == "ed_sm":
+                radii = model(batch["points"])[1]
+                radii_m = gather_points(radii, batch["fg_index"]) * batch["norm_scale"].reshape(
+                    -1, 1, 1
+                )
+        if network != "ed_s":
+            masks = [batch["fg_valid"][b].bool() for b in range(5)]
+            pairs = [(batch["radii"][b][m], radii_m[b][m]) for b, m in enumerate(masks)]
+            want = train.radius_scores(pairs, cfg.train.val_rho)["val_vcs"]
+            assert out["val_vcs"] == pytest.approx(want, abs=1e-6)
 
 
 def test_parallel_step_loss_goes_down(mlp_backend):

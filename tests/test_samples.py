@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import DataLoader
 
 from rcvbench.config import DataConfig, preset
+from rcvbench.data import samplefile
 from rcvbench.data.cloud import normalise
 from rcvbench.data.samples import (
     SAMPLE_FIELDS,
@@ -259,7 +260,7 @@ def test_cache_is_read_back_identically_and_truncated_files_are_rebuilt(ds, tmp_
     first = ObjectSamples(ds, "train", 1, CFG, seed=0, cache_dir=cache)
     built = [first[i] for i in range(len(first))]
     assert first.cache_hits == 0
-    files = sorted(first.cache_path.glob("*.npz"))
+    files = sorted(first.cache_path.glob("*" + samplefile.SUFFIX))
     assert len(files) == len(first)
     assert not list(first.cache_path.glob("*.tmp"))  # atomic writes leave no temp files
 

@@ -12,8 +12,9 @@ split in which one object is visible, and turns each into fixed-shape tensors (S
 - the targets: radii ``|p_m - k_i|`` (metres) to the K keypoints placed by the GT pose.
 
 Sampling is deterministic in ``(seed, split, scene_id, im_id, obj_id)``. Built samples are
-cached as one ``.npz`` per frame in a folder keyed by a hash of everything they depend on;
-files are written atomically and a file that fails to load or check is rebuilt.
+cached as one file per frame (:mod:`rcvbench.data.samplefile`) in a folder keyed by a hash
+of everything they depend on; files are written atomically and a file that fails to load or
+check is rebuilt.
 
 Where the paper is silent we decide:
 - one sample per (frame, object). If a frame holds several visible instances of the object,
@@ -27,8 +28,6 @@ Where the paper is silent we decide:
 
 from __future__ import annotations
 
-import io
-import zipfile
 import zlib
 from collections import Counter
 from pathlib import Path
@@ -37,8 +36,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from rcvbench.atomic import atomic_write_bytes
 from rcvbench.config import SAMPLES, DataConfig, digest
+from rcvbench.data import samplefile
 from rcvbench.data.cloud import (
     Normalisation,
     backproject_pixels,
@@ -277,16 +276,14 @@ class ObjectSamples(Dataset):
         scene_id, im_id = self.keys[i]
         path = None
         if self.cache_path is not None:
-            path = self.cache_path / f"{scene_id:06d}_{im_id:06d}.npz"
+            path = self.cache_path / f"{scene_id:06d}_{im_id:06d}{samplefile.SUFFIX}"
             cached = self._read_cache(path)
             if cached is not None:
                 self.cache_hits += 1
                 return cached
         sample = self._build(scene_id, im_id)
         if path is not None:
-            buf = io.BytesIO()
-            np.savez(buf, cache_key=np.array(self.cache_key), **sample)
-            atomic_write_bytes(path, buf.getvalue())
+            samplefile.write(path, self.cache_key, sample)
         return sample
 
     def _build(self, scene_id: int, im_id: int) -> dict[str, np.ndarray]:
@@ -354,15 +351,10 @@ class ObjectSamples(Dataset):
 
     def _read_cache(self, path: Path) -> dict[str, np.ndarray] | None:
         """The cached sample, or None if missing, truncated, corrupt or not ours."""
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                if str(f["cache_key"]) != self.cache_key:
-                    return None
-                sample = {k: f[k] for k in SAMPLE_FIELDS}
-        except FileNotFoundError:
+        arrays = samplefile.read(path, self.cache_key)  # the CRC catches flipped bytes
+        if arrays is None or set(arrays) != set(SAMPLE_FIELDS):
             return None
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            return None  # truncated or corrupt (the zip CRC catches flipped bytes): rebuild
+        sample = {k: arrays[k] for k in SAMPLE_FIELDS}
         dims = {"N": self.cfg.n_points, "M": self.cfg.n_foreground, "K": self.cfg.n_keypoints}
         for k, (dtype, shape) in SAMPLE_FIELDS.items():
             want = tuple(dims.get(d, d) for d in shape)

@@ -59,3 +59,35 @@ def test_bench_backproject_640x480(benchmark, frame_and_mask):
     frame, _ = frame_and_mask
     points, _ = benchmark(backproject, frame.depth, frame.K)
     assert len(points) == int((frame.depth > 0).sum())
+
+
+@pytest.mark.parametrize("n_points,n_voters", [(4096, 128), (2**15, 1024)])
+@pytest.mark.parametrize("fmt", ["samplefile", "npz"])
+def test_bench_cached_sample_read(benchmark, frame_and_mask, tmp_path, fmt, n_points, n_voters):
+    """Reading one cached sample (what every training draw costs once the cache holds it):
+    the cache's flat file against the ``np.savez`` file it replaced, at the easy preset's and
+    the paper's sizes."""
+    import io
+
+    from rcvbench.data import samplefile
+
+    benchmark.group = f"cached sample read, N={n_points}, M={n_voters}"
+    frame, mask = frame_and_mask
+    kp = np.array([[0.2, 0.2, 0.2], [-0.2, -0.2, 0.2], [0.2, -0.2, -0.2]], np.float32)
+    gen = sample_generator(0, "test", 1, 0, 1)
+    sample = build_sample(frame, frame.instances[0], mask, mask, kp, n_points, n_voters, gen)
+    path = tmp_path / "sample"
+    if fmt == "samplefile":
+        samplefile.write(path, "key", sample)
+        read = lambda: samplefile.read(path, "key")  # noqa: E731
+    else:
+        buf = io.BytesIO()
+        np.savez(buf, cache_key=np.array("key"), **sample)
+        path.write_bytes(buf.getvalue())
+
+        def read():
+            with np.load(path, allow_pickle=False) as f:
+                return {k: f[k] for k in sample}
+
+    got = benchmark(read)
+    assert all(np.array_equal(got[k], sample[k]) for k in sample)

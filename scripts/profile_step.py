@@ -29,6 +29,7 @@ import torch.nn.functional as F
 
 from rcvbench.backends import REGISTRY, build_backend
 from rcvbench.config import preset
+from rcvbench.errors import ConfigError
 
 try:
     from rcvbench.ops import cache
@@ -60,7 +61,10 @@ def load_samples(n_points: int) -> tuple[torch.Tensor, torch.Tensor]:
     root = Path(tempfile.mkdtemp(prefix="profile_step_")) / "dataset"
     synth.generate(root, preset("ci").synth, seed=0, progress=False)
     dataset = BopDataset(root)
-    cfg = preset("medium").data  # N is set below: the CPU presets at the given n_points
+    try:  # N is set below: the CPU presets at the given n_points
+        cfg = preset("medium").data
+    except ConfigError:  # a checkout from before the levels: its smoke preset, the same M, K
+        cfg = preset("smoke").data
     cfg = type(cfg)(**{**cfg.__dict__, "n_points": n_points})
     rows = []
     for obj_id in dataset.object_ids():

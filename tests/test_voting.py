@@ -261,24 +261,6 @@ def test_compiled_search_work_stays_below_the_shell_accumulators(compiled, case)
             assert 0 < work < shell_votes
 
 
-def test_the_kernels_compile_where_numba_cannot_cache_them(compiled, monkeypatch):
-    # A read-only install without a writable home: numba refuses cache=True at decoration.
-    real_njit = compiled.numba.njit
-
-    def njit(*args, cache=False, **kwargs):
-        if cache:
-            raise RuntimeError("cannot cache function 'f': no locator available for file")
-        return real_njit(*args, **kwargs)
-
-    monkeypatch.setattr(compiled.numba, "njit", njit)
-
-    def plus_one(x):
-        return x + 1
-
-    assert compiled._jit(plus_one)(1) == 2
-    assert compiled._jit(fastmath=True)(plus_one)(2.0) == 3.0
-
-
 def test_vote_takes_the_torch_search_without_numba(monkeypatch):
     calls = []
     real_peaks = api._peaks

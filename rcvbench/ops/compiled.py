@@ -13,6 +13,7 @@ ball. Here each is one loop, and each returns exactly what the path it replaces 
   d2 < radius^2 (the KD-tree path's exact test), padded with the first; a query whose ball
   is empty gets its nearest point by float64 distance (what the tree's query returns). The
   scan stops at the ``k``-th point found, so a full ball costs ~k N / (points in it).
+
 Compiled once and cached on disk beside the package (a few seconds on the first call after
 an install). Everything runs on the calling thread: the ops are called per training step,
 where the dense layers own the thread budget. kNN stays on the KD-tree: a compiled grid
@@ -22,20 +23,12 @@ where the tree does not, which changes training (docs/profile.md, item 8).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-
-def _jit(fn):
-    """numba.njit without fastmath (the float order is the contract), cached on disk where
-    numba finds a writable location."""
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # "cannot cache function ...: no locator available"
-        return numba.njit(nogil=True)(fn)
+from rcvbench.jit import jit  # the float order is the contract: no fastmath
 
 
-@_jit
+@jit
 def _update(xe, ye, ze, px, py, pz, min_d2):  # pragma: no cover - compiled
     """min_d2[j] = min(min_d2[j], |p_j - p|^2): the NumPy loop's float32 operations in its
     order, ((dx^2 + dy^2) + dz^2). No reduction in the loop, so LLVM vectorises it."""
@@ -48,12 +41,12 @@ def _update(xe, ye, ze, px, py, pz, min_d2):  # pragma: no cover - compiled
         min_d2[j] = d2 if d2 < m else m
 
 
-@_jit
-def _first_max(v):  # pragma: no cover - compiled
+@jit
+def _first_max(v, b):  # pragma: no cover - compiled
     """The index of the first maximum of v (as argmax), the maximum in 8 independent chains
-    (a scalar max reduction is latency-bound; max is exact in any order)."""
+    ``b`` (8,) (a scalar max reduction is latency-bound; max is exact in any order)."""
     n = v.shape[0]
-    b = np.full(8, -np.inf, dtype=v.dtype)
+    b[:] = -np.inf
     n8 = n - n % 8
     for j in range(0, n8, 8):
         for lane in range(8):
@@ -70,12 +63,13 @@ def _first_max(v):  # pragma: no cover - compiled
     return 0
 
 
-@_jit
+@jit
 def _fps(x, y, z, s, starts):  # pragma: no cover - compiled
     """x, y, z: (B, N) float32 coordinates, one array each (contiguous for the vector loop)."""
     b, n = x.shape
     idx = np.empty((b, s), dtype=np.int64)
     min_d2 = np.empty(n, dtype=np.float32)
+    lanes = np.empty(8, dtype=np.float32)
     for e in range(b):
         xe, ye, ze = x[e], y[e], z[e]
         min_d2[:] = np.float32(np.inf)
@@ -83,7 +77,7 @@ def _fps(x, y, z, s, starts):  # pragma: no cover - compiled
         for i in range(s):
             idx[e, i] = cur
             _update(xe, ye, ze, xe[cur], ye[cur], ze[cur], min_d2)
-            cur = _first_max(min_d2)
+            cur = _first_max(min_d2, lanes)
     return idx
 
 
@@ -93,7 +87,7 @@ def fps(xyz: np.ndarray, s: int, starts: np.ndarray) -> np.ndarray:
     return _fps(x, y, z, s, starts.astype(np.int64))
 
 
-@_jit
+@jit
 def _ball_query(query, ref, r2, k):  # pragma: no cover - compiled
     b, s, _ = query.shape
     n = ref.shape[1]

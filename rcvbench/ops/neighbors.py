@@ -48,8 +48,7 @@ def _resolve(impl: str, device: torch.device, dim: int = 3, op: str = "", pairs:
     """``impl`` itself unless "auto"; then torch on CUDA, beyond ``KDTREE_MAX_DIM`` and for
     searches of fewer than ``TORCH_BELOW[op]`` query-reference ``pairs`` per cloud; else the
     compiled ball query where numba is installed and the KD-tree for everything else."""
-    if impl == "compiled" and not dispatch.HAS_NUMBA:
-        raise InputError(f"{op}: impl = 'compiled' needs numba, which is not installed")
+    dispatch.check_impl(op, impl)
     if impl != "auto":
         return impl
     if device.type != "cpu" or dim > KDTREE_MAX_DIM or pairs < TORCH_BELOW.get(op, 0):

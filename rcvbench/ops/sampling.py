@@ -52,8 +52,7 @@ def fps(
     check_count("fps", "n_samples", n_samples, n, "xyz")
     check_impl("fps", impl, IMPLS)
     starts = _start_indices("fps", start, b, n, generator)
-    if impl == "compiled" and not dispatch.HAS_NUMBA:
-        raise InputError("fps: impl = 'compiled' needs numba, which is not installed")
+    dispatch.check_impl("fps", impl)
     if impl == "auto" and xyz.device.type == "cpu":
         impl = "compiled" if dispatch.compiled() else "numpy"
     elif impl == "auto":

@@ -34,10 +34,10 @@ from __future__ import annotations
 
 import math
 
-import numba  # imported by voting.api on the first vote, where numba is installed
 import numpy as np
 import torch
 
+from rcvbench.jit import jit  # numba: imported by voting.api on the first vote
 from rcvbench.voting.search import _probe
 
 _BIN = 0.1  # slab bin width, voxels
@@ -48,19 +48,7 @@ _SLAB_ABOVE = 16  # ... when they hold more voters than this
 _GROUPS = 4
 
 
-def _jit(fn=None, fastmath=False):
-    """numba.njit, compiled once and cached on disk (6-15 s the first time, then loaded;
-    where numba finds no writable cache location, compiled in every process instead).
-    fastmath only where the results are bounds with margins, never on the exact vote test."""
-    if fn is None:
-        return lambda f: _jit(f, fastmath)
-    try:
-        return numba.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
-    except RuntimeError:  # "cannot cache function ...: no locator available"
-        return numba.njit(nogil=True, fastmath=fastmath)(fn)
-
-
-@_jit
+@jit
 def _axis_ranges(c, lo, half, n):
     """Squared nearest and farthest voxel-centre offsets along one axis from coordinate c to
     the two halves [lo, lo + half - 1] and [lo + half, lo + 2 half - 1], clipped to [0, n - 1]
@@ -75,7 +63,7 @@ def _axis_ranges(c, lo, half, n):
     return d0 * d0, d1 * d1, e0 * e0, e1 * e1
 
 
-@_jit(fastmath=True)
+@jit(fastmath=True)
 def _slab_bound(px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, best_flat, scratch):
     """The grouped slab bound of one box (module docstring): returns the number of its voters
     that can still vote where the peak can be, compacted to the front of buf[off:off + n], or
@@ -132,7 +120,7 @@ def _slab_bound(px, py, pz, rlo, rhi, buf, off, n, corner, edge, shape, best, be
     return kept
 
 
-@_jit(fastmath=True)
+@jit(fastmath=True)
 def _group_directions(ux, uy, uz, n, group, gm):
     """Each voter's group (the signs of n.e and n.f, e and f two unit axes perpendicular to
     the voters' mean direction m) into group (n,), and each group's unit mean direction m_g
@@ -167,7 +155,7 @@ def _group_directions(ux, uy, uz, n, group, gm):
             gm[g, 0], gm[g, 1], gm[g, 2] = gm[g, 0] / length, gm[g, 1] / length, gm[g, 2] / length
 
 
-@_jit(fastmath=True)
+@jit(fastmath=True)
 def _hot_bins(corner, edge, shape, gm, hist, everywhere, n_bins, best, best_flat, hot):
     """Each voxel's bound (the voters counting everywhere plus, per group, its histogram at
     the voxel's bin along m_g); the bins of the voxels whose bound can still beat (best,
@@ -205,13 +193,13 @@ def _hot_bins(corner, edge, shape, gm, hist, everywhere, n_bins, best, best_flat
     return any_hot
 
 
-@_jit
+@jit
 def _pops_before(count, a, b):
     """Child a pops before child b: more voters, or as many and a lower index."""
     return count[a] > count[b] or (count[a] == count[b] and a < b)
 
 
-@_jit
+@jit
 def _push(stack, top, i, j, k, edge, off, n, region_end):
     """Put a box on the stack (row top): corner, edge, voters buf[off:off + n], the end of
     the region holding its siblings' lists. Returns the new top."""
@@ -220,7 +208,7 @@ def _push(stack, top, i, j, k, edge, off, n, region_end):
     return top + 1
 
 
-@_jit
+@jit
 def _scratch(m, edge):
     """Work arrays of :func:`_slab_bound` for up to m voters and boxes up to this edge: per
     voter n (3 axes), D, padded shell radii, group and bin range; per group the histogram,
@@ -236,7 +224,7 @@ def _scratch(m, edge):
     return per_voter + index + per_group
 
 
-@_jit
+@jit
 def _voxel_counts(px, py, pz, lo2, hi2, open_, buf, off, n, bx, by, bz, count):
     """The exact counts of the 8 voxels of the edge-2 box at (bx, by, bz) from the voters
     buf[off:off + n], into count (8,), child c = 4 i + 2 j + k: the oracle's test, in its
@@ -257,7 +245,7 @@ def _voxel_counts(px, py, pz, lo2, hi2, open_, buf, off, n, bx, by, bz, count):
                 count[c] += (d2 >= lo2[v]) & (d2 <= hi2[v])
 
 
-@_jit
+@jit
 def _split(px, py, pz, lo_pad, hi_pad, buf, off, n, bx, by, bz, half, shape, base, count):
     """The voters buf[off:off + n] whose padded shell meets each child of the box at (bx, by,
     bz), edge 2 half: child c's list at buf[base + c n:] (count[c] of them), child c = 4 i +
@@ -277,7 +265,7 @@ def _split(px, py, pz, lo_pad, hi_pad, buf, off, n, bx, by, bz, half, shape, bas
             count[c] += (near <= hi) & (far >= lo)
 
 
-@_jit
+@jit
 def _search(px, py, pz, lo2, hi2, open_, shape, best, best_flat, slab):
     """Exact argmax (lowest flat index on ties) of one keypoint's accumulator: (flat index,
     count, pair visits of the splits, pairs given a slab bound).

@@ -462,6 +462,11 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="no recording.rrd")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: one per core)")
+    p.add_argument(
+        "--seg-precision",
+        help="ED_S's dense layers: float32 (the preset's) | bfloat16 (model.seg_precision: "
+        "~2x faster training on a CPU with AVX512-BF16 or AMX, slower on one without)",
+    )
 
 
 @command("demo", "synthetic dataset -> cascade with pointnet2 -> evaluation -> summary", _args_demo)
@@ -476,6 +481,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     cfg = replace(config.preset(args.preset), name="demo", seed=args.seed)
     cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", backend="pointnet2"))
     cfg = config.validate(replace(cfg, train=replace(cfg.train, threads=args.threads)), "--threads")
+    if args.seg_precision:
+        cfg = replace(cfg, model=replace(cfg.model, seg_precision=args.seg_precision))
+        cfg = config.validate(cfg, "--seg-precision")
     start = time.perf_counter()
     root = args.out / "dataset"
     print(f"[1/3] synthetic BOP dataset -> {root}")

@@ -278,6 +278,35 @@ def at_least(
 # --- the architectures -------------------------------------------------------------------
 
 
+_AUTOCAST = {"float32": None, "bfloat16": torch.bfloat16}  # config.PRECISIONS -> dtype
+
+
+def run_network(net: nn.Module, points: torch.Tensor, precision: str = "float32") -> torch.Tensor:
+    """``net(points, None)`` with its dense layers in ``precision`` (``model.seg_precision``,
+    ``model.reg_precision``).
+
+    points: (B, N, 3) -> the backend's (B, N, C), always float32. "bfloat16" runs the
+    forward under ``torch.autocast`` (matmuls in bfloat16, weights and their gradients
+    float32), so losses and everything after the network see float32.
+    """
+    dtype = _AUTOCAST[precision]
+    if dtype is None:
+        return net(points, None)
+    with torch.autocast(points.device.type, dtype=dtype):
+        out = net(points, None)
+    return out.float()
+
+
+def native_bfloat16(device: torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 GEMMs natively: CUDA, or a CPU with AVX512-BF16
+    or AMX. Elsewhere oneDNN emulates them and a network in bfloat16 trains slower than in
+    float32 (up to ~40x on an AVX2-only core; same results either way)."""
+    if device.type != "cpu":
+        return True
+    checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+
+
 class Cascade(nn.Module):
     """RCVPose3D: ED_S segments the scene, ED_M regresses K radii on the foreground only.
 
@@ -288,6 +317,8 @@ class Cascade(nn.Module):
     in metres, the object's radius (see the module docstring): a float64 buffer () of the
     cascade, so it moves and is saved with the model but is no part of ``reg_net``'s state
     dict, which an ED_M checkpoint holds beside it (``rcvbench.runs.load_network``).
+    seg_precision, reg_precision: the dtype of ED_S's and ED_M's dense layers
+    (:func:`run_network`).
     """
 
     architecture = "cascade"
@@ -301,9 +332,12 @@ class Cascade(nn.Module):
         seg_threshold: float = 0.5,
         voter_scale: float = DEFAULT_VOTER_SCALE,
         voter_centre: str = "bbox",
+        seg_precision: str = "float32",
+        reg_precision: str = "float32",
     ):
         super().__init__()
         self.voter_centre = voter_centre
+        self.seg_precision, self.reg_precision = seg_precision, reg_precision
         self.seg_net = seg_net
         self.reg_net = reg_net
         self.n_foreground = n_foreground
@@ -318,11 +352,11 @@ class Cascade(nn.Module):
 
     def segment(self, points: torch.Tensor) -> torch.Tensor:
         """ED_S: points (B, N, 3) normalised scene -> foreground logits (B, N)."""
-        return self.seg_net(points, None).squeeze(-1)
+        return run_network(self.seg_net, points, self.seg_precision).squeeze(-1)
 
     def regress(self, fg_points_n: torch.Tensor) -> torch.Tensor:
         """ED_M: fg_points_n (B, M, 3) re-normalised voters -> radii (B, M, K) in their units."""
-        return self.reg_net(fg_points_n, None)
+        return run_network(self.reg_net, fg_points_n, self.reg_precision)
 
     def regress_voters(
         self, voters: torch.Tensor, valid: torch.Tensor
@@ -388,16 +422,22 @@ class Parallel(nn.Module):
     """The multitask baseline: one ED_SM with 1 + K outputs on all N scene points.
 
     net: backend (B, N, 3) -> (B, N, 1 + K); channel 0 the foreground logit, 1..K radii in
-    the scene normalisation's units.
+    the scene normalisation's units. precision: ED_SM's dense layers (``model.seg_precision``).
     """
 
     architecture = "parallel"
 
     def __init__(
-        self, net: nn.Module, n_foreground: int, n_keypoints: int, seg_threshold: float = 0.5
+        self,
+        net: nn.Module,
+        n_foreground: int,
+        n_keypoints: int,
+        seg_threshold: float = 0.5,
+        precision: str = "float32",
     ):
         super().__init__()
         self.net = net
+        self.precision = precision
         self.n_foreground = n_foreground
         self.n_keypoints = n_keypoints
         self.seg_threshold = seg_threshold
@@ -407,7 +447,7 @@ class Parallel(nn.Module):
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """ED_SM: points (B, N, 3) -> logits (B, N), radii (B, N, K) in scene units."""
-        out = self.net(points, None)
+        out = run_network(self.net, points, self.precision)
         return out[..., 0], out[..., 1:]
 
     def segment(self, points: torch.Tensor) -> torch.Tensor:
@@ -480,10 +520,18 @@ def build_model(cfg: Config, object_diameter: float | None = None) -> Cascade | 
         reg_net = build_backend(m.backend, 0, k, m.size, m.reg_radius_scale)
         scale = DEFAULT_VOTER_SCALE if object_diameter is None else object_diameter / 2
         return Cascade(
-            seg_net, reg_net, d.n_foreground, k, cfg.eval.seg_threshold, scale, m.voter_centre
+            seg_net,
+            reg_net,
+            d.n_foreground,
+            k,
+            cfg.eval.seg_threshold,
+            scale,
+            m.voter_centre,
+            m.seg_precision,
+            m.reg_precision,
         )
     net = init_seg_prior(build_backend(m.backend, 0, 1 + k, m.size, m.seg_radius_scale), m)
-    return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold)
+    return Parallel(net, d.n_foreground, k, cfg.eval.seg_threshold, m.seg_precision)
 
 
 __all__ = [
@@ -491,6 +539,8 @@ __all__ = [
     "Cascade",
     "Parallel",
     "build_model",
+    "run_network",
+    "native_bfloat16",
     "normalise_voters",
     "sample_voters",
     "gate_foreground",

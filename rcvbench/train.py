@@ -51,6 +51,7 @@ import pickle
 import shutil
 import sys
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -67,7 +68,7 @@ from rcvbench.config import Config, save
 from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
 from rcvbench.errors import DatasetError
-from rcvbench.models import Cascade, Parallel, build_model, gather_points
+from rcvbench.models import Cascade, Parallel, build_model, gather_points, native_bfloat16
 from rcvbench.progress import progress_bar
 from rcvbench.runs import Batch
 
@@ -132,6 +133,13 @@ def _train(
 ) -> TrainResult:
     t_start = time.perf_counter()
     device = runs.resolve_device(cfg.train.device)
+    for key in ("seg_precision", "reg_precision"):
+        if getattr(cfg.model, key) == "bfloat16" and not native_bfloat16(device):
+            warnings.warn(
+                f"model.{key} = 'bfloat16' on a CPU without AVX512-BF16 or AMX: its GEMMs "
+                "are emulated and train slower than in float32",
+                stacklevel=3,
+            )
 
     # Refuse a foreign run before writing anything into it.
     if resume:

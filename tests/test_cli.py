@@ -80,6 +80,17 @@ def test_a_negative_demo_thread_count_is_refused_before_any_work(tmp_path, capsy
     assert not out.exists()
 
 
+def test_an_unknown_demo_precision_is_refused_before_any_work(tmp_path, capsys):
+    out = tmp_path / "demo"
+    argv = ["demo", "--preset", "ci", "--seg-precision", "half", "--out", str(out)]
+    assert cli.main(argv) == 2
+    assert _one_error_line(capsys) == (
+        "rcvbench demo: error: --seg-precision: model.seg_precision = 'half' is not one of "
+        "float32, bfloat16"
+    )
+    assert not out.exists()
+
+
 def test_synth_split_sizes_come_from_the_options(tmp_path, capsys):
     out = tmp_path / "ds"
     argv = ["synth", "--preset", "ci", "--out", str(out), "--quiet", "--train-scenes", "0"]

@@ -56,6 +56,8 @@ def test_overrides_apply_on_top_of_the_named_preset(tmp_path):
         ("[data]\nn_foreground = 99999999\n", "data.n_foreground"),
         ("[voting]\nrho = -1.0\n", "voting.rho"),
         ("[model]\nseg_prior = 1.0\n", "model.seg_prior"),
+        ('[model]\nseg_precision = "float16"\n', "model.seg_precision"),
+        ('[model]\nreg_precision = "half"\n', "model.reg_precision"),
         ("[loss]\nseg_pos_weight = 0.0\n", "loss.seg_pos_weight"),
         ('[eval]\ncheckpoint = "first"\n', "eval.checkpoint"),
         ("[eval]\nfg_gate = -0.5\n", "eval.fg_gate"),
@@ -150,6 +152,8 @@ MOVES = {
     "model.reg_radius_scale": (2.0, {"ed_m", "training", "group", "cell"}),
     "model.seg_prior": (0.03, {"ed_s", "ed_sm", "training", "group", "cell"}),
     "model.voter_centre": ("median", {"ed_m", "training", "group", "cell"}),
+    "model.seg_precision": ("bfloat16", SEG),
+    "model.reg_precision": ("bfloat16", {"ed_m", "training", "group", "cell"}),
     "loss.name": ("Leps+Lbce", REG),  # ED_S sees only the segmentation loss: BCE in both
     "loss.seg_pos_weight": (4.0, SEG),
     "loss.alpha_beta_switch_epoch": (2, REG),

@@ -367,3 +367,50 @@ def test_a_seg_prior_starts_every_backend_at_that_foreground_share(architecture,
             probs[prior] = model.predict(batch, threshold=0.0).probs.mean().item()
     assert abs(probs[0.03] - 0.03) < 0.01  # the untrained network says "3 % foreground"
     assert abs(probs[0.0] - 0.03) > 0.1  # the backend's own init does not
+
+
+@pytest.mark.parametrize("architecture", ["cascade", "parallel"])
+@pytest.mark.parametrize("backend", sorted(REGISTRY))
+def test_bfloat16_dense_layers_train_every_backend_with_float32_weights_and_outputs(
+    architecture, backend
+):
+    cfg = preset("ci")
+    model_cfg = replace(cfg.model, architecture=architecture, backend=backend)
+    points = fake_batch(b=2, n=256)["points"]
+    out: dict[str, list[torch.Tensor]] = {"float32": [], "bfloat16": []}
+    for precision in out:
+        torch.manual_seed(0)
+        both = replace(model_cfg, seg_precision=precision, reg_precision=precision)
+        for net in models.build_model(replace(cfg, model=both)).networks().values():
+            net.eval()
+            out[precision].append(models.run_network(net, points, precision))
+            net.train()
+            models.run_network(net, points, precision).square().mean().backward()
+            params = list(net.parameters())
+            assert all(p.dtype == torch.float32 for p in params)
+            assert all(p.grad is None or p.grad.dtype == torch.float32 for p in params)
+            assert all(p.grad is None or torch.isfinite(p.grad).all() for p in params)
+            assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
+    for y16, y32 in zip(out["bfloat16"], out["float32"]):
+        assert y16.dtype == torch.float32
+        assert not torch.equal(y16, y32)  # the GEMMs did run in bfloat16
+        # bfloat16 keeps 8 bits of mantissa: a few per cent of the outputs' spread
+        assert (y16 - y32).abs().max() < 0.1 * y32.std() + 1e-3
+
+
+def test_each_network_runs_at_its_own_precision_float32_by_default():
+    cfg = preset("ci")
+    cascade = models.build_model(cfg)
+    assert (cascade.seg_precision, cascade.reg_precision) == ("float32", "float32")
+    cfg = replace(cfg, model=replace(cfg.model, seg_precision="bfloat16"))
+    cascade = models.build_model(cfg).eval()
+    assert (cascade.seg_precision, cascade.reg_precision) == ("bfloat16", "float32")
+    points = fake_batch(b=1, n=128)["points"]
+    assert cascade.segment(points).dtype == torch.float32
+    with torch.no_grad():
+        ed_m = cascade.regress(points[:, :64])
+        assert torch.equal(ed_m, cascade.reg_net(points[:, :64], None))  # float32, as asked
+        ed_s = cascade.segment(points)
+        assert not torch.equal(ed_s, cascade.seg_net(points, None).squeeze(-1))
+    parallel = models.build_model(replace(cfg, model=replace(cfg.model, architecture="parallel")))
+    assert parallel.precision == "bfloat16"  # ED_SM is a segmentation network

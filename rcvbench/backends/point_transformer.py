@@ -148,6 +148,9 @@ class PointTransformerLayer(nn.Module):
         logits = w_out(gamma_relu(gamma_bn(query[:, :, None] - gather(key, idx) + position)))
         weights = torch.softmax(logits, dim=2)  # over the k neighbours, per channel group
         value = gather(self.alpha(x), idx).reshape(b, n, k, groups, self.share)
+        # autocast's softmax is float32, its linears bfloat16: one dtype for the product
+        # (a mixed-dtype broadcast runs torch's slow path; a no-op in float32)
+        weights = weights.to(value.dtype)
         out = (weights[..., None] * value).sum(dim=2)  # (B, N, C / share, share)
         pooled = torch.einsum("bnkg,bnkt->bngt", weights, hidden)  # sum_j w_ij h_ij
         theta = theta_2.weight.reshape(groups, self.share, 3)

@@ -435,8 +435,8 @@ class SubdivNet(nn.Module):
             for block in self.decoder[lvl]:
                 x = block(x, mesh.levels[lvl].adjacency)
 
-        per_point = x.new_zeros(b * n, x.shape[1])
         gathered = rows(x, mesh.face_index) * mesh.weight[:, None]
+        per_point = gathered.new_zeros(b * n, x.shape[1])
         per_point.index_add_(0, mesh.point_index, gathered)
         out = self.head(torch.cat([per_point, point_in], dim=-1))
         return out.reshape(b, n, self.out_channels)

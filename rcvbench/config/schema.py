@@ -17,6 +17,7 @@ ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
 CHECKPOINTS = ("best", "last")  # which epoch eval.checkpoint loads (runs.load_trained)
 VOTER_CENTRES = ("bbox", "median")  # where ED_M's voter cloud is centred (models)
+PRECISIONS = ("float32", "bfloat16")  # the networks' dense layers (models.autocast)
 LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
 BN_SOURCES = ("seeded", "epoch")  # which training batches re-estimate BatchNorm (train)
 
@@ -152,6 +153,14 @@ class ModelConfig:
     # ED_S let through from a neighbour barely move (the box's centre moves by half their
     # offset, and with it every radius ED_M regresses).
     voter_centre: str = setting("bbox", ED_M, omit_default=True)
+    # The dtype each network's dense layers compute in (torch.autocast; weights, optimiser,
+    # losses and everything outside the networks stay float32): ED_S / ED_SM, and ED_M.
+    # bfloat16 is not the paper's: a CPU with AVX512-BF16 (or AMX) runs its GEMMs ~5x
+    # faster, one without emulates them (slower than float32). Measured (docs/decisions.md,
+    # "The dense layers' precision"): ED_S trains 2x faster and segments as well; ED_M loses
+    # radius accuracy.
+    seg_precision: str = setting("float32", *_SEG_NETS, omit_default=True)
+    reg_precision: str = setting("float32", ED_M, omit_default=True)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,9 @@ unless CUDA.
   ``written-nocache`` to the others are in ``extra_info`` (``--benchmark-json``); that of
   ``fast-cache`` is the speed-up of issue 19 over the code before it, whose ``ops.gather``
   was slower still (see docs/profile.md).
+- ``test_bench_ed_s_bfloat16``: the easy preset's ED_S step with the dense layers in
+  bfloat16 (``model.seg_precision``) against float32, interleaved; ``fast-cache-bf16`` in the
+  throughput benchmark is the same against the code before issue 19.
 - ``test_bench_ed_s_cold_step``: the easy preset's ED_S step with the cache off (what a short
   budget's mostly unseen samples cost), coordinate ops compiled or by NumPy and the KD-tree.
 - ``test_bench_point_transformer_attention``: the same for Point Transformer's ED_S at the
@@ -29,6 +32,7 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import replace
+from typing import NamedTuple
 
 import pytest
 import torch
@@ -93,7 +97,13 @@ class Batches:
         return runs.to_device(collate([self.pool[i] for i in rows]), self.device)
 
 
-def _stepper(cfg, network: str, device: torch.device, as_written: bool = False):
+def _stepper(
+    cfg, network: str, device: torch.device, as_written: bool = False, precision: str = ""
+):
+    """One training step of ``network`` (seeded init), its layers as written or not, ED_S's
+    dense layers in ``precision`` (``model.seg_precision``; default: the config's)."""
+    if precision:
+        cfg = replace(cfg, model=replace(cfg.model, seg_precision=precision))
     torch.manual_seed(0)
     model = models.build_model(cfg).to(device)
     module = model.networks()[network]
@@ -142,11 +152,21 @@ def test_bench_training_step(benchmark, synth_dataset, size, network):
     )
 
 
-VARIANTS = {  # name: (layers as written, cache on)
-    "written-nocache": (True, False),  # the maths of the code before issue 19
-    "written-cache": (True, True),
-    "fast-nocache": (False, False),
-    "fast-cache": (False, True),  # what training runs now
+class Variant(NamedTuple):
+    """How one interleaved ED_S step runs."""
+
+    as_written: bool = False  # the backend's layers as their papers write them
+    cache: bool = True  # rcvbench.ops.cache on
+    compiled: bool = True  # the compiled FPS and ball query (rcvbench.ops.compiled)
+    precision: str = "float32"  # model.seg_precision
+
+
+VARIANTS = {
+    "written-nocache": Variant(as_written=True, cache=False),  # the maths before issue 19
+    "written-cache": Variant(as_written=True),
+    "fast-nocache": Variant(cache=False),
+    "fast-cache": Variant(),  # what training runs now
+    "fast-cache-bf16": Variant(precision="bfloat16"),  # with model.seg_precision = "bfloat16"
 }
 
 
@@ -168,7 +188,7 @@ def test_bench_point_transformer_attention(benchmark, synth_dataset):
     cfg = named_preset("medium")
     cfg = replace(cfg, model=replace(cfg.model, backend="point_transformer"))
     pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
-    variants = {"written": (True, True), "fast": (False, True)}
+    variants = {"written": Variant(as_written=True), "fast": Variant()}
     _interleaved(benchmark, cfg, pool, variants, "written", "fast", threads=1)
 
 
@@ -181,32 +201,54 @@ def test_bench_ed_s_cold_step(benchmark, synth_dataset):
     benchmark.group = "ED_S cold step (cache off), pointnet2, easy preset, 1 thread"
     cfg = named_preset("easy")
     pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
-    variants = {"numpy-kdtree": (False, False, False), "compiled": (False, False, True)}
+    variants = {
+        "numpy-kdtree": Variant(cache=False, compiled=False),
+        "compiled": Variant(cache=False),
+    }
     _interleaved(benchmark, cfg, pool, variants, "numpy-kdtree", "compiled", threads=1)
+
+
+@pytest.mark.parametrize("cache_on", [True, False], ids=["cache", "nocache"])
+def test_bench_ed_s_bfloat16(benchmark, synth_dataset, cache_on):
+    """The easy preset's ED_S step (N = 4096, batch 8, 1 thread) with its dense layers in
+    bfloat16 (timed) and in float32 (stepped first on every batch). Where the CPU has no
+    native bfloat16 (AVX512-BF16 or AMX) oneDNN emulates it and the ratio falls below 1."""
+    benchmark.group = f"ED_S step, pointnet2, easy preset, 1 thread, cache {cache_on}"
+    cfg = named_preset("easy")
+    pool = _samples(synth_dataset, "smoke", n_points=cfg.data.n_points)
+    variants = {
+        "float32": Variant(cache=cache_on),
+        "bfloat16": Variant(cache=cache_on, precision="bfloat16"),
+    }
+    _interleaved(benchmark, cfg, pool, variants, "float32", "bfloat16", threads=1)
+    benchmark.extra_info["native_bf16"] = models.native_bfloat16(torch.device("cpu"))
 
 
 def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, threads: int):
     """Benchmark ``timed_variant``'s ED_S step; every round first steps the other variants
-    ({name: (layers as written, cache on[, compiled coordinate ops])}) on the same batch,
-    and their median wall and process CPU times and speed-ups over ``base`` go to
-    ``extra_info``."""
+    ({name: :class:`Variant`}) on the same batch, and their median wall and process CPU
+    times and speed-ups over ``base`` go to ``extra_info``."""
     device = torch.device("cpu")
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     cache.clear()
     times: dict[str, list[tuple[float, float]]] = {name: [] for name in variants}
+    losses_of: dict[str, list[float]] = {name: [] for name in variants}
     try:
         batches = Batches(pool, cfg.train.batch_seg, device)
-        steps = {name: _stepper(cfg, "ed_s", device, v[0]) for name, v in variants.items()}
+        steps = {
+            name: _stepper(cfg, "ed_s", device, v.as_written, v.precision)
+            for name, v in variants.items()
+        }
 
         def timed(name: str, batch) -> float:
-            compiled = variants[name][2] if len(variants[name]) > 2 else True
-            previous_compiled = dispatch.set_compiled(compiled)
+            previous_compiled = dispatch.set_compiled(variants[name].compiled)
             try:
-                with cache.switch(variants[name][1]):
+                with cache.switch(variants[name].cache):
                     wall, cpu = time.perf_counter(), time.process_time()
                     loss = steps[name](batch)
                     times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+                    losses_of[name].append(loss)
             finally:
                 dispatch.set_compiled(previous_compiled)
             return loss
@@ -230,7 +272,7 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
         stats = cache.stats()
     finally:
         torch.set_num_threads(previous)
-    cached = any(v[1] for v in variants.values())
+    cached = any(v.cache for v in variants.values())
     assert torch.isfinite(torch.tensor(loss)) and (stats["hits"] > 0 or not cached)
     info = {"threads": threads, "cache_mib": round(stats["bytes"] / 2**20, 2)}
     base_medians = [statistics.median(r[j] for r in times[base]) for j in (0, 1)]
@@ -239,6 +281,13 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
             med = statistics.median(r[j] for r in rows)
             info[f"{name}_{clock}_s"] = round(med, 3)
             info[f"{name}_{clock}_speedup"] = round(base_medians[j] / med, 2)
+        # every variant starts from the same weights and steps the same batches: its first
+        # loss differs from the base's by arithmetic alone, the later ones by the drift of
+        # the weights too (over the warm-up epoch and the rounds)
+        rel = [abs(a - b) / abs(b) for a, b in zip(losses_of[name], losses_of[base])]
+        info[f"{name}_first_loss_rel_diff"] = rel[0]
+        info[f"{name}_loss_max_rel_diff"] = max(rel)
+        info[f"{name}_steps_compared"] = len(rel)
     benchmark.extra_info.update(info)
 
 

@@ -408,6 +408,41 @@ def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_segmentation_variants_share_one_regression_network(dataset_root, tmp_path):
+    import torch
+
+    from rcvbench.ablation.adoption import adopted_notes
+    from rcvbench.ablation.jobs import make_jobs
+    from rcvbench.runs import checkpoint_path
+
+    def ed_m_weights(run, cell):
+        path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_m", "best")
+        return torch.load(path, weights_only=True)["model"]
+
+    # an ED_S-only axis: the cascade's ED_M trains on GT voters, the same in both groups
+    body = TINY_BASE + '[axes]\n"loss.seg_pos_weight" = [1.0, 4.0]\n'
+    path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
+    matrix = ablation.load_matrix(path)
+    store = ablation.Store(tmp_path / "runs" / "m")
+    cells = ablation.expand(matrix)
+    jobs = make_jobs(store, {}, cells)
+    assert [j.after for j in jobs] == [(), (cells[0].group,)]  # the second waits for ED_M
+    run = ablation.run_matrix(matrix, runs=tmp_path / "runs", workers=0, progress=False)
+    first, second = run.cells
+    where = f"m/train/{first.group}"
+    assert adopted_notes(run.store.train_dir(second.group)) == {"1": {"ed_m": where}}
+    facts = json.loads((run.store.train_dir(second.group) / "trained.json").read_text())
+    assert facts["adopted_ed_s"] == {} and facts["adopted"] == {"1": {"ed_m": where}}
+    a, b = ed_m_weights(run, first), ed_m_weights(run, second)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # the ED_S differ (their loss did), and each cell is evaluated with its own
+    seg = [
+        torch.load(checkpoint_path(run.store.train_dir(c.group), 1, "ed_s", "best"))["model"]
+        for c in (first, second)
+    ]
+    assert not all(torch.equal(seg[0][k], seg[1][k]) for k in seg[0])
+
+
 # --- sharing finished trainings across the matrices of one runs root ----------------------------
 
 SHARE_BASE = tiny_base(epochs=2)  # room to stop halfway
@@ -659,16 +694,17 @@ def test_trainings_of_other_objects_run_side_by_side_and_adopt_nothing(tmp_path)
         j.group: (j.cells[0][1]["data.objects"], j.cells[0][1]["data.keypoint_scale"]) for j in jobs
     }
     waits = [(labels[j.group], sorted(labels[g] for g in j.after)) for j in jobs]
-    # the two trainings first; each adopter waits for the job training its objects' ED_S
+    # the two trainings first; each adopter waits for the jobs training its objects' ED_S
+    # (keypoint_scale shapes only ED_M) and, where another group trains them, their ED_M
     assert waits == [
         (([1], 2.0), []),
         (([2], 2.0), []),
         (([1], 0.5), [([1], 2.0)]),
         (([2], 0.5), [([2], 2.0)]),
         (([1, 2], 2.0), [([1], 2.0), ([2], 2.0)]),
-        (([1, 2], 0.5), [([1], 2.0), ([2], 2.0)]),
+        (([1, 2], 0.5), [([1], 0.5), ([1], 2.0), ([2], 0.5), ([2], 2.0)]),
     ]
-    for job in jobs:  # a donor shares an object (and the ED_S) with its adopter
+    for job in jobs:  # a donor shares an object (and a network) with its adopter
         mine = set(labels[job.group][0])
         assert job.donors and all(mine & set(labels[g][0]) for g, _ in job.donors)
 

@@ -37,12 +37,12 @@ dataset named by its label, never by an absolute path, so ids are the same on ev
 Reuse: cells whose configs differ only in what shapes no network (the ``eval`` and
 ``record`` scopes) share one training job, the group (:func:`group_id`: the networks' ids
 and the objects); the network is trained once into ``train/<group>/`` and each cell is
-evaluated from it. Across groups, a cascade whose ED_S is the same network
-(:func:`rcvbench.runs.network_id`: e.g. L_eps vs L_r, another M or other keypoints)
-adopts the finished ED_S of another group instead of training it again
-(:func:`rcvbench.runs.adopt_network`); such a job starts when the job training that
-ED_S ends, whatever else is still running (a failed trainer releases it too: it then
-trains its own).
+evaluated from it. Across groups, a network that is the same in two groups
+(:func:`rcvbench.runs.network_id`: a cascade's ED_S under L_eps vs L_r, another M or other
+keypoints; its ED_M under another ED_S setting) is adopted, finished, from the group that
+trained it instead of training it again (:func:`rcvbench.runs.adopt_network`); such a job
+starts when the jobs training what it adopts end, whatever else is still running (a failed
+trainer releases it too: it then trains its own).
 Across matrices (``share``, on by default; ``rcvbench ablate --no-share`` turns it off): before
 a group trains, every network of every object is adopted from a finished, equal network
 (same :func:`rcvbench.runs.network_id`, same dataset) of another store under the same runs

@@ -1,8 +1,9 @@
 """Adopting finished networks instead of training them again.
 
-Within a matrix, a cascade whose ED_S is the same network as another group's (same
-:func:`rcvbench.runs.network_id`) copies that group's finished ED_S (:func:`adopt_segmentation`;
-such a job waits for the job training it, :func:`rcvbench.ablation.jobs.make_jobs`). Across matrices
+Within a matrix, a group with a network in common with another group's (same
+:func:`rcvbench.runs.network_id`: a cascade's ED_S or its ED_M) copies that group's finished
+network (:func:`adopt_within_matrix`; such a job waits for the job training it,
+:func:`rcvbench.ablation.jobs.make_jobs`). Across matrices
 (``share``), every network of every object is copied from a finished, equal network of
 another store under the same runs root (:func:`adopt_from_other_matrices`), skipping stores
 whose driver is running. ``adopted.json`` in the group's folder says what was copied and
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from rcvbench.ablation.spec import group_id
 from rcvbench.atomic import atomic_write_text
-from rcvbench.config import Config, from_dict
+from rcvbench.config import Config, from_dict, networks_of
 from rcvbench.errors import CheckpointError, ConfigError
 from rcvbench.store import ADOPTED, TRAINED, Store
 
@@ -25,25 +26,30 @@ if TYPE_CHECKING:
     from rcvbench.ablation.jobs import Job
 
 
-def adopt_segmentation(store: Store, job: Job, cfg: Config) -> dict[str, str]:
-    """Copy a finished, equal ED_S from a donor group (runs.adopt_network), per object.
+def adopt_within_matrix(store: Store, job: Job, cfg: Config) -> dict[str, str]:
+    """Copy every finished network equal to one of a donor group's (runs.adopt_network), per
+    object and network; ``adopted.json`` notes each copy.
 
-    Returns {obj_id: donor group} of what was adopted (nothing once trained.json exists).
+    Returns {obj_id: donor group} of the ED_S adopted (trained.json's ``adopted_ed_s``;
+    nothing once trained.json exists).
     """
     from rcvbench import runs
 
     train_dir = store.train_dir(job.group)
-    if store.trained_file(job.group).exists() or cfg.model.architecture != "cascade":
+    if store.trained_file(job.group).exists():
         return {}
-    adopted = {}
+    donors = [(group, from_dict(d, "cells.json")) for group, d in job.donors]
+    adopted_ed_s = {}
     for obj_id in cfg.data.objects:
-        for group, d in job.donors:
-            donor = from_dict(d, "cells.json")
-            if runs.adopt_network(store.train_dir(group), donor, train_dir, cfg, obj_id, "ed_s"):
-                adopted[str(obj_id)] = group
-                _note_adopted(train_dir, obj_id, "ed_s", f"{store.root.name}/train/{group}")
-                break
-    return adopted
+        for network in networks_of(cfg):
+            for group, donor in donors:
+                src = store.train_dir(group)
+                if runs.adopt_network(src, donor, train_dir, cfg, obj_id, network):
+                    _note_adopted(train_dir, obj_id, network, f"{store.root.name}/train/{group}")
+                    if network == "ed_s":
+                        adopted_ed_s[str(obj_id)] = group
+                    break
+    return adopted_ed_s
 
 
 def adopt_from_other_matrices(store: Store, job: Job, cfg: Config) -> None:

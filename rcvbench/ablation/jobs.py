@@ -1,6 +1,6 @@
 """Training jobs: one per training group that still has an unfinished cell, each waiting
-for the jobs that train the ED_S it adopts (:func:`make_jobs`), and what a worker does with
-one (:func:`run_job`)."""
+for the jobs that train the networks it adopts (:func:`make_jobs`), and what a worker does
+with one (:func:`run_job`)."""
 
 from __future__ import annotations
 
@@ -29,10 +29,10 @@ class Job:
     threads: int = 1
     record: bool = False
     progress: bool = False
-    donors: tuple[tuple[str, dict[str, Any]], ...] = ()  # (group, config): ED_S to adopt
+    donors: tuple[tuple[str, dict[str, Any]], ...] = ()  # (group, config): networks to adopt
     share: bool = False  # adopt finished networks from the other stores beside this one
     dataset_label: str = "synthetic"  # Matrix.dataset_label: donors must have trained on it
-    after: tuple[str, ...] = ()  # groups of the jobs that train the ED_S this one adopts
+    after: tuple[str, ...] = ()  # groups of the jobs that train the networks this one adopts
 
 
 def make_jobs(
@@ -49,39 +49,40 @@ def make_jobs(
     them: every job after the jobs it waits for (``Job.after``), those that wait for none
     first.
 
-    Groups whose ED_S is the same network (runs.network_id) share it: the first such
-    pending group trains it, and the others wait for that job alone (not for every other
-    training) and adopt it (every other group with that ED_S is a donor, so a store trained
-    earlier also gives). ED_S is per object: a group of several objects waits for each
-    object's trainer and trains the objects nobody else does.
+    Groups with a network in common (the same runs.network_id: a cascade's ED_S under L_eps
+    and L_r, its ED_M under two ED_S settings) share it: the first such pending group
+    trains it, and the others wait for that job alone (not for every other training) and
+    adopt it (every other group with that network is a donor, so a store trained earlier
+    also gives). Networks are per object: a group of several objects waits for each
+    object's trainers and trains what nobody else does.
     share: each job first adopts what the other matrices' stores (same runs root, trained
     on ``dataset_label``) have finished.
     """
+    from rcvbench.config import networks_of
     from rcvbench.runs import network_id
 
     first: dict[str, Cell] = {}  # group -> its first cell
     for c in cells:
         first.setdefault(c.group, c)
-    seg_key = {
-        g: network_id(c.config, "ed_s") if c.config.model.architecture == "cascade" else None
-        for g, c in first.items()
+    nets = {  # group -> {(network, its id)}
+        g: {(n, network_id(c.config, n)) for n in networks_of(c.config)} for g, c in first.items()
     }
     pending: dict[str, list[Cell]] = {}
     for c in cells:
         if not store.is_done(c.cell_id):
             pending.setdefault(c.group, []).append(c)
     objects = {g: set(c.config.data.objects) for g, c in first.items()}
-    trainer: dict[tuple[str, int], str] = {}  # (ED_S network id, object) -> the group training it
+    # (network, its id, object) -> the group training it
+    trainer: dict[tuple[str, str, int], str] = {}
     jobs: list[Job] = []
     for g, cs in pending.items():
-        key = seg_key[g]
-        # ED_S is adopted object by object: only a group with one of our objects can give
+        # networks are adopted object by object: only a group with one of our objects gives
         donors = tuple(
             (d, to_dict(first[d].config))
             for d in first
-            if d != g and key and seg_key[d] == key and objects[d] & objects[g]
+            if d != g and nets[d] & nets[g] and objects[d] & objects[g]
         )
-        mine = {(key, o) for o in objects[g]} if key else set()
+        mine = {(n, key, o) for n, key in nets[g] for o in objects[g]}
         after = tuple(sorted({trainer[k] for k in mine if k in trainer}))
         trainer.update({k: g for k in mine if k not in trainer})
         cell_specs = tuple((c.cell_id, c.values, to_dict(c.config)) for c in cs)
@@ -118,7 +119,7 @@ def run_job(job: Job) -> list[str]:
     dataset = BopDataset(job.dataset_root)
     configs = [(cid, values, _runtime_config(d, job.threads)) for cid, values, d in job.cells]
     train_dir = store.train_dir(job.group)
-    adopted = adoption.adopt_segmentation(store, job, configs[0][2])
+    adopted = adoption.adopt_within_matrix(store, job, configs[0][2])
     if job.share:
         adoption.adopt_from_other_matrices(store, job, configs[0][2])
     cache = store.samples  # one sample cache for every store and group on the runs root

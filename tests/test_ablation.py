@@ -381,15 +381,23 @@ def test_regression_variants_adopt_the_segmentation_network(
     )
 
 
-def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path):
+def _weights(run, cell, network: str) -> dict:
+    """The state dict of ``network``'s best checkpoint (object 1) in ``cell``'s group."""
     import torch
 
     from rcvbench.runs import checkpoint_path
 
-    def ed_s_weights(run, cell):
-        path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_s", "best")
-        return torch.load(path, weights_only=True)["model"]
+    path = checkpoint_path(run.store.train_dir(cell.group), 1, network, "best")
+    return torch.load(path, weights_only=True)["model"]
 
+
+def _same(a: dict, b: dict) -> bool:
+    import torch
+
+    return all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path):
     body = TINY_BASE + '[axes]\n"data.keypoint_scale" = [2.0, 0.5]\n'
     path = write_matrix(tmp_path / "m.toml", body, dataset=str(dataset_root))
     run = ablation.run_matrix(
@@ -404,20 +412,12 @@ def test_keypoint_variants_share_one_segmentation_network(dataset_root, tmp_path
     scratch = ablation.run_matrix(
         ablation.load_matrix(path), runs=tmp_path / "other_runs", workers=0, progress=False
     )
-    a, b = ed_s_weights(run, second), ed_s_weights(scratch, scratch.cells[0])
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert _same(_weights(run, second, "ed_s"), _weights(scratch, scratch.cells[0], "ed_s"))
 
 
 def test_segmentation_variants_share_one_regression_network(dataset_root, tmp_path):
-    import torch
-
     from rcvbench.ablation.adoption import adopted_notes
     from rcvbench.ablation.jobs import make_jobs
-    from rcvbench.runs import checkpoint_path
-
-    def ed_m_weights(run, cell):
-        path = checkpoint_path(run.store.train_dir(cell.group), 1, "ed_m", "best")
-        return torch.load(path, weights_only=True)["model"]
 
     # an ED_S-only axis: the cascade's ED_M trains on GT voters, the same in both groups
     body = TINY_BASE + '[axes]\n"loss.seg_pos_weight" = [1.0, 4.0]\n'
@@ -433,14 +433,9 @@ def test_segmentation_variants_share_one_regression_network(dataset_root, tmp_pa
     assert adopted_notes(run.store.train_dir(second.group)) == {"1": {"ed_m": where}}
     facts = json.loads((run.store.train_dir(second.group) / "trained.json").read_text())
     assert facts["adopted_ed_s"] == {} and facts["adopted"] == {"1": {"ed_m": where}}
-    a, b = ed_m_weights(run, first), ed_m_weights(run, second)
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    # the ED_S differ (their loss did), and each cell is evaluated with its own
-    seg = [
-        torch.load(checkpoint_path(run.store.train_dir(c.group), 1, "ed_s", "best"))["model"]
-        for c in (first, second)
-    ]
-    assert not all(torch.equal(seg[0][k], seg[1][k]) for k in seg[0])
+    assert _same(_weights(run, first, "ed_m"), _weights(run, second, "ed_m"))
+    # the ED_S differ (their loss did): each group trained its own
+    assert not _same(_weights(run, first, "ed_s"), _weights(run, second, "ed_s"))
 
 
 # --- sharing finished trainings across the matrices of one runs root ----------------------------

@@ -2,7 +2,7 @@
 
     PYTHONPATH=<checkout> OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
         [--backends pointnet2 lppf] [--no-cache] [--no-compiled] [--as-written] [--steps 6] \
-        [--table 20] [--n-points 4096]
+        [--table 20] [--n-points 4096] [--precision bfloat16]
 
 Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the CPU presets'
 N = 2048), batch 8, each step a new batch of the pool (re-collated as every epoch is), after
@@ -11,6 +11,8 @@ thread count it prints the median step time (wall and process CPU), its forward 
 optimizer split, and inside the forward the time of the coordinate-only ops (FPS, kNN, ball
 query, normals, FPFH, triangulation: what ``rcvbench.ops.cache`` memoises), of the gathers,
 and of the rest (the dense layers). ``--table N`` adds torch.profiler's top N operators.
+``--precision bfloat16`` runs the forward as ``model.seg_precision = "bfloat16"`` does
+(``rcvbench.models.run_network``; a checkout from before it has no such option).
 """
 
 from __future__ import annotations
@@ -136,7 +138,12 @@ def profile(name: str, threads: int, points, labels, args) -> dict[str, float]:
 
     def step(rows):
         t0, c0 = time.perf_counter(), time.process_time()
-        logits = model(points[rows], None).squeeze(-1)
+        if args.precision == "float32":
+            logits = model(points[rows], None).squeeze(-1)
+        else:
+            from rcvbench.models import run_network
+
+            logits = run_network(model, points[rows], args.precision).squeeze(-1)
         loss = F.binary_cross_entropy_with_logits(logits, labels[rows])
         c1 = time.process_time()
         optimizer.zero_grad(set_to_none=True)
@@ -181,6 +188,9 @@ def main() -> None:
         "--no-compiled", action="store_true", help="NumPy FPS and KD-tree searches (no numba)"
     )
     parser.add_argument("--table", type=int, default=0, help="torch.profiler top-N operators")
+    parser.add_argument(
+        "--precision", default="float32", help="float32 | bfloat16: the dense layers' dtype"
+    )
     args = parser.parse_args()
     if cache is not None:
         cache.set_enabled(not args.no_cache)
@@ -194,7 +204,7 @@ def main() -> None:
     using = cache is not None and cache.enabled()
     print(
         f"{len(points)} samples, N = {args.n_points}, batch 8, cache {using}, "
-        f"compiled ops {not args.no_compiled}"
+        f"compiled ops {not args.no_compiled}, precision {args.precision}"
     )
     print("| backend | threads | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 2))

@@ -245,6 +245,8 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
             previous_compiled = dispatch.set_compiled(variants[name].compiled)
             try:
                 with cache.switch(variants[name].cache):
+                    # the i-th step of every variant draws the same dropout masks
+                    torch.manual_seed(len(losses_of[name]))
                     wall, cpu = time.perf_counter(), time.process_time()
                     loss = steps[name](batch)
                     times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
@@ -281,9 +283,9 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
             med = statistics.median(r[j] for r in rows)
             info[f"{name}_{clock}_s"] = round(med, 3)
             info[f"{name}_{clock}_speedup"] = round(base_medians[j] / med, 2)
-        # every variant starts from the same weights and steps the same batches: its first
-        # loss differs from the base's by arithmetic alone, the later ones by the drift of
-        # the weights too (over the warm-up epoch and the rounds)
+        # every variant starts from the same weights and steps the same batches with the
+        # same dropout masks: its first loss differs from the base's by arithmetic alone,
+        # the later ones by the drift of the weights too (warm-up epoch and rounds)
         rel = [abs(a - b) / abs(b) for a, b in zip(losses_of[name], losses_of[base])]
         info[f"{name}_first_loss_rel_diff"] = rel[0]
         info[f"{name}_loss_max_rel_diff"] = max(rel)

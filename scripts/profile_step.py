@@ -38,6 +38,16 @@ try:
 except ImportError:  # a checkout from before the cache (PYTHONPATH=<it> profiles it)
     cache = None
 
+try:
+    from rcvbench.models import run_network
+except ImportError:  # a checkout from before model.seg_precision: float32 only
+
+    def run_network(net, points, precision="float32"):
+        if precision != "float32":
+            raise SystemExit("--precision needs a checkout with rcvbench.models.run_network")
+        return net(points, None)
+
+
 COORDINATE_OPS = (
     "fps",
     "knn",
@@ -138,12 +148,7 @@ def profile(name: str, threads: int, points, labels, args) -> dict[str, float]:
 
     def step(rows):
         t0, c0 = time.perf_counter(), time.process_time()
-        if args.precision == "float32":
-            logits = model(points[rows], None).squeeze(-1)
-        else:
-            from rcvbench.models import run_network
-
-            logits = run_network(model, points[rows], args.precision).squeeze(-1)
+        logits = run_network(model, points[rows], args.precision).squeeze(-1)
         loss = F.binary_cross_entropy_with_logits(logits, labels[rows])
         c1 = time.process_time()
         optimizer.zero_grad(set_to_none=True)

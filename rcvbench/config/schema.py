@@ -17,7 +17,7 @@ ICP_MODES = ("point_to_point", "point_to_plane")
 DEVICES = ("auto", "cpu", "cuda")
 CHECKPOINTS = ("best", "last")  # which epoch eval.checkpoint loads (runs.load_trained)
 VOTER_CENTRES = ("bbox", "median")  # where ED_M's voter cloud is centred (models)
-PRECISIONS = ("float32", "bfloat16")  # the networks' dense layers (models.autocast)
+PRECISIONS = ("float32", "bfloat16")  # the networks' dense layers (models.run_network)
 LEVELS = ("easy", "medium", "lmo")  # the built-in dataset's difficulty (data.synth.LEVELS)
 BN_SOURCES = ("seeded", "epoch")  # which training batches re-estimate BatchNorm (train)
 

@@ -41,6 +41,7 @@ from torch import nn
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
 from rcvbench.ops import gather, knn, max_pool
+from rcvbench.ops.dense import Linear, linear
 
 NAME = "dgcnn"
 NEGATIVE_SLOPE = 0.2  # LeakyReLU slope of the authors' code
@@ -103,7 +104,7 @@ class BatchNormLast(nn.BatchNorm1d):
 def linear_bn_lrelu(c_in: int, c_out: int) -> nn.Sequential:
     """Linear (no bias: BN follows) -> BatchNorm -> LeakyReLU(0.2), channels last."""
     return nn.Sequential(
-        nn.Linear(c_in, c_out, bias=False), BatchNormLast(c_out), nn.LeakyReLU(NEGATIVE_SLOPE)
+        Linear(c_in, c_out, bias=False), BatchNormLast(c_out), nn.LeakyReLU(NEGATIVE_SLOPE)
     )
 
 
@@ -117,7 +118,7 @@ class EdgeConv(nn.Module):
     def __init__(self, in_channels: int, widths: tuple[int, ...]):
         super().__init__()
         self.in_channels = in_channels
-        self.first = nn.Linear(2 * in_channels, widths[0], bias=False)  # on [x_j - x_i, x_i]
+        self.first = Linear(2 * in_channels, widths[0], bias=False)  # on [x_j - x_i, x_i]
         self.first_norm = BatchNormLast(widths[0])
         self.rest = nn.Sequential(*(linear_bn_lrelu(a, b) for a, b in zip(widths[:-1], widths[1:])))
         self.activation = nn.LeakyReLU(NEGATIVE_SLOPE)
@@ -125,8 +126,8 @@ class EdgeConv(nn.Module):
     def forward(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         # W [x_j - x_i, x_i] = W_d x_j + (W_c - W_d) x_i: project per point, then gather.
         w_diff, w_centre = self.first.weight.split(self.in_channels, dim=1)
-        neighbour = x @ w_diff.T  # (B, N, c)
-        centre = x @ (w_centre - w_diff).T  # (B, N, c)
+        neighbour = linear(x, w_diff)  # (B, N, c)
+        centre = linear(x, w_centre - w_diff)  # (B, N, c)
         h = gather(neighbour, idx) + centre[:, :, None]  # (B, N, k, c)
         h = self.rest(self.activation(self.first_norm(h)))
         return max_pool(h, dim=2)
@@ -162,7 +163,7 @@ class DGCNN(nn.Module):
         for width in config.head:
             head.append(linear_bn_lrelu(c_in, width))
             c_in = width
-        head += [nn.Dropout(config.dropout), nn.Linear(c_in, out_channels)]
+        head += [nn.Dropout(config.dropout), Linear(c_in, out_channels)]
         self.head = nn.Sequential(*head)
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:

@@ -57,6 +57,7 @@ from rcvbench.ops import (
     max_pool,
     ppf,
 )
+from rcvbench.ops.dense import Linear, linear
 
 DESCRIPTOR_DIMS = {"ppf": 4, "fpfh": 33}
 VIEWPOINT = (0.0, 0.0, -1e3)  # far on -z: "towards the camera" in normalised coordinates
@@ -116,7 +117,7 @@ class SharedMLP(nn.Module):
     def __init__(self, widths: list[int]):
         super().__init__()
         self.layers = nn.ModuleList(
-            nn.Linear(a, b, bias=False) for a, b in zip(widths[:-1], widths[1:])
+            Linear(a, b, bias=False) for a, b in zip(widths[:-1], widths[1:])
         )
         self.norms = nn.ModuleList(nn.BatchNorm1d(b) for b in widths[1:])
 
@@ -175,7 +176,7 @@ class DescriptorBlock(nn.Module):
         """
         b, m, k, f = desc.shape
         weight = self.descriptor_conv.weight.reshape(-1, f)  # (D, f)
-        x = torch.nn.functional.linear(desc, weight).reshape(b * m * k, -1)
+        x = linear(desc, weight).reshape(b * m * k, -1)
         x = torch.relu(self.descriptor_norm(x)).reshape(b, m, k, -1)
         return max_pool(self.descriptor_mlp(x), dim=2)
 
@@ -259,7 +260,7 @@ class LearnedDescriptorNet(nn.Module):
             skip = level_channels[level] + (3 if level == 0 else 0)  # + xyz at the points
             self.decoder.append(FeaturePropagation(coarse + skip, widths))
             coarse = widths[-1]
-        self.head = nn.Linear(coarse, out_channels)
+        self.head = Linear(coarse, out_channels)
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
         check_inputs(self.name, xyz, features, self.in_channels)

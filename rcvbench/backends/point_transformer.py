@@ -38,12 +38,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
 from rcvbench.ops import fps, gather, interpolate, knn, max_pool
+from rcvbench.ops.dense import Linear, linear
 
 NAME = "point_transformer"
 
@@ -90,7 +90,7 @@ class BatchNormLast(nn.BatchNorm1d):
 
 def linear_bn_relu(c_in: int, c_out: int) -> nn.Sequential:
     """Linear (no bias: BN follows) -> BatchNorm -> ReLU, channels last."""
-    return nn.Sequential(nn.Linear(c_in, c_out, bias=False), BatchNormLast(c_out), nn.ReLU())
+    return nn.Sequential(Linear(c_in, c_out, bias=False), BatchNormLast(c_out), nn.ReLU())
 
 
 class PointTransformerLayer(nn.Module):
@@ -107,20 +107,20 @@ class PointTransformerLayer(nn.Module):
         if channels % share:
             raise ValueError(f"channels {channels} not divisible by share {share}")
         self.share = share
-        self.phi = nn.Linear(channels, channels)  # query
-        self.psi = nn.Linear(channels, channels)  # key
-        self.alpha = nn.Linear(channels, channels)  # value
+        self.phi = Linear(channels, channels)  # query
+        self.psi = Linear(channels, channels)  # key
+        self.alpha = Linear(channels, channels)  # value
         # theta: position encoding delta, two linear layers and one ReLU (hidden width 3)
         self.delta = nn.Sequential(
-            nn.Linear(3, 3, bias=False), BatchNormLast(3), nn.ReLU(), nn.Linear(3, channels)
+            Linear(3, 3, bias=False), BatchNormLast(3), nn.ReLU(), Linear(3, channels)
         )
         # gamma: attention-weight MLP, two linear layers and one ReLU
         groups = channels // share
         self.gamma = nn.Sequential(
-            nn.Linear(channels, groups, bias=False),
+            Linear(channels, groups, bias=False),
             BatchNormLast(groups),
             nn.ReLU(),
-            nn.Linear(groups, groups, bias=False),  # a bias would cancel in the softmax
+            Linear(groups, groups, bias=False),  # a bias would cancel in the softmax
         )
 
     def forward(self, xyz: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -142,9 +142,9 @@ class PointTransformerLayer(nn.Module):
         w_in, gamma_bn, gamma_relu, w_out = self.gamma
         hidden = theta_relu(theta_bn(theta_1(xyz[:, :, None] - gather(xyz, idx))))  # (B,N,k,3)
         w = w_in.weight  # (C / share, C), no bias
-        query = F.linear(x, w @ self.phi.weight, w @ self.phi.bias)  # (B, N, C / share)
-        key = F.linear(x, w @ self.psi.weight, w @ self.psi.bias)
-        position = F.linear(hidden, w @ theta_2.weight, w @ theta_2.bias)  # (B, N, k, C / s)
+        query = linear(x, w @ self.phi.weight, w @ self.phi.bias)  # (B, N, C / share)
+        key = linear(x, w @ self.psi.weight, w @ self.psi.bias)
+        position = linear(hidden, w @ theta_2.weight, w @ theta_2.bias)  # (B, N, k, C / s)
         logits = w_out(gamma_relu(gamma_bn(query[:, :, None] - gather(key, idx) + position)))
         weights = torch.softmax(logits, dim=2)  # over the k neighbours, per channel group
         value = gather(self.alpha(x), idx).reshape(b, n, k, groups, self.share)
@@ -184,7 +184,7 @@ class PointTransformerBlock(nn.Module):
         self.attention = PointTransformerLayer(channels, share)
         self.norm = BatchNormLast(channels)
         self.linear_out = nn.Sequential(
-            nn.Linear(channels, channels, bias=False), BatchNormLast(channels)
+            Linear(channels, channels, bias=False), BatchNormLast(channels)
         )
 
     def forward(self, xyz: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -239,7 +239,7 @@ class Bottleneck(nn.Module):
 
     def __init__(self, channels: int):
         super().__init__()
-        self.global_mlp = nn.Sequential(nn.Linear(channels, channels), nn.ReLU())
+        self.global_mlp = nn.Sequential(Linear(channels, channels), nn.ReLU())
         self.mlp = linear_bn_relu(2 * channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -275,7 +275,7 @@ class PointTransformer(nn.Module):
             blocks(c, n) for c, n in reversed(list(zip(widths, config.decoder_blocks)))
         )
         self.head = nn.Sequential(
-            linear_bn_relu(widths[0], widths[0]), nn.Linear(widths[0], out_channels)
+            linear_bn_relu(widths[0], widths[0]), Linear(widths[0], out_channels)
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:

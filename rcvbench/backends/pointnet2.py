@@ -41,6 +41,7 @@ from torch import nn
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError
 from rcvbench.ops import ball_query, fps, gather, interpolate, max_pool
+from rcvbench.ops.dense import Linear, linear
 
 NAME = "pointnet2"
 
@@ -139,7 +140,7 @@ def _project(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """x: (..., C_in) @ weight.T, weight: (C_out, C_in); see :class:`_NarrowLinear`."""
     if x.shape[-1] <= 4:
         return _NarrowLinear.apply(x, weight)
-    return x @ weight.T
+    return linear(x, weight)
 
 
 class SharedMLP(nn.Module):
@@ -153,7 +154,7 @@ class SharedMLP(nn.Module):
     def __init__(self, widths: tuple[int, ...]):
         super().__init__()
         self.linears = nn.ModuleList(
-            nn.Linear(c_in, c_out, bias=False) for c_in, c_out in zip(widths[:-1], widths[1:])
+            Linear(c_in, c_out, bias=False) for c_in, c_out in zip(widths[:-1], widths[1:])
         )
         self.norms = nn.ModuleList(nn.BatchNorm1d(c) for c in widths[1:])
 
@@ -183,8 +184,8 @@ class SharedMLP(nn.Module):
 
     def reference(self, x: torch.Tensor) -> torch.Tensor:
         """Linear -> BN -> ReLU layer by layer, as written (the oracle of the tests)."""
-        for linear, norm in zip(self.linears, self.norms):
-            x = linear(x)
+        for layer, norm in zip(self.linears, self.norms):
+            x = layer(x)
             x = torch.relu(norm(x.reshape(-1, x.shape[-1])).reshape(x.shape))
         return x
 
@@ -321,7 +322,7 @@ class PointNet2(nn.Module):
         self.head = nn.Sequential(
             SharedMLP((channels, config.head)),
             nn.Dropout(config.dropout),
-            nn.Linear(config.head, out_channels),
+            Linear(config.head, out_channels),
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:

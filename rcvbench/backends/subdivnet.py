@@ -56,6 +56,7 @@ from torch import nn
 from rcvbench.backends._inputs import check_inputs
 from rcvbench.errors import ConfigError, InputError
 from rcvbench.ops import face_adjacency, fps, knn, max_pool, triangulate_delaunay
+from rcvbench.ops.dense import Linear
 
 FACE_FEATURES = 11  # centroid 3, normal 3, sqrt(2 area), longest edge, 3 sorted angles
 
@@ -101,7 +102,7 @@ class MeshConv(nn.Module):
         super().__init__()
         self.wrap = wrap
         # One linear layer on [e, sum e_i, sum |e_{i+1}-e_i|, sum |e-e_i|] is w0..w3 side by side.
-        self.linear = nn.Linear(4 * in_channels, out_channels, bias=bias)
+        self.linear = Linear(4 * in_channels, out_channels, bias=bias)
 
     def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
         neighbours = rows(x, adjacency)  # (F, 3, C)
@@ -401,10 +402,10 @@ class SubdivNet(nn.Module):
                 )
             )
         self.head = nn.Sequential(
-            nn.Linear(w[0] + 3 + in_channels, cfg.head, bias=False),
+            Linear(w[0] + 3 + in_channels, cfg.head, bias=False),
             nn.BatchNorm1d(cfg.head),
             nn.ReLU(),
-            nn.Linear(cfg.head, out_channels),
+            Linear(cfg.head, out_channels),
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:

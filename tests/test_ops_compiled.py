@@ -129,3 +129,46 @@ def test_pointnet2_training_losses_are_bit_equal_with_and_without_the_kernels():
         finally:
             dispatch.set_compiled(previous)
     assert compiled == reference
+
+
+@pytest.mark.parametrize(
+    ("shape", "dim"), [((2, 5, 7, 3), 2), ((3, 9, 4), 1), ((4, 6), 1), ((2, 6, 5, 3), -2)]
+)
+def test_max_pool_takes_torch_max_values_and_gradients_bit_for_bit(shape, dim):
+    from rcvbench.ops import max_pool
+
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(shape, generator=g)
+    flat = x.view(-1)
+    flat[1] = flat[0]  # exact ties (a repeated neighbour), an infinity and a NaN
+    flat[5] = -float("inf")
+    flat[-2] = float("nan")
+    weights = torch.randn(x.max(dim=dim).values.shape, generator=g)
+    a, b = x.clone().requires_grad_(), x.clone().requires_grad_()
+    assert dispatch.compiled()
+    out = max_pool(a, dim=dim)
+    (out.nan_to_num() * weights).sum().backward()
+    expected = b.max(dim=dim).values
+    (expected.nan_to_num() * weights).sum().backward()
+    torch.testing.assert_close(out, expected, rtol=0, atol=0, equal_nan=True)
+    assert torch.equal(a.grad, b.grad)
+
+
+def test_max_pool_compiled_takes_strided_inputs_and_leaves_other_dtypes_to_torch(monkeypatch):
+    import rcvbench.ops.compiled as compiled
+    from rcvbench.ops import max_pool
+
+    calls = []
+    original = compiled.max_rows
+    monkeypatch.setattr(compiled, "max_rows", lambda x: calls.append(x.shape) or original(x))
+    x = torch.randn(2, 8, 6, 5).transpose(1, 2)  # (2, 6, 8, 5), not contiguous
+    assert torch.equal(max_pool(x, dim=2), x.max(dim=2).values)
+    assert calls == [(12, 8, 5)]
+    for other in (x.double(), x.bfloat16()):
+        assert torch.equal(max_pool(other, dim=2), other.max(dim=2).values)
+    previous = dispatch.set_compiled(False)
+    try:
+        max_pool(x, dim=2)
+    finally:
+        dispatch.set_compiled(previous)
+    assert calls == [(12, 8, 5)]

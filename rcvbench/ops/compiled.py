@@ -1,5 +1,5 @@
-"""Compiled (numba, CPU) FPS and ball query: the coordinate ops a training step misses in the
-cache cost most.
+"""Compiled (numba, CPU) FPS and ball query, the coordinate ops a training step misses in the
+cache cost most, and the max pool's forward.
 
 The CPU presets draw most training samples only a few times, so the coordinate cache
 (:mod:`rcvbench.ops.cache`) mostly misses and every step pays for FPS, ball query and the
@@ -13,6 +13,9 @@ ball. Here each is one loop, and each returns exactly what the path it replaces 
   d2 < radius^2 (the KD-tree path's exact test), padded with the first; a query whose ball
   is empty gets its nearest point by float64 distance (what the tree's query returns). The
   scan stops at the ``k``-th point found, so a full ball costs ~k N / (points in it).
+- :func:`max_rows`: ``torch.max(x, dim=1)`` of a (G, K, C) array, values and first indices,
+  in one pass: torch's max with indices over a middle axis is ~8x slower on CPU than this
+  (and than ``amax``, which has no indices), and the max pool's backward needs them.
 
 Compiled once and cached on disk beside the package (a few seconds on the first call after
 an install). Everything runs on the calling thread: the ops are called per training step,
@@ -127,3 +130,31 @@ def ball_query(query: np.ndarray, ref: np.ndarray, radius: float, k: int) -> np.
     q = np.ascontiguousarray(query, dtype=np.float32)
     r = np.ascontiguousarray(ref, dtype=np.float32)
     return _ball_query(q, r, r2, k)
+
+
+@jit
+def _max_rows(x, values, index):  # pragma: no cover - compiled
+    """values[g, c] = max_j x[g, j, c] and index[g, c] its first j, NaN above everything
+    (torch.max's values and indices). The c loop has no reduction: LLVM vectorises it."""
+    g_n, k, c_n = x.shape
+    for g in range(g_n):
+        for c in range(c_n):
+            values[g, c] = x[g, 0, c]
+            index[g, c] = 0
+        for j in range(1, k):
+            for c in range(c_n):
+                v = x[g, j, c]
+                best = values[g, c]
+                take = v > best or (v != v and best == best)
+                values[g, c] = v if take else best
+                index[g, c] = j if take else index[g, c]
+
+
+def max_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x: (G, K, C) float32 -> the max over K (G, C) float32 and its first index (G, C) int64:
+    ``torch.max(x, dim=1)``'s values and indices, bit for bit."""
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    values = np.empty((x.shape[0], x.shape[2]), dtype=np.float32)
+    index = np.empty((x.shape[0], x.shape[2]), dtype=np.int64)
+    _max_rows(x, values, index)
+    return values, index

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 from rcvbench.errors import InputError
+from rcvbench.ops import dispatch
 from rcvbench.ops._checks import check_points, check_same_batch
 from rcvbench.ops.neighbors import knn
 
@@ -127,6 +128,32 @@ def interpolate(
     return out
 
 
+class _CompiledMaxPool(torch.autograd.Function):
+    """``x.max(dim).values`` with the forward by :func:`rcvbench.ops.compiled.max_rows` (the
+    same values and indices) and ``torch.max``'s backward: the gradient scattered to the
+    index of each maximum."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, dim: int) -> torch.Tensor:
+        from rcvbench.ops import compiled  # numba's import: on the first call
+
+        groups, k = x.shape[:dim].numel(), x.shape[dim]
+        values, index = compiled.max_rows(x.detach().reshape(groups, k, -1).numpy())
+        out_shape = x.shape[:dim] + x.shape[dim + 1 :]
+        index = torch.from_numpy(index).reshape(out_shape)
+        ctx.save_for_backward(index)
+        ctx.dim, ctx.shape = dim, x.shape
+        return torch.from_numpy(values).reshape(out_shape)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        (index,) = ctx.saved_tensors
+        dim = ctx.dim
+        grad_x = grad.new_zeros(ctx.shape).scatter_(dim, index.unsqueeze(dim), grad.unsqueeze(dim))
+        return grad_x, None
+
+
 def max_pool(x: torch.Tensor, dim: int = 2) -> torch.Tensor:
     """Max over the neighbour axis ``dim`` of grouped features, e.g. (B, S, k, C) -> (B, S, C).
 
@@ -134,6 +161,12 @@ def max_pool(x: torch.Tensor, dim: int = 2) -> torch.Tensor:
     (``torch.max``'s backward, a scatter) where ``amax`` masks every element and splits it
     among ties: 2-3x cheaper for the backward on CPU at the backends' sizes. With no exact
     ties the gradients are identical; a tied group (repeated points, e.g. ball-query padding,
-    or equal values by chance) receives the same total either way, on one element.
+    or equal values by chance) receives the same total either way, on one element. On CPU in
+    float32, where numba is installed (``rcvbench.ops.dispatch``), the forward is one
+    compiled pass (:func:`rcvbench.ops.compiled.max_rows`; torch's max with indices over a
+    middle axis is ~8x slower); values and gradients are ``torch.max``'s, bit for bit.
     """
+    dim = dim % x.ndim
+    if dispatch.compiled() and x.device.type == "cpu" and x.dtype == torch.float32 and x.numel():
+        return _CompiledMaxPool.apply(x, dim)
     return x.max(dim=dim).values

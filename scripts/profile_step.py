@@ -2,7 +2,7 @@
 
     PYTHONPATH=<checkout> OMP_WAIT_POLICY=PASSIVE python scripts/profile_step.py --threads 1 2 \
         [--backends pointnet2 lppf] [--no-cache] [--no-compiled] [--as-written] [--steps 6] \
-        [--table 20] [--n-points 4096] [--precision bfloat16]
+        [--table 20] [--n-points 4096] [--precision bfloat16] [--no-onednn]
 
 Inputs are real samples of the synthetic dataset (the ``ci`` scenes at the CPU presets'
 N = 2048), batch 8, each step a new batch of the pool (re-collated as every epoch is), after
@@ -190,7 +190,12 @@ def main() -> None:
     parser.add_argument("--no-cache", action="store_true", help="turn rcvbench.ops.cache off")
     parser.add_argument("--as-written", action="store_true", help="pointnet2: reference layers")
     parser.add_argument(
-        "--no-compiled", action="store_true", help="NumPy FPS and KD-tree searches (no numba)"
+        "--no-compiled",
+        action="store_true",
+        help="NumPy FPS and KD-tree searches, torch's max pool (no numba)",
+    )
+    parser.add_argument(
+        "--no-onednn", action="store_true", help="float32 products by MKL (F.linear), not oneDNN"
     )
     parser.add_argument("--table", type=int, default=0, help="torch.profiler top-N operators")
     parser.add_argument(
@@ -203,13 +208,18 @@ def main() -> None:
         from rcvbench.ops import dispatch
 
         dispatch.set_compiled(False)
+    if args.no_onednn:
+        from rcvbench.ops import dense  # a checkout from before it has MKL only
+
+        dense.set_onednn(False)
     points, labels = load_samples(args.n_points)
     cols = ("wall", "cpu", "forward", "backward", "optimizer", "coordinate", "gather")
     cols += ("interpolate", "knn_features", "rows", "dense_forward")
     using = cache is not None and cache.enabled()
     print(
         f"{len(points)} samples, N = {args.n_points}, batch 8, cache {using}, "
-        f"compiled ops {not args.no_compiled}, precision {args.precision}"
+        f"compiled ops {not args.no_compiled}, oneDNN {not args.no_onednn}, "
+        f"precision {args.precision}"
     )
     print("| backend | threads | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 2))

@@ -42,7 +42,7 @@ from rcvbench.backends.point_transformer import PointTransformerLayer
 from rcvbench.backends.pointnet2 import FeaturePropagation, SetAbstractionMSG, SharedMLP
 from rcvbench.config import preset as named_preset
 from rcvbench.data.samples import ObjectSamples, collate
-from rcvbench.ops import cache, dispatch
+from rcvbench.ops import cache, dense, dispatch
 
 
 def preset(name: str):
@@ -159,12 +159,15 @@ class Variant(NamedTuple):
     cache: bool = True  # rcvbench.ops.cache on
     compiled: bool = True  # the compiled FPS and ball query (rcvbench.ops.compiled)
     precision: str = "float32"  # model.seg_precision
+    onednn: bool = True  # float32 products by oneDNN (rcvbench.ops.dense), else MKL
 
 
 VARIANTS = {
-    "written-nocache": Variant(as_written=True, cache=False),  # the maths before issue 19
-    "written-cache": Variant(as_written=True),
+    # the maths before issue 19
+    "written-nocache": Variant(as_written=True, cache=False, onednn=False),
+    "written-cache": Variant(as_written=True, onednn=False),
     "fast-nocache": Variant(cache=False),
+    "fast-cache-mkl": Variant(onednn=False),  # the float32 products by MKL, as F.linear does
     "fast-cache": Variant(),  # what training runs now
     "fast-cache-bf16": Variant(precision="bfloat16"),  # with model.seg_precision = "bfloat16"
 }
@@ -243,6 +246,7 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
 
         def timed(name: str, batch) -> float:
             previous_compiled = dispatch.set_compiled(variants[name].compiled)
+            previous_onednn = dense.set_onednn(variants[name].onednn)
             try:
                 with cache.switch(variants[name].cache):
                     # the i-th step of every variant draws the same dropout masks
@@ -253,6 +257,7 @@ def _interleaved(benchmark, cfg, pool, variants, base: str, timed_variant: str, 
                     losses_of[name].append(loss)
             finally:
                 dispatch.set_compiled(previous_compiled)
+                dense.set_onednn(previous_onednn)
             return loss
 
         for batch in batches.warm():  # the first epoch: fills the cache

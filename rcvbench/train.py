@@ -64,7 +64,7 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler, Subset
 
 from rcvbench import losses, runs
 from rcvbench.aside import Aside
-from rcvbench.config import Config, save
+from rcvbench.config import Config, networks_of, save, scoped
 from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
 from rcvbench.errors import DatasetError
@@ -122,6 +122,19 @@ def train(
         return _train(cfg, Path(run_dir), dataset, resume, progress, recorder, cache_dir)
 
 
+def warn_emulated_bfloat16(cfg: Config, device: torch.device) -> None:
+    """Warn for each precision field of a network this architecture trains that asks for
+    bfloat16 where ``device`` has no native bfloat16 (it would train slower, not faster)."""
+    shaping = scoped(cfg.model, *networks_of(cfg))  # defaults (float32) are left out
+    for key in ("seg_precision", "reg_precision"):
+        if shaping.get(key) == "bfloat16" and not native_bfloat16(device):
+            warnings.warn(
+                f"model.{key} = 'bfloat16' on a CPU without AVX512-BF16 or AMX: its GEMMs "
+                "are emulated and train slower than in float32",
+                stacklevel=4,
+            )
+
+
 def _train(
     cfg: Config,
     run_dir: Path,
@@ -133,13 +146,7 @@ def _train(
 ) -> TrainResult:
     t_start = time.perf_counter()
     device = runs.resolve_device(cfg.train.device)
-    for key in ("seg_precision", "reg_precision"):
-        if getattr(cfg.model, key) == "bfloat16" and not native_bfloat16(device):
-            warnings.warn(
-                f"model.{key} = 'bfloat16' on a CPU without AVX512-BF16 or AMX: its GEMMs "
-                "are emulated and train slower than in float32",
-                stacklevel=3,
-            )
+    warn_emulated_bfloat16(cfg, device)
 
     # Refuse a foreign run before writing anything into it.
     if resume:

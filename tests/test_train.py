@@ -753,3 +753,27 @@ def test_ed_m_trains_in_turn_where_a_second_process_cannot_help(mlp_backend, tmp
         replace(small_cfg(), model=replace(small_cfg().model, architecture="parallel"))
     )
     assert train._side_network(small_cfg(), parallel, cpu, None, 2) is None  # one network
+
+
+@pytest.mark.parametrize(
+    ("architecture", "field", "warns"),
+    [
+        ("cascade", "seg_precision", True),
+        ("cascade", "reg_precision", True),
+        ("parallel", "seg_precision", True),
+        ("parallel", "reg_precision", False),  # ED_M's field: parallel trains no ED_M
+    ],
+)
+def test_emulated_bfloat16_warns_only_for_a_network_that_trains(
+    monkeypatch, recwarn, architecture, field, warns
+):
+    monkeypatch.setattr(train, "native_bfloat16", lambda device: False)
+    cfg = config.preset("ci")
+    cfg = replace(cfg, model=replace(cfg.model, architecture=architecture, **{field: "bfloat16"}))
+    train.warn_emulated_bfloat16(cfg, torch.device("cpu"))
+    messages = [str(w.message) for w in recwarn]
+    assert [m for m in messages if f"model.{field}" in m] == (messages if warns else [])
+    assert len(messages) == int(warns)
+    monkeypatch.setattr(train, "native_bfloat16", lambda device: True)
+    train.warn_emulated_bfloat16(cfg, torch.device("cpu"))
+    assert len(recwarn) == int(warns)

@@ -5,9 +5,10 @@ unless CUDA.
 - ``test_bench_training_step``: the ``ci`` and ``smoke`` presets' sizes, as training runs
   them (batch train.batch_seg of N scene points for ED_S, train.batch_reg of M voters for
   ED_M), coordinate cache on and warm (every sample seen once, as from the second epoch on).
-- ``test_bench_ed_s_throughput``: the smoke ED_S step four ways, interleaved in one run, at 1
-  and 2 torch threads: PointNet++'s layers as written (``forward_reference``) or
-  restructured, with the coordinate cache (``rcvbench.ops.cache``) off or on. The ratios of
+- ``test_bench_ed_s_throughput``: the smoke ED_S step six ways (``VARIANTS``), interleaved in
+  one run, at 1 and 2 torch threads: PointNet++'s layers as written (``forward_reference``)
+  with NumPy's FPS, the KD-tree and MKL's products, or restructured, compiled and by
+  oneDNN; with the coordinate cache (``rcvbench.ops.cache``) off or on. The ratios of
   ``written-nocache`` to the others are in ``extra_info`` (``--benchmark-json``); that of
   ``fast-cache`` is the speed-up of issue 19 over the code before it, whose ``ops.gather``
   was slower still (see docs/profile.md).
@@ -163,9 +164,10 @@ class Variant(NamedTuple):
 
 
 VARIANTS = {
-    # the maths before issue 19
-    "written-nocache": Variant(as_written=True, cache=False, onednn=False),
-    "written-cache": Variant(as_written=True, onednn=False),
+    # the code before issue 19 (cd58aab) but for its slower ops.gather: the layers as
+    # written, NumPy's FPS and the KD-tree ball query, MKL's products
+    "written-nocache": Variant(as_written=True, cache=False, compiled=False, onednn=False),
+    "written-cache": Variant(as_written=True, compiled=False, onednn=False),
     "fast-nocache": Variant(cache=False),
     "fast-cache-mkl": Variant(onednn=False),  # the float32 products by MKL, as F.linear does
     "fast-cache": Variant(),  # what training runs now
@@ -175,8 +177,8 @@ VARIANTS = {
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_bench_ed_s_throughput(benchmark, synth_dataset, threads):
-    """The benchmark times ``fast-cache``; every round first steps the other three variants on
-    the same batch, so all four see the same load (the development machine is shared), and
+    """The benchmark times ``fast-cache``; every round first steps the other variants on the
+    same batch, so all of them see the same load (the development machine is shared), and
     their medians and ratios to ``written-nocache`` land in ``extra_info``: wall clock, and
     process CPU time (steadier on a loaded machine; at 2 threads it sums both threads)."""
     benchmark.group = f"ED_S smoke step, pointnet2, batch 8, N=2048, {threads} thread(s)"

@@ -210,7 +210,7 @@ def _train_config(args: argparse.Namespace):
 
 @command("train", "train the networks of a config (resumes an interrupted run)", _args_train)
 def _run_train(args: argparse.Namespace) -> int:
-    from rcvbench import train
+    from rcvbench import train, validation
 
     cfg = _train_config(args)
     out = args.out or Path("runs") / cfg.name
@@ -218,7 +218,7 @@ def _run_train(args: argparse.Namespace) -> int:
         result = train.train(cfg, out, resume=not args.no_resume, progress=not args.quiet)
     for obj_id, nets in result.history.items():
         for network, rows in nets.items():
-            best = train.best_row(rows)
+            best = validation.best_row(rows)
             if best is not None:
                 print(
                     f"obj {obj_id} {network}: best epoch {best['epoch']} "

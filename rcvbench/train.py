@@ -12,6 +12,8 @@ nothing of ED_S, fits beside it in a second process on a multi-core CPU,
 
 All networks: Adam (train.lr), learning rate x train.lr_decay every train.lr_step_epochs
 epochs, alpha/beta of L_r switched at loss.alpha_beta_switch_epoch (losses.alpha_beta).
+Each step's loss is :mod:`rcvbench.steps`'s; each epoch's validation, its ranking and the
+BatchNorm re-estimate before it are :mod:`rcvbench.validation`'s.
 
 Decisions where the paper is silent:
 
@@ -68,9 +70,11 @@ from rcvbench.config import Config, networks_of, save, scoped
 from rcvbench.data.open import sample_source
 from rcvbench.data.samples import collate
 from rcvbench.errors import DatasetError
-from rcvbench.models import Cascade, Parallel, build_model, gather_points, native_bfloat16
+from rcvbench.models import Cascade, Parallel, build_model, native_bfloat16
 from rcvbench.progress import progress_bar
 from rcvbench.runs import Batch
+from rcvbench.steps import STEP_LOSSES
+from rcvbench.validation import rank_key, recompute_batch_norm, validate
 
 if TYPE_CHECKING:
     from rcvbench.recording.protocol import TrainingRecorder
@@ -532,222 +536,6 @@ def _batch_norm_at_weights(
     recompute_batch_norm(model.networks()[network], forward, batches)
 
 
-@torch.no_grad()
-def recompute_batch_norm(
-    module: torch.nn.Module, forward: Callable[[Any], Any], batches: Any
-) -> None:
-    """Re-estimate every BatchNorm's running mean and variance in ``module`` at its current
-    weights: reset, then the cumulative average (each batch weighing the same) of the batch
-    statistics of ``forward(batch)`` over ``batches``, in train mode and without gradient.
-    The parameters do not change; each layer's momentum is restored after."""
-    norms = [m for m in module.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-    if not norms:
-        return
-    momenta = [m.momentum for m in norms]
-    for m in norms:
-        m.reset_running_stats()
-        m.momentum = None  # None: a cumulative average over the forward passes
-    module.train()
-    try:
-        for batch in batches:
-            forward(batch)
-    finally:
-        for m, momentum in zip(norms, momenta):
-            m.momentum = momentum
-
-
-# --- losses of one step, per network ------------------------------------------------------
-
-
-# Each step's ``outputs``, when given a dict, receives what validation scores: ED_S's
-# ``logits`` (B, N) and ED_M's ``radii_m`` (B, M, K), the GT voters' radii in metres, so a
-# validation batch needs one forward for its loss and its score.
-
-
-def seg_step(
-    model: Cascade,
-    batch: Batch,
-    variant: losses.LossVariant,
-    alpha: float,
-    beta: float,
-    outputs: dict[str, torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """ED_S: L_bce (or L_s) of the logits of the N scene points against the GT labels."""
-    logits = model.segment(batch["points"])
-    loss = variant.seg(logits, batch["labels"], batch["point_valid"])
-    if outputs is not None:
-        outputs["logits"] = logits
-    return loss, {"seg": loss.detach()}
-
-
-def reg_step(
-    model: Cascade,
-    batch: Batch,
-    variant: losses.LossVariant,
-    alpha: float,
-    beta: float,
-    outputs: dict[str, torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """ED_M on the GT foreground: L_r (or L_eps) in foreground-normalised units."""
-    pred, scale = model.regress_voters(batch["fg_points"], batch["fg_valid"])
-    target = batch["radii"] / scale[:, None, None]
-    if outputs is not None:
-        outputs["radii_m"] = pred * scale[:, None, None]
-    return _reg_loss(pred, target, batch["fg_valid"], variant, alpha, beta)
-
-
-def parallel_step(
-    model: Parallel,
-    batch: Batch,
-    variant: losses.LossVariant,
-    alpha: float,
-    beta: float,
-    outputs: dict[str, torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """ED_SM: seg loss on all N points + reg loss on the GT voters, in scene units."""
-    logits, radii_all = model(batch["points"])
-    seg = variant.seg(logits, batch["labels"], batch["point_valid"])
-    pred = gather_points(radii_all, batch["fg_index"])
-    target = batch["radii"] / batch["norm_scale"].reshape(-1, 1, 1)
-    if outputs is not None:
-        outputs["logits"] = logits
-        outputs["radii_m"] = pred * batch["norm_scale"].reshape(-1, 1, 1)
-    reg, parts = _reg_loss(pred, target, batch["fg_valid"], variant, alpha, beta)
-    return seg + reg, {"seg": seg.detach(), **parts}
-
-
-def _reg_loss(
-    pred: torch.Tensor,
-    target: torch.Tensor,
-    valid: torch.Tensor,
-    variant: losses.LossVariant,
-    alpha: float,
-    beta: float,
-):
-    """w_eps L_eps + w_P L_P (the variant's weights); both terms are returned for logging."""
-    l_eps = losses.residual_loss(pred, target, valid)
-    l_p = losses.radial_pair_loss(pred, target, valid)
-    w_eps, w_p = variant.reg_weights(alpha, beta)
-    return w_eps * l_eps + w_p * l_p, {"l_eps": l_eps.detach(), "l_p": l_p.detach()}
-
-
-STEP_LOSSES = {"ed_s": seg_step, "ed_m": reg_step, "ed_sm": parallel_step}
-
-
-# --- validation ----------------------------------------------------------------------------
-
-
-@torch.no_grad()
-def validate(
-    model: Cascade | Parallel,
-    network: str,
-    val_set: Dataset,
-    cfg: Config,
-    device: torch.device,
-    variant: losses.LossVariant,
-    alpha: float,
-    beta: float,
-    batch_size: int,
-) -> dict[str, float]:
-    """Validation loss and score of one network on ``val_set`` (in eval mode).
-
-    Returns ``val_loss`` and ``score``, plus ``val_miou`` (ED_S, ED_SM; mean over samples)
-    and/or :func:`radius_scores` (ED_M, ED_SM: ``val_vcs``, the mean over samples with voters
-    at ``train.val_rho`` metres, the median radius error and two baselines).
-    """
-    from rcvbench import metrics
-
-    module = model.networks()[network]
-    module.eval()
-    step_loss = STEP_LOSSES[network]
-    loader = DataLoader(
-        val_set, batch_size=batch_size, shuffle=False, collate_fn=collate, num_workers=0
-    )
-    total, count, mious = 0.0, 0, []
-    pairs: list[tuple[torch.Tensor, torch.Tensor]] = []  # ED_M: (GT, predicted) radii per sample
-    for batch in loader:
-        batch = runs.to_device(batch, device)
-        outputs: dict[str, torch.Tensor] = {}
-        loss, _ = step_loss(model, batch, variant, alpha, beta, outputs)
-        total, count = total + loss.item() * len(batch["points"]), count + len(batch["points"])
-        if network in ("ed_s", "ed_sm"):
-            probs = torch.sigmoid(outputs["logits"])
-            pred = (probs >= cfg.train.val_threshold).cpu().numpy()
-            gt = (batch["labels"] > 0.5).cpu().numpy()
-            valid = batch["point_valid"].bool().cpu().numpy()
-            mious += [
-                float(metrics.miou(pred[b][valid[b]], gt[b][valid[b]])) for b in range(len(pred))
-            ]
-        if network in ("ed_m", "ed_sm"):
-            radii_m = outputs["radii_m"]
-            for b in range(len(radii_m)):
-                mask = batch["fg_valid"][b].bool().cpu()
-                if bool(mask.any()):
-                    pairs.append((batch["radii"][b].cpu()[mask], radii_m[b].cpu()[mask]))
-    module.train()
-    out = {"val_loss": total / max(count, 1)}
-    scores = []
-    if network in ("ed_s", "ed_sm"):
-        out["val_miou"] = _nanmean(mious)
-        scores.append(out["val_miou"])
-    if network in ("ed_m", "ed_sm"):
-        out.update(radius_scores(pairs, cfg.train.val_rho))
-        scores.append(out["val_vcs"])
-    out["score"] = _nanmean(scores)
-    return out
-
-
-def radius_scores(pairs: list[tuple[torch.Tensor, torch.Tensor]], rho: float) -> dict[str, float]:
-    """ED_M's validation numbers from per-sample (GT, predicted) radii, each (M_b, K) metres.
-
-    val_vcs: mean over samples of the VCS at ``rho``. val_radius_err_mm: median |error| over
-    every (voter, keypoint). Two baselines that learn no shape, so an ED_M at or below them
-    has learned nothing but distance: val_vcs_const, one constant radius per keypoint (the
-    mean over the validation voters: the best such constant, a little optimistic), and
-    val_vcs_frame_mean, each frame's own mean GT radius per keypoint (knowing how far the
-    object is, exactly). NaN without a voter.
-    """
-    from rcvbench import metrics
-
-    if not pairs:
-        keys = ("val_vcs", "val_radius_err_mm", "val_vcs_const", "val_vcs_frame_mean")
-        return dict.fromkeys(keys, math.nan)
-    const = torch.cat([gt for gt, _ in pairs]).double().mean(dim=0)
-    err = torch.cat([(gt - pred).abs().flatten() for gt, pred in pairs])
-    vcs = [metrics.vcs(gt, pred, rho) for gt, pred in pairs]
-    base_const = [metrics.vcs(gt, const.expand_as(gt), rho) for gt, _ in pairs]
-    base_frame = [metrics.vcs(gt, gt.double().mean(0).expand_as(gt), rho) for gt, _ in pairs]
-    return {
-        "val_vcs": _nanmean(vcs),
-        "val_radius_err_mm": float(err.median()) * 1000.0,
-        "val_vcs_const": _nanmean(base_const),
-        "val_vcs_frame_mean": _nanmean(base_frame),
-    }
-
-
-def rank_key(row: dict[str, float]) -> list[float]:
-    """Order of epochs for ``_best.pt``: higher score, then lower validation loss (NaN last)."""
-    return [_finite_or(row["score"], -math.inf), -_finite_or(row["val_loss"], math.inf)]
-
-
-def best_row(rows: list[dict[str, float]]) -> dict[str, float] | None:
-    """The history row of the epoch kept as ``_best.pt`` (the earliest among equals)."""
-    best = None
-    for row in rows:
-        if best is None or rank_key(row) > rank_key(best):
-            best = row
-    return best
-
-
-def _nanmean(values: list[float]) -> float:
-    finite = [v for v in values if not math.isnan(v)]
-    return float(np.mean(finite)) if finite else math.nan
-
-
-def _finite_or(x: float, default: float) -> float:
-    return x if math.isfinite(x) else default
-
-
 # --- data ----------------------------------------------------------------------------------
 
 
@@ -771,18 +559,4 @@ def split_train_val(samples: Dataset, cfg: Config, obj_id: int) -> tuple[Dataset
     )
 
 
-__all__ = [
-    "train",
-    "fit",
-    "TrainResult",
-    "Budget",
-    "validate",
-    "radius_scores",
-    "seg_step",
-    "reg_step",
-    "parallel_step",
-    "STEP_LOSSES",
-    "rank_key",
-    "best_row",
-    "split_train_val",
-]
+__all__ = ["train", "fit", "TrainResult", "Budget", "split_train_val"]

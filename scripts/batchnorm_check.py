@@ -3,7 +3,7 @@
 Loads one network's checkpoint from a probe (``scripts/probe_network.py``) or a run
 directory (``rcvbench train``, ``--network``) and validates it on the same held-out frames:
 with the running averages it was saved with, and after
-:func:`rcvbench.train.recompute_batch_norm` re-estimated them at its weights from each
+:func:`rcvbench.validation.recompute_batch_norm` re-estimated them at its weights from each
 number of seeded training batches given. The weights are the same, so any difference is the
 statistics'; the seconds of each re-estimate and validation are printed beside them (what
 ``train.bn_batches`` costs an epoch). This is the measurement behind ``train.bn_batches``
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch.utils.data import Subset
 
-from rcvbench import config, losses, runs, train
+from rcvbench import config, losses, runs, steps, train, validation
 from rcvbench.data.bop import BopDataset
 from rcvbench.data.open import sample_source
 from rcvbench.models import build_model
@@ -64,11 +64,11 @@ def main() -> None:
     variant = losses.variant_of(cfg.loss)
     alpha, beta = losses.alpha_beta(cfg.train.epochs - 1, cfg.loss)
     batch = train.Budget.of(cfg, network).batch
-    step_loss = train.STEP_LOSSES[network]
+    step_loss = steps.STEP_LOSSES[network]
 
     def report(label: str, seconds: float | None = None) -> None:
         t0 = time.perf_counter()
-        r = train.validate(model, network, val_set, cfg, device, variant, alpha, beta, batch)
+        r = validation.validate(model, network, val_set, cfg, device, variant, alpha, beta, batch)
         took = (
             f"  ({seconds:.1f} s; validation {time.perf_counter() - t0:.1f} s)" if seconds else ""
         )
@@ -83,7 +83,7 @@ def main() -> None:
         batches = train._loader(
             train_set, batch, n * batch, cfg, args.obj, network, "batchnorm_check"
         )
-        train.recompute_batch_norm(model.networks()[network], forward, batches)
+        validation.recompute_batch_norm(model.networks()[network], forward, batches)
         report(f"re-estimated from {n} batches", time.perf_counter() - t0)
     print(f"{network} of {args.probe} ({args.which}), {len(val_set)} held-out frames")
 

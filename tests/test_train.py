@@ -16,7 +16,7 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from rcvbench import aside, config, models, runs, train
+from rcvbench import aside, config, losses, models, runs, steps, train, validation
 from rcvbench.data.cloud import normalise
 from rcvbench.data.samples import collate
 from rcvbench.errors import CheckpointError, ConfigError, DatasetError
@@ -148,7 +148,7 @@ def test_loss_goes_down_over_a_few_steps(mlp_backend):
         opt = torch.optim.Adam(model.networks()[network].parameters(), lr=1e-2)
         history = []
         for _ in range(60):
-            loss, _ = train.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
+            loss, _ = steps.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -184,7 +184,7 @@ def test_validation_scores_each_batch_from_the_forward_of_its_loss(mlp_backend, 
     cpu = torch.device("cpu")
     for network in networks:
         calls.clear()
-        out = train.validate(model, network, val_set, cfg, cpu, variant, 0.8, 0.2, 2)
+        out = validation.validate(model, network, val_set, cfg, cpu, variant, 0.8, 0.2, 2)
         assert sum(calls.values()) == 3  # batches of 2, 2 and 1
         batch = collate([val_set[i] for i in range(5)])
         with torch.no_grad():
@@ -207,7 +207,7 @@ def test_validation_scores_each_batch_from_the_forward_of_its_loss(mlp_backend, 
         if network != "ed_s":
             masks = [batch["fg_valid"][b].bool() for b in range(5)]
             pairs = [(batch["radii"][b][m], radii_m[b][m]) for b, m in enumerate(masks)]
-            want = train.radius_scores(pairs, cfg.train.val_rho)["val_vcs"]
+            want = validation.radius_scores(pairs, cfg.train.val_rho)["val_vcs"]
             assert out["val_vcs"] == pytest.approx(want, abs=1e-6)
 
 
@@ -219,7 +219,7 @@ def test_parallel_step_loss_goes_down(mlp_backend):
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     first = last = None
     for _ in range(30):
-        loss, parts = train.parallel_step(model, batch, train.losses.VARIANTS["Ls"], 0.8, 0.2)
+        loss, parts = steps.parallel_step(model, batch, losses.VARIANTS["Ls"], 0.8, 0.2)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -267,7 +267,7 @@ def test_recompute_batch_norm_gives_the_average_batch_statistics_at_the_current_
     module = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4)).eval()
     weights = {k: v.clone() for k, v in module.named_parameters()}
     batches = [torch.randn(6, 3) * (1 + i) + i for i in range(5)]
-    train.recompute_batch_norm(module, module, batches)
+    validation.recompute_batch_norm(module, module, batches)
     bn = module[1]
     with torch.no_grad():
         outputs = [module[0](b) for b in batches]
@@ -351,8 +351,8 @@ def test_batch_norm_from_the_epoch_reuses_its_last_training_batches(monkeypatch,
         return step
 
     monkeypatch.setattr(train, "recompute_batch_norm", spy)
-    for network, step_loss in list(train.STEP_LOSSES.items()):
-        monkeypatch.setitem(train.STEP_LOSSES, network, recording(step_loss))
+    for network, step_loss in list(steps.STEP_LOSSES.items()):
+        monkeypatch.setitem(steps.STEP_LOSSES, network, recording(step_loss))
     monkeypatch.setattr(train, "_bn_draws", lambda *a: pytest.fail("drew new batches"))
     # ED_S from its own count (train.seg_bn_batches), ED_M from train.bn_batches
     cfg = small_cfg(bn_batches=2, seg_bn_batches=1, bn_source="epoch")
@@ -463,14 +463,14 @@ def test_best_checkpoint_is_the_best_validation_epoch(mlp_backend, tmp_path):
     result = train.train(cfg, tmp_path, dataset=fake_source(), progress=False)
     for network, rows in result.history[1].items():
         best = torch.load(runs.checkpoint_path(tmp_path, 1, network, "best"), weights_only=True)
-        assert best["epoch"] == train.best_row(rows)["epoch"]
+        assert best["epoch"] == validation.best_row(rows)["epoch"]
     rows = [
         {"epoch": 0, "score": float("nan"), "val_loss": 1.0},
         {"epoch": 1, "score": 0.2, "val_loss": 3.0},
         {"epoch": 2, "score": 0.2, "val_loss": 2.0},
         {"epoch": 3, "score": 0.2, "val_loss": 2.0},
     ]
-    assert train.best_row(rows)["epoch"] == 2
+    assert validation.best_row(rows)["epoch"] == 2
 
 
 def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
@@ -506,7 +506,7 @@ def test_a_kill_at_any_checkpoint_write_resumes_to_the_same_best(
         for network, rows in straight.history[1].items():
             want = torch.load(straight.checkpoints[1][network], weights_only=True)
             got = torch.load(runs.checkpoint_path(run_dir, 1, network, "best"), weights_only=True)
-            assert got["epoch"] == want["epoch"] == train.best_row(rows)["epoch"], (k, network)
+            assert got["epoch"] == want["epoch"] == validation.best_row(rows)["epoch"], (k, network)
             for name in want["model"]:
                 assert torch.equal(got["model"][name], want["model"][name]), (k, network, name)
 
@@ -669,10 +669,10 @@ def test_samples_without_foreground_are_masked_not_fatal(mlp_backend):
         fg_points=torch.zeros(M, 3),
         radii=torch.zeros(M, K),
     )
-    mixed, _ = train.reg_step(model, collate(samples[1:] + [empty]), variant, 0.8, 0.2)
-    alone, _ = train.reg_step(model, collate(samples[1:]), variant, 0.8, 0.2)
+    mixed, _ = steps.reg_step(model, collate(samples[1:] + [empty]), variant, 0.8, 0.2)
+    alone, _ = steps.reg_step(model, collate(samples[1:]), variant, 0.8, 0.2)
     assert mixed.item() == pytest.approx(alone.item(), rel=1e-6)
-    none, parts = train.reg_step(model, collate([empty, empty]), variant, 0.8, 0.2)
+    none, parts = steps.reg_step(model, collate([empty, empty]), variant, 0.8, 0.2)
     assert none.item() == 0.0 and not none.requires_grad
 
 

@@ -95,7 +95,7 @@ def _history_facts(train_dir: Path) -> dict[str, dict[str, float]]:
     Convergence time (Tab. geoLoss, convergenceTrainableParam): the seconds of every epoch
     up to and including each network's best epoch, summed over the object's networks.
     """
-    from rcvbench.train import best_row
+    from rcvbench.validation import best_row
 
     path = train_dir / "history.json"
     history = json.loads(path.read_text()) if path.exists() else {}

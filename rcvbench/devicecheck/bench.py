@@ -44,7 +44,7 @@ def bench_backends(
     from rcvbench import losses
     from rcvbench.backends import count_parameters
     from rcvbench.models import build_model
-    from rcvbench.train import STEP_LOSSES
+    from rcvbench.steps import STEP_LOSSES
 
     seg_batch, reg_batch = _batches(samples, cfg, device)
     variant = losses.variant_of(cfg.loss)

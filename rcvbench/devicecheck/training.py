@@ -94,7 +94,7 @@ def train_object(
     """Train ED_S then ED_M of ``samples``' object with :func:`rcvbench.train.fit`, each
     for its step budget (:func:`budgeted_config`). Returns per network: the budget, the
     StepTimer summary, data-loading seconds, peak memory and the validation scores."""
-    from rcvbench import runs, train
+    from rcvbench import runs, train, validation
     from rcvbench.models import build_model
 
     obj_id = cfg.data.objects[0]
@@ -125,7 +125,7 @@ def train_object(
             recorder=timer,
         )
         s = timer.summary()
-        best = train.best_row(rows) or {}
+        best = validation.best_row(rows) or {}
         last = rows[-1] if rows else {}
         out["networks"][network] = {
             "budget_steps": steps[network],

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import pytest
 import torch
 
-from rcvbench import losses, models, runs, train
+from rcvbench import losses, models, runs, steps, validation
 from rcvbench.backends.point_transformer import PointTransformerLayer
 from rcvbench.backends.pointnet2 import FeaturePropagation, SetAbstractionMSG, SharedMLP
 from rcvbench.config import preset as named_preset
@@ -119,7 +119,7 @@ def _stepper(
     variant = losses.variant_of(cfg.loss)
 
     def step(batch):
-        loss, _ = train.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
+        loss, _ = steps.STEP_LOSSES[network](model, batch, variant, 0.8, 0.2)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -321,7 +321,7 @@ def test_bench_batch_norm_reestimate(benchmark, synth_dataset):
         variant = losses.variant_of(cfg.loss)
 
         def forward(batch):
-            return train.STEP_LOSSES["ed_s"](model, batch, variant, 0.8, 0.2)
+            return steps.STEP_LOSSES["ed_s"](model, batch, variant, 0.8, 0.2)
 
         cache.clear()
         recent = [batches()[0][0] for _ in range(cfg.train.seg_bn_batches)]
@@ -333,7 +333,7 @@ def test_bench_batch_norm_reestimate(benchmark, synth_dataset):
             fresh = [batches()[0][0] for _ in range(cfg.train.bn_batches)]
             with cache.switch(False):
                 start = time.perf_counter()
-                train.recompute_batch_norm(module, forward, fresh)
+                validation.recompute_batch_norm(module, forward, fresh)
                 fresh_s.append(time.perf_counter() - start)
             return (), {}
 
@@ -341,7 +341,7 @@ def test_bench_batch_norm_reestimate(benchmark, synth_dataset):
 
         def from_the_epoch():
             start = time.perf_counter()
-            train.recompute_batch_norm(module, forward, recent)
+            validation.recompute_batch_norm(module, forward, recent)
             epoch_s.append(time.perf_counter() - start)
 
         benchmark.pedantic(

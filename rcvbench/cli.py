@@ -465,7 +465,7 @@ def _args_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seg-precision",
         help="ED_S's dense layers: float32 (the preset's) | bfloat16 (model.seg_precision: "
-        "~2x faster training on a CPU with AVX512-BF16 or AMX, slower on one without)",
+        "~1.5x faster training on a CPU with AVX512-BF16 or AMX, slower on one without)",
     )
 
 

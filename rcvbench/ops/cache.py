@@ -40,16 +40,10 @@ from contextlib import contextmanager
 import torch
 
 from rcvbench.errors import ConfigError, InputError
+from rcvbench.ops.dispatch import env_flag
 
 DEFAULT_MAX_MB = 1024
 _ENTRY_OVERHEAD = 256  # bytes of Python bookkeeping per entry (key, tuple, tensor objects)
-
-
-def _env_flag(name: str, default: bool) -> bool:
-    value = os.environ.get(name, "").strip().lower()
-    if not value:
-        return default
-    return value not in ("0", "false", "off", "no")
 
 
 def _env_mb(name: str, default: int) -> int:
@@ -132,7 +126,7 @@ class CoordinateCache:
 
 
 _CACHE = CoordinateCache(_env_mb("RCVBENCH_OPS_CACHE_MB", DEFAULT_MAX_MB) * 2**20)
-_state = {"enabled": _env_flag("RCVBENCH_OPS_CACHE", True), "devices": frozenset({"cpu"})}
+_state = {"enabled": env_flag("RCVBENCH_OPS_CACHE"), "devices": frozenset({"cpu"})}
 _local = threading.local()  # .computing: inside a miss, nested ops bypass the cache
 
 

@@ -18,13 +18,11 @@ through it (the same parameters and state dict).
 
 from __future__ import annotations
 
-import os
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-_OFF = ("torch", "0", "off", "false", "no")
+from rcvbench.ops.dispatch import env_flag
 
 
 def _onednn_available() -> bool:
@@ -32,7 +30,7 @@ def _onednn_available() -> bool:
 
 
 HAS_ONEDNN = _onednn_available()
-_enabled = os.environ.get("RCVBENCH_DENSE", "").strip().lower() not in _OFF
+_enabled = env_flag("RCVBENCH_DENSE", off=("torch",))
 
 
 def onednn() -> bool:

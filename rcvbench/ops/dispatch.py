@@ -1,8 +1,9 @@
 """Whether the CPU coordinate ops take the compiled kernels (:mod:`rcvbench.ops.compiled`).
 
-One switch for FPS and the ball query: on where numba is installed, off with
-``RCVBENCH_OPS_COMPILED=0`` in the environment or :func:`set_compiled` (then ``"auto"``
-takes the NumPy FPS and the SciPy KD-tree, which return the same results, slower).
+One switch for FPS, the ball query and the max pool's forward: on where numba is
+installed, off with ``RCVBENCH_OPS_COMPILED=0`` in the environment or :func:`set_compiled`
+(then ``"auto"`` takes the NumPy FPS, the SciPy KD-tree and torch's max, which return the
+same results, slower). :func:`env_flag` reads every ops switch from the environment.
 """
 
 from __future__ import annotations
@@ -12,9 +13,20 @@ import os
 
 from rcvbench.errors import InputError
 
+OFF_WORDS = ("0", "false", "off", "no")
+
+
+def env_flag(name: str, default: bool = True, off: tuple[str, ...] = ()) -> bool:
+    """An on/off switch from environment variable ``name``: ``default`` when it is unset or
+    empty, off when it is one of :data:`OFF_WORDS` or ``off`` (any case), on otherwise."""
+    value = os.environ.get(name, "").strip().lower()
+    if not value:
+        return default
+    return value not in OFF_WORDS + off
+
+
 HAS_NUMBA = importlib.util.find_spec("numba") is not None
-_OFF = ("0", "false", "off", "no")
-_enabled = os.environ.get("RCVBENCH_OPS_COMPILED", "").strip().lower() not in _OFF
+_enabled = env_flag("RCVBENCH_OPS_COMPILED")
 
 
 def compiled() -> bool:

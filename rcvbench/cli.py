@@ -42,6 +42,11 @@ def _args_synth(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-scenes", type=int, help="train scenes (default: the preset's)")
     p.add_argument("--test-scenes", type=int, help="test scenes (default: the preset's)")
     p.add_argument("--test-frames", type=int, help="frames per test scene (default: the preset's)")
+    p.add_argument(
+        "--train-like-test",
+        type=float,
+        help="share of training scenes in the test split's style, 0-1 (synth.train_like_test)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -75,6 +80,11 @@ def _run_synth(args: argparse.Namespace) -> int:
             flag = "--" + option.replace("_", "-")
             raise ConfigError(f"{flag}: expected a count >= {least}, got {value}")
         cfg = replace(cfg, **{field: value})
+    share = args.train_like_test
+    if share is not None:
+        if not 0.0 <= share <= 1.0:
+            raise ConfigError(f"--train-like-test: expected a share in [0, 1], got {share}")
+        cfg = replace(cfg, train_like_test=share)
     report = synth.generate(args.out, cfg, seed=args.seed, progress=not args.quiet)
     print(synth.format_report(report))
     return 0

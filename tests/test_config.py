@@ -133,6 +133,7 @@ MOVES = {
     "synth.distractors_per_scene": (1, {"dataset"} | TRAINING),
     "synth.noise": (False, {"dataset"} | TRAINING),
     "synth.level": ("easy", {"dataset"} | TRAINING),
+    "synth.train_like_test": (0.5, {"dataset"} | TRAINING),
     # in an ablation the dataset enters cell and group ids by its label, not its path
     "data.root": ("/data/lmo", {"ed_s", "ed_m", "ed_sm", "training"}),
     "data.train_split": ("train_pbr", TRAINING),
@@ -253,14 +254,22 @@ def test_an_option_added_later_keeps_every_id_while_at_its_default(tmp_path):
     base = config.preset("ci")
     omitted = [
         f"{section}.{f.name}"
-        for section, cls in (("model", config.ModelConfig), ("eval", config.EvalConfig))
+        for section, cls in (
+            ("synth", config.SynthConfig),
+            ("model", config.ModelConfig),
+            ("eval", config.EvalConfig),
+        )
         for f in dataclasses.fields(cls)
         if f.metadata["omit_default"]
     ]
-    assert {"model.seg_prior", "eval.checkpoint"} <= set(omitted)
+    assert {"model.seg_prior", "eval.checkpoint", "synth.train_like_test"} <= set(omitted)
     ids = config.scoped(base, *config.SCOPES)
     assert not any(key in ids for key in omitted)
-    at_default = {"model": {"seg_prior": 0.0}, "eval": {"checkpoint": "best"}}
+    at_default = {
+        "synth": {"train_like_test": 0.0},
+        "model": {"seg_prior": 0.0},
+        "eval": {"checkpoint": "best"},
+    }
     explicit = config.from_dict(at_default, base=base)
     assert _ids(explicit, tmp_path) == _ids(base, tmp_path)
 

@@ -440,3 +440,52 @@ def test_each_level_reads_back_and_keeps_what_it_promises(levelled):
                 assert style.elevation[0] - 1e-6 <= elevation <= style.elevation[1] + 1e-6
             if style.upright == 1.0:  # the model's z axis is the world's
                 assert all(np.allclose(R[:, 2], [0, 0, 1], atol=1e-6) for R, _ in insts)
+
+
+def test_train_like_test_spreads_the_test_style_evenly_over_the_training_scenes():
+    lvl = synth.level("lmo")
+    for share, expected in ((0.0, ""), (0.25, "...T...T"), (0.5, ".T.T.T.T"), (1.0, "TTTTTTTT")):
+        styles = [synth.train_style(lvl, share, i) for i in range(8)]
+        assert "".join("T" if s is lvl.test else "." for s in styles) == (expected or "." * 8)
+
+
+def _world_translations(scene: Path) -> list[np.ndarray]:
+    """Each target's model origin in the world frame, from the scene's first frame (mm)."""
+    cam = json.loads((scene / "scene_camera.json").read_text())["0"]
+    R_w2c = np.array(cam["cam_R_w2c"]).reshape(3, 3)
+    t_w2c = np.array(cam["cam_t_w2c"])
+    gts = json.loads((scene / "scene_gt.json").read_text())["0"]
+    return [R_w2c.T @ (np.array(g["cam_t_m2c"]) - t_w2c) for g in gts]
+
+
+def test_training_scenes_like_test_are_laid_out_in_the_test_style(tmp_path):
+    base = replace(NOISY, level="lmo", train_scenes=2, train_frames_per_scene=1)
+    mixed = replace(base, train_like_test=0.5)
+    assert synth.dataset_id(mixed, 0) != synth.dataset_id(base, 0)
+    synth.generate(tmp_path / "base", base, seed=0, progress=False)
+    synth.generate(tmp_path / "mixed", mixed, seed=0, progress=False)
+    a, b = _hashes(tmp_path / "base"), _hashes(tmp_path / "mixed")
+    # scene 0 keeps the training style (the same files), scene 1 takes the test style
+    assert {k: v for k, v in a.items() if "train/000000/" in k} == {
+        k: v for k, v in b.items() if "train/000000/" in k
+    }
+    assert a["train/000001/scene_gt.json"] != b["train/000001/scene_gt.json"]
+    assert {k: v for k, v in a.items() if k.startswith("test/")} == {
+        k: v for k, v in b.items() if k.startswith("test/")
+    }
+    objects = [synth.make_object(i) for i in range(1, base.n_objects + 1)]
+    for name, style in (("base", synth.TRAIN), ("mixed", synth.TEST)):
+        rng = np.random.default_rng([0, 0, 1])  # scene 1 of the training split
+        placed = [p for p in synth.layout_scene(objects, mixed, style, rng) if p.obj_id > 0]
+        got = _world_translations(tmp_path / name / "train/000001")
+        np.testing.assert_allclose(got, [p.t * 1000 for p in placed], atol=1e-2)
+
+
+def test_train_like_test_outside_0_1_is_an_error(tmp_path):
+    from rcvbench.config import validate
+
+    with pytest.raises(ConfigError, match="synth.train_like_test"):
+        validate(replace(preset("ci"), synth=replace(CFG, train_like_test=1.5)), "cfg")
+    args = ["synth", "--out", str(tmp_path / "x"), "--preset", "ci", "--train-like-test", "-1"]
+    assert main(args) == 2
+    assert not (tmp_path / "x").exists()

@@ -122,6 +122,11 @@ def validate(cfg: Config, source: str = "config") -> Config:
             f"{source}: model.seg_prior = {cfg.model.seg_prior!r} must lie in [0, 1) "
             "(a foreground share; 0 keeps the backend's init)"
         )
+    if not 0.0 <= cfg.synth.train_like_test <= 1.0:
+        raise ConfigError(
+            f"{source}: synth.train_like_test = {cfg.synth.train_like_test!r} must lie in "
+            "[0, 1] (the share of training scenes in the test split's style)"
+        )
     if not cfg.loss.seg_pos_weight > 0.0:
         raise ConfigError(
             f"{source}: loss.seg_pos_weight = {cfg.loss.seg_pos_weight!r} must be > 0 "

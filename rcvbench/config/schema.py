@@ -108,6 +108,11 @@ class SynthConfig:
     noise: bool = setting(True, DATASET, *_ALL_NETS)  # sensor model; off: exact depth
     # Difficulty (data.synth.LEVELS): easy | medium | lmo, how scenes are laid out and seen.
     level: str = setting("lmo", DATASET, *_ALL_NETS)
+    # The share of the training split's scenes laid out and viewed in the level's *test*
+    # style (evenly spread over the scene ids; scenes of their own, not the test split's).
+    # 0: the level as defined. Only lmo's two styles differ: there it gives the training
+    # split packed, occluded, low views like BOP's rendered training images (docs/decisions.md).
+    train_like_test: float = setting(0.0, DATASET, *_ALL_NETS, omit_default=True)
 
 
 @dataclass(frozen=True)

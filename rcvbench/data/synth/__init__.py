@@ -77,7 +77,16 @@ from rcvbench.data.synth.layout import (
     look_at,
     sample_camera,
 )
-from rcvbench.data.synth.levels import LEVELS, TEST, TRAIN, VIEW_TRIES, Level, SplitStyle, level
+from rcvbench.data.synth.levels import (
+    LEVELS,
+    TEST,
+    TRAIN,
+    VIEW_TRIES,
+    Level,
+    SplitStyle,
+    level,
+    train_style,
+)
 from rcvbench.data.synth.objects import RECIPES, SynthObject, diameter_of, make_object, part
 from rcvbench.data.synth.render import Render, SceneRenderer, mask_bbox, pixel_rays, pixel_xy
 from rcvbench.data.synth.sensor import depth_edges, kinect_sigma, sensor_depth
@@ -97,6 +106,7 @@ __all__ = [
     "TEST",
     "VIEW_TRIES",
     "level",
+    "train_style",
     "SynthObject",
     "make_object",
     "part",

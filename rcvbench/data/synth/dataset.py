@@ -17,7 +17,7 @@ import numpy as np
 from rcvbench.config import DATASET, SynthConfig, digest
 from rcvbench.data.synth.bop_files import _write, json_text, models_info, ply_bytes
 from rcvbench.data.synth.camera import CX, CY, DEPTH_SCALE, FX, FY, HEIGHT, WIDTH
-from rcvbench.data.synth.levels import level
+from rcvbench.data.synth.levels import level, train_style
 from rcvbench.data.synth.objects import SynthObject, make_object
 from rcvbench.data.synth.scenes import _write_scene
 from rcvbench.errors import ConfigError, DatasetError
@@ -132,20 +132,21 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
     (tmp / "camera.json").write_text(json.dumps(camera, indent=2, sort_keys=True) + "\n")
 
     lvl = level(cfg.level)
+    train = [train_style(lvl, cfg.train_like_test, i) for i in range(cfg.train_scenes)]
     plan = [
-        (lvl.train, cfg.train_scenes, cfg.train_frames_per_scene),
-        (lvl.test, cfg.test_scenes, cfg.test_frames_per_scene),
+        ("train", train, cfg.train_frames_per_scene),
+        ("test", [lvl.test] * cfg.test_scenes, cfg.test_frames_per_scene),
     ]
-    n_total = sum(s * f for _, s, f in plan)
+    n_total = sum(len(styles) * f for _, styles, f in plan)
     stats: dict[str, dict[str, Any]] = {}
     targets: list[dict[str, int]] = []
     bar = progress_bar(n_total, "synth", enabled=progress, unit="frame")  # a log: 10 % lines
     with ThreadPoolExecutor(max_workers=2) as pool:
-        for split_index, (style, n_scenes, n_frames) in enumerate(plan):
+        for split_index, (split, styles, n_frames) in enumerate(plan):
             fracs: list[float] = []
-            for scene_id in range(n_scenes):
+            for scene_id, style in enumerate(styles):
                 found = _write_scene(
-                    tmp / style.name / f"{scene_id:06d}",
+                    tmp / split / f"{scene_id:06d}",
                     objects,
                     cfg,
                     style,
@@ -156,7 +157,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
                 )
                 for im_id, obj_id, vf in found:
                     fracs.append(vf)
-                    if style is lvl.test and vf >= TARGET_MIN_VISIB:
+                    if split == "test" and vf >= TARGET_MIN_VISIB:
                         targets.append(
                             {
                                 "im_id": im_id,
@@ -165,7 +166,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
                                 "scene_id": scene_id,
                             }
                         )
-            stats[style.name] = _split_stats(n_scenes, n_scenes * n_frames, fracs)
+            stats[split] = _split_stats(len(styles), len(styles) * n_frames, fracs)
     bar.close()
     targets.sort(key=lambda t: (t["scene_id"], t["im_id"], t["obj_id"]))
     (tmp / "test_targets_bop19.json").write_text(

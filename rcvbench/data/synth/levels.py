@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from rcvbench.errors import ConfigError
@@ -102,3 +103,12 @@ def level(name: str) -> Level:
             f"synth.level: unknown level {name!r} (expected one of {', '.join(LEVELS)})"
         )
     return LEVELS[name]
+
+
+def train_style(lvl: Level, like_test: float, scene_id: int) -> SplitStyle:
+    """How training scene ``scene_id`` is laid out and viewed: the level's test style for an
+    evenly spread share ``like_test`` of the scene ids (``synth.train_like_test``), its
+    training style for the rest."""
+    if math.floor((scene_id + 1) * like_test) > math.floor(scene_id * like_test):
+        return lvl.test
+    return lvl.train

@@ -972,3 +972,30 @@ def test_the_learning_curve_matrix_expands_as_declared():
     # one ED_S per level, shared by its budgets; every cell its own ED_M
     assert len({network_id(c.config, "ed_s") for c in cells}) == len(levels)
     assert len({network_id(c.config, "ed_m") for c in cells}) == len(cells)
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).parents[1] / "ablations").glob("*.toml")), ids=lambda p: p.stem
+)
+def test_every_committed_matrix_loads_and_expands(path):
+    m = ablation.load_matrix(path)
+    assert m.name == path.stem  # its store and its reports are named after the file
+    assert ablation.expand(m)
+
+
+def test_the_train_like_test_matrix_shares_what_it_says():
+    from rcvbench.runs import network_id
+
+    root = Path(__file__).parents[1] / "ablations"
+    cells = ablation.expand(ablation.load_matrix(root / "lmo_train_like_test.toml"))
+    seg_long = ablation.expand(ablation.load_matrix(root / "lmo_seg_long.toml"))
+    share_0 = [c for c in cells if c.config.synth.train_like_test == 0.0]
+    assert {c.cell_id for c in share_0} == {c.cell_id for c in seg_long}  # the same cells
+    per_share = {}
+    for c in cells:
+        per_share.setdefault(c.config.synth.train_like_test, []).append(c)
+    assert {k: len(v) for k, v in per_share.items()} == {0.0: 4, 0.5: 5, 1.0: 1}
+    # (network ids leave the objects out) one ED_M per share: ED_S's steps do not enter it
+    assert len({network_id(c.config, "ed_m") for c in cells}) == len(per_share)
+    ed_s = {(c.config.synth.train_like_test, c.config.train.seg_steps) for c in cells}
+    assert len({network_id(c.config, "ed_s") for c in cells}) == len(ed_s)

@@ -443,6 +443,7 @@ def test_each_level_reads_back_and_keeps_what_it_promises(levelled):
 
 
 def test_train_like_test_spreads_the_test_style_evenly_over_the_training_scenes():
+    assert [synth.level(n).test_differs for n in synth.LEVELS] == [False, False, True]
     lvl = synth.level("lmo")
     for share, expected in ((0.0, ""), (0.25, "...T...T"), (0.5, ".T.T.T.T"), (1.0, "TTTTTTTT")):
         styles = [synth.train_style(lvl, share, i) for i in range(8)]
@@ -463,7 +464,9 @@ def test_training_scenes_like_test_are_laid_out_in_the_test_style(tmp_path):
     mixed = replace(base, train_like_test=0.5)
     assert synth.dataset_id(mixed, 0) != synth.dataset_id(base, 0)
     synth.generate(tmp_path / "base", base, seed=0, progress=False)
-    synth.generate(tmp_path / "mixed", mixed, seed=0, progress=False)
+    report = synth.generate(tmp_path / "mixed", mixed, seed=0, progress=False)
+    assert report.splits["train, test style"]["scenes"] == 1  # of the 2 training scenes
+    assert "train, test style" in synth.format_report(report)
     a, b = _hashes(tmp_path / "base"), _hashes(tmp_path / "mixed")
     # scene 0 keeps the training style (the same files), scene 1 takes the test style
     assert {k: v for k, v in a.items() if "train/000000/" in k} == {

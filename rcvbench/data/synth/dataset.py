@@ -144,6 +144,7 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
     with ThreadPoolExecutor(max_workers=2) as pool:
         for split_index, (split, styles, n_frames) in enumerate(plan):
             fracs: list[float] = []
+            like_test: list[float] = []  # the training scenes in the test style
             for scene_id, style in enumerate(styles):
                 found = _write_scene(
                     tmp / split / f"{scene_id:06d}",
@@ -157,6 +158,8 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
                 )
                 for im_id, obj_id, vf in found:
                     fracs.append(vf)
+                    if split == "train" and style is lvl.test:
+                        like_test.append(vf)
                     if split == "test" and vf >= TARGET_MIN_VISIB:
                         targets.append(
                             {
@@ -167,6 +170,9 @@ def generate(out: str | Path, cfg: SynthConfig, seed: int, progress: bool = True
                             }
                         )
             stats[split] = _split_stats(len(styles), len(styles) * n_frames, fracs)
+            n_like = sum(style is lvl.test for style in styles)
+            if split == "train" and n_like and lvl.test_differs:
+                stats["train, test style"] = _split_stats(n_like, n_like * n_frames, like_test)
     bar.close()
     targets.sort(key=lambda t: (t["scene_id"], t["im_id"], t["obj_id"]))
     (tmp / "test_targets_bop19.json").write_text(
@@ -231,9 +237,10 @@ def format_report(report: SynthReport) -> str:
             f"  {o['id']:>3}  {o['name']:<12} {o['diameter_mm']:>6.1f} mm  {o['symmetry']}"
         )
     lines += ["", "splits"]
+    width = max((len(name) for name in report.splits), default=0)
     for name, s in report.splits.items():
         line = (
-            f"  {name:<6} {s['scenes']:>3} scenes {s['frames']:>5} frames "
+            f"  {name:<{width}} {s['scenes']:>3} scenes {s['frames']:>5} frames "
             f"{s['instances']:>6} instances"
         )
         if s["instances"]:

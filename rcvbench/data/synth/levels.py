@@ -35,6 +35,11 @@ class Level:
     test: SplitStyle
     purpose: str
 
+    @property
+    def test_differs(self) -> bool:
+        """Whether the test split is laid out or viewed unlike the training split."""
+        return replace(self.test, name=self.train.name) != self.train
+
 
 # easy: does the pipeline learn at all (minutes on a CPU). Upright targets (yaw free), seen
 # from 20-60 deg at 0.5-1.0 m, spread apart, no aimed occlusion, every target >= 70 %

@@ -62,7 +62,7 @@ _SYNTH_SIZES = {
 def _run_synth(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from rcvbench.config import preset
+    from rcvbench.config import preset, validate
     from rcvbench.data import synth
     from rcvbench.errors import ConfigError
 
@@ -80,11 +80,9 @@ def _run_synth(args: argparse.Namespace) -> int:
             flag = "--" + option.replace("_", "-")
             raise ConfigError(f"{flag}: expected a count >= {least}, got {value}")
         cfg = replace(cfg, **{field: value})
-    share = args.train_like_test
-    if share is not None:
-        if not 0.0 <= share <= 1.0:
-            raise ConfigError(f"--train-like-test: expected a share in [0, 1], got {share}")
-        cfg = replace(cfg, train_like_test=share)
+    if args.train_like_test is not None:
+        cfg = replace(cfg, train_like_test=args.train_like_test)
+        validate(replace(preset(args.preset), synth=cfg), "--train-like-test")
     report = synth.generate(args.out, cfg, seed=args.seed, progress=not args.quiet)
     print(synth.format_report(report))
     return 0

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from rcvbench.errors import ConfigError
 
@@ -13,7 +13,6 @@ from rcvbench.errors import ConfigError
 class SplitStyle:
     """How a split's scenes are laid out and viewed (distances in metres, angles degrees)."""
 
-    name: str
     spread: float  # objects are placed within this radius of the table centre (grows if full)
     gap: float  # minimum clearance between object footprints
     elevation: tuple[float, float]  # camera elevation above the table plane
@@ -38,14 +37,13 @@ class Level:
     @property
     def test_differs(self) -> bool:
         """Whether the test split is laid out or viewed unlike the training split."""
-        return replace(self.test, name=self.train.name) != self.train
+        return self.test != self.train
 
 
 # easy: does the pipeline learn at all (minutes on a CPU). Upright targets (yaw free), seen
 # from 20-60 deg at 0.5-1.0 m, spread apart, no aimed occlusion, every target >= 70 %
 # visible; the test split is drawn from the training distribution.
 _EASY = SplitStyle(
-    "train",
     spread=0.12,
     gap=0.06,
     elevation=(20, 60),
@@ -59,7 +57,6 @@ _EASY = SplitStyle(
 # elevation and distance, half of them aimed so that a target hides behind a neighbour,
 # every target >= 40 % visible; test drawn from the training distribution.
 _MEDIUM = SplitStyle(
-    "train",
     spread=0.08,
     gap=0.02,
     elevation=(15, 70),
@@ -72,7 +69,6 @@ _MEDIUM = SplitStyle(
 # uses); test views packed together, low, behind a target's tall neighbour (visible
 # fractions down to ~0.3 and below).
 TRAIN = SplitStyle(
-    "train",
     spread=0.20,
     gap=0.04,
     elevation=(10, 80),
@@ -81,7 +77,6 @@ TRAIN = SplitStyle(
     occlude=0.0,
 )
 TEST = SplitStyle(
-    "test",
     spread=0.03,
     gap=0.0,
     elevation=(10, 35),
@@ -90,12 +85,8 @@ TEST = SplitStyle(
     occlude=1.0,
 )
 LEVELS = {
-    "easy": Level(
-        "easy", _EASY, replace(_EASY, name="test"), "does the pipeline learn (CPU, minutes)"
-    ),
-    "medium": Level(
-        "medium", _MEDIUM, replace(_MEDIUM, name="test"), "CPU ablations that separate by ADD(S)"
-    ),
+    "easy": Level("easy", _EASY, _EASY, "does the pipeline learn (CPU, minutes)"),
+    "medium": Level("medium", _MEDIUM, _MEDIUM, "CPU ablations that separate by ADD(S)"),
     "lmo": Level("lmo", TRAIN, TEST, "LM-O-like occlusion and clutter (GPU budgets)"),
 }
 VIEW_TRIES = 40
